@@ -1,0 +1,76 @@
+# hmodquad: `make demo` (the main job) and `make test` (everything CI runs).
+# Every target installs what it needs on a fresh Debian machine.
+
+PYTHON    ?= python3
+VENV      := .venv
+VPY       := $(VENV)/bin/python
+BUILD     := build
+CORE_DIR  := firmware/core
+CORE_SRC  := $(wildcard $(CORE_DIR)/*.c)
+CORE_HDR  := $(wildcard $(CORE_DIR)/*.h)
+LIB       := $(BUILD)/lib/libhmodquad.so
+BENCH_BIN := $(BUILD)/bench/hmq_bench
+
+CC        ?= cc
+HOST_CFLAGS := -std=gnu11 -O2 -fPIC -Wall -Wextra -Werror -Wdouble-promotion -Wmissing-braces -fno-math-errno
+
+# The Crazyflie firmware's flags for the STM32F405 (Cortex-M4F), see README.
+ARM_CC    := arm-none-eabi-gcc
+ARM_CFLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -Os -Werror -Wall \
+              -Wmissing-braces -Wdouble-promotion -fno-strict-aliasing -std=gnu11 \
+              -ffunction-sections -fdata-sections -fno-math-errno
+FW_CHECK  := $(BUILD)/firmware-check
+ARM_OBJS  := $(patsubst $(CORE_DIR)/%.c,$(FW_CHECK)/%.o,$(CORE_SRC))
+
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: setup lib test pytest firmware-check arm-toolchain bench demo clean
+
+setup: $(VENV)/.installed $(LIB)
+
+$(VENV)/.installed: pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "hmodquad needs Python >= 3.11, found " + sys.version.split()[0])'
+	@[ -x $(VPY) ] || $(PYTHON) -m venv $(VENV)
+	$(VPY) -m pip install --quiet --upgrade pip
+	$(VPY) -m pip install --quiet -e '.[test]'
+	@touch $@
+
+lib: $(LIB)
+
+$(LIB): $(CORE_SRC) $(CORE_HDR) Makefile
+	@mkdir -p $(dir $@)
+	$(CC) $(HOST_CFLAGS) -shared -o $@ $(CORE_SRC) -lm
+
+test: setup
+	$(VPY) -m pytest
+	$(MAKE) --no-print-directory firmware-check
+
+pytest: setup
+	$(VPY) -m pytest
+
+arm-toolchain:
+	@command -v $(ARM_CC) >/dev/null 2>&1 || { \
+	  echo "installing Debian's gcc-arm-none-eabi and libnewlib-arm-none-eabi"; \
+	  $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq gcc-arm-none-eabi libnewlib-arm-none-eabi >/dev/null; }
+
+$(FW_CHECK)/%.o: $(CORE_DIR)/%.c $(CORE_HDR) Makefile | arm-toolchain
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(ARM_CFLAGS) -c -o $@ $<
+
+firmware-check: arm-toolchain $(ARM_OBJS)
+	@firmware/check-objects.sh $(ARM_OBJS)
+
+$(BENCH_BIN): firmware/bench/hmq_bench.c $(CORE_SRC) $(CORE_HDR) Makefile
+	@mkdir -p $(dir $@)
+	$(CC) -std=gnu11 -O2 -Wall -Wextra -Werror -Wdouble-promotion -fno-math-errno -I$(CORE_DIR) \
+	  -o $@ firmware/bench/hmq_bench.c $(CORE_SRC) -lm
+
+bench: $(BENCH_BIN)
+	@$(BENCH_BIN)
+
+demo: setup
+	@for p in helix4 rect5 rect6; do $(VENV)/bin/hmodquad design $$p || exit 1; echo; done
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,23 @@
+#include "hmq_abi.h"
+
+#include "hmq_config.h"
+#include "hmq_control.h"
+#include "hmq_structure.h"
+#include "hmq_traj.h"
+
+int hmq_abi_version(void) { return HMQ_ABI_VERSION; }
+
+size_t hmq_abi_sizeof(int which) {
+  switch (which) {
+    case HMQ_ABI_STRUCTURE_SPEC: return sizeof(struct hmq_structure_spec);
+    case HMQ_ABI_CONFIG: return sizeof(struct hmq_config);
+    case HMQ_ABI_GAINS: return sizeof(struct hmq_gains);
+    case HMQ_ABI_STATE: return sizeof(struct hmq_state);
+    case HMQ_ABI_REFERENCE: return sizeof(struct hmq_reference);
+    case HMQ_ABI_CONTROL_OUT: return sizeof(struct hmq_control_out);
+    case HMQ_ABI_TRAJ: return sizeof(struct hmq_traj);
+    case HMQ_ABI_BALANCE: return sizeof(struct hmq_balance);
+    case HMQ_ABI_MODULE_SPEC: return sizeof(struct hmq_module_spec);
+    default: return 0;
+  }
+}

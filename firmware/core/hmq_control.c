@@ -1,0 +1,155 @@
+#include "hmq_control.h"
+
+#include <string.h>
+
+#include "hmq_error.h"
+
+#define HMQ_MIN_ACCEL 1e-3f  /* m/s^2: below it a_r has no direction */
+#define HMQ_MIN_CROSS 1e-4f  /* |a x b| below it: a and b count as parallel */
+
+void hmq_gains_default(struct hmq_gains *g) {
+  /* position: about 2.4 rad/s natural frequency, damping 0.8 (z a little stiffer);
+   * attitude: about 11 rad/s roll/pitch and 6 rad/s yaw, damping 0.8, well
+   * inside a 500 Hz loop and tens of ms of rotor lag */
+  g->kp = hmq_mkvec(6.0f, 6.0f, 8.0f);
+  g->kv = hmq_mkvec(4.0f, 4.0f, 4.5f);
+  g->kR = hmq_mkvec(120.0f, 120.0f, 40.0f);
+  g->kw = hmq_mkvec(17.5f, 17.5f, 10.0f);
+}
+
+int hmq_gains_validate(const struct hmq_gains *g) {
+  if (!g) return HMQ_ERR_NULL;
+  const struct hmq_vec v[4] = {g->kp, g->kv, g->kR, g->kw};
+  for (int i = 0; i < 4; i++) {
+    if (!hmq_visfinite(v[i])) return HMQ_ERR_NONFINITE;
+    if (!(v[i].x > 0.0f && v[i].y > 0.0f && v[i].z > 0.0f)) return HMQ_ERR_GAIN;
+  }
+  return HMQ_OK;
+}
+
+static struct hmq_vec direction_or_up(struct hmq_vec a) {
+  float n = hmq_vmag(a);
+  return n > HMQ_MIN_ACCEL ? hmq_vscl(1.0f / n, a) : hmq_mkvec(0.0f, 0.0f, 1.0f);
+}
+
+/* eq. (direction4) */
+static struct hmq_mat33 desired_attitude4(struct hmq_vec a_r, float yaw) {
+  struct hmq_vec z = direction_or_up(a_r);
+  struct hmq_vec xc = hmq_mkvec(cosf(yaw), sinf(yaw), 0.0f);
+  struct hmq_vec y = hmq_vcross(z, xc);
+  if (hmq_vmag(y) < HMQ_MIN_CROSS) y = hmq_mkvec(-sinf(yaw), cosf(yaw), 0.0f);
+  y = hmq_vnormalize(y);
+  return hmq_mcolumns(hmq_vcross(y, z), y, z);
+}
+
+/* eq. (direction5) */
+static struct hmq_mat33 desired_attitude5(struct hmq_vec a_r, float yaw, float pitch) {
+  struct hmq_mat33 Ryp = hmq_mmul(hmq_rot_z(yaw), hmq_rot_y(pitch));
+  struct hmq_vec zc = direction_or_up(a_r);
+  struct hmq_vec x = hmq_mcolumn(Ryp, 0);
+  struct hmq_vec y = hmq_vcross(zc, x);
+  if (hmq_vmag(y) < HMQ_MIN_CROSS) y = hmq_mcolumn(Ryp, 1);
+  y = hmq_vnormalize(y);
+  return hmq_mcolumns(x, y, hmq_vcross(x, y));
+}
+
+static struct hmq_mat33 desired_attitude6(float yaw, float pitch, float roll) {
+  return hmq_mmul(hmq_rot_z(yaw), hmq_mmul(hmq_rot_y(pitch), hmq_rot_x(roll)));
+}
+
+static bool state_is_finite(const struct hmq_state *x, const struct hmq_reference *r) {
+  return hmq_visfinite(x->pos) && hmq_visfinite(x->vel) && hmq_visfinite(x->omega) && isfinite(x->quat.w) &&
+         isfinite(x->quat.x) && isfinite(x->quat.y) && isfinite(x->quat.z) && hmq_visfinite(r->pos) &&
+         hmq_visfinite(r->vel) && hmq_visfinite(r->acc) && isfinite(r->yaw) && isfinite(r->yaw_rate) &&
+         isfinite(r->pitch) && isfinite(r->roll);
+}
+
+int hmq_control_wrench(const struct hmq_config *c, const struct hmq_gains *g, const struct hmq_state *x,
+                       const struct hmq_reference *ref, struct hmq_control_out *out) {
+  if (!c || !g || !x || !ref || !out) return HMQ_ERR_NULL;
+  if (!c->valid) return HMQ_ERR_NOT_CONFIGURED;
+  if (!state_is_finite(x, ref)) return HMQ_ERR_NONFINITE;
+  struct hmq_control_out o;
+  memset(&o, 0, sizeof(o));
+  o.rows = c->dof;
+
+  /* eq. (fd) */
+  struct hmq_vec e_r = hmq_vsub(ref->pos, x->pos), e_v = hmq_vsub(ref->vel, x->vel);
+  o.a_r = hmq_vadd(hmq_vadd(hmq_veltmul(g->kp, e_r), hmq_veltmul(g->kv, e_v)),
+                   hmq_vadd(hmq_mkvec(0.0f, 0.0f, HMQ_GRAVITY), ref->acc));
+
+  struct hmq_mat33 R_SF = c->f.R_SF;
+  struct hmq_mat33 R_WS = hmq_quat2rotmat(hmq_qnormalize(x->quat));
+  struct hmq_mat33 R = hmq_mmul(R_WS, R_SF); /* ^W R_F now */
+
+  if (c->dof == 4) o.R_des = desired_attitude4(o.a_r, ref->yaw);
+  else if (c->dof == 5) o.R_des = desired_attitude5(o.a_r, ref->yaw, ref->pitch);
+  else o.R_des = desired_attitude6(ref->yaw, ref->pitch, ref->roll);
+
+  /* attitude error on F */
+  struct hmq_mat33 Rd = o.R_des;
+  o.e_R = hmq_vscl(0.5f, hmq_mvee(hmq_msub(hmq_mmul(hmq_mtranspose(Rd), R), hmq_mmul(hmq_mtranspose(R), Rd))));
+  struct hmq_vec w_F = hmq_mtvmul(R_SF, x->omega);
+  struct hmq_vec w_d = hmq_mkvec(0.0f, 0.0f, ref->yaw_rate);
+  o.e_w = hmq_vsub(w_F, hmq_mtvmul(R, w_d));
+  struct hmq_vec a_R = hmq_vneg(hmq_vadd(hmq_veltmul(g->kR, o.e_R), hmq_veltmul(g->kw, o.e_w)));
+  const struct hmq_mat33 *I = &c->s.inertia;
+  o.torque = hmq_vadd(hmq_mvmul(*I, hmq_mvmul(R_SF, a_R)), hmq_vcross(x->omega, hmq_mvmul(*I, x->omega)));
+
+  /* the force rows of the wrench */
+  struct hmq_vec force = hmq_vscl(c->s.mass, o.a_r); /* N, world */
+  int t0;
+  if (c->dof == 4) {
+    o.wrench[0] = hmq_vdot(force, hmq_mcolumn(R, 2));
+    t0 = 1;
+  } else if (c->dof == 5) {
+    o.wrench[0] = hmq_vdot(force, hmq_mcolumn(R, 2));
+    o.wrench[1] = hmq_vdot(force, hmq_mcolumn(R, c->alloc.axis5 == HMQ_AXIS5_Y ? 1 : 0));
+    t0 = 2;
+  } else {
+    struct hmq_vec f_S = hmq_mtvmul(R_WS, force);
+    o.wrench[0] = f_S.x;
+    o.wrench[1] = f_S.y;
+    o.wrench[2] = f_S.z;
+    t0 = 3;
+  }
+  o.wrench[t0] = o.torque.x;
+  o.wrench[t0 + 1] = o.torque.y;
+  o.wrench[t0 + 2] = o.torque.z;
+  *out = o;
+  return HMQ_OK;
+}
+
+int hmq_control_structure(const struct hmq_config *c, const struct hmq_gains *g, const struct hmq_state *x,
+                          const struct hmq_reference *ref, struct hmq_control_out *out,
+                          float u[HMQ_MAX_ROTORS]) {
+  struct hmq_control_out local;
+  if (!u) return HMQ_ERR_NULL;
+  if (!out) out = &local;
+  int err = hmq_control_wrench(c, g, x, ref, out);
+  if (err) return err;
+  hmq_alloc_apply(&c->alloc, out->wrench, 0, c->s.n_rotors, u);
+  return HMQ_OK;
+}
+
+int hmq_control_module(const struct hmq_config *c, const struct hmq_gains *g, const struct hmq_state *x,
+                       const struct hmq_reference *ref, int module, struct hmq_control_out *out,
+                       float forces[HMQ_ROTORS_PER_MODULE], uint8_t *saturated) {
+  struct hmq_control_out local;
+  if (!forces || !c) return HMQ_ERR_NULL;
+  if (!out) out = &local;
+  if (module < 0 || module >= c->s.n_modules) return HMQ_ERR_MODULE_INDEX;
+  int err = hmq_control_wrench(c, g, x, ref, out);
+  if (err) return err;
+  int first = HMQ_ROTORS_PER_MODULE * module;
+  float u[HMQ_ROTORS_PER_MODULE];
+  hmq_alloc_apply(&c->alloc, out->wrench, first, HMQ_ROTORS_PER_MODULE, u);
+  uint8_t mask = 0;
+  for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
+    float n = u[j] / c->s.max_thrust[first + j];
+    if (n < 0.0f || n > 1.0f) mask |= (uint8_t)(1u << j);
+    forces[j] = hmq_clampf(n, 0.0f, 1.0f);
+  }
+  if (saturated) *saturated = mask;
+  return HMQ_OK;
+}

@@ -1,0 +1,30 @@
+#include "hmq_error.h"
+
+const char *hmq_strerror(int err) {
+  switch (err) {
+    case HMQ_OK: return "ok";
+    case HMQ_ERR_NULL: return "a required pointer is NULL";
+    case HMQ_ERR_NONFINITE: return "a number is NaN or infinite";
+    case HMQ_ERR_MODULE_COUNT: return "the number of modules is 0 or above HMQ_MAX_MODULES";
+    case HMQ_ERR_MASS: return "module mass must be > 0 kg";
+    case HMQ_ERR_SIZE: return "module size must be > 0 m on every axis";
+    case HMQ_ERR_ROTOR_OFFSET: return "rotor offset must be > 0 m";
+    case HMQ_ERR_MAX_THRUST: return "rotor max thrust must be > 0 N";
+    case HMQ_ERR_DRAG_RATIO: return "km/kf must be >= 0 m";
+    case HMQ_ERR_INERTIA: return "inertia must be symmetric positive definite";
+    case HMQ_ERR_TILT: return "rotor tilt angles must lie in [-90, 90] deg";
+    case HMQ_ERR_FIRST_MODULE: return "the first module defines S: it must be at (0, 0) with yaw 0";
+    case HMQ_ERR_OVERLAP: return "two module footprints overlap";
+    case HMQ_ERR_DISCONNECTED: return "a module is not docked to the rest of the structure";
+    case HMQ_ERR_RANK: return "rank(A) < 4: the structure cannot control position and yaw";
+    case HMQ_ERR_ALLOCATION: return "the allocation matrix for this DOF is not full row rank";
+    case HMQ_ERR_MODULE_INDEX: return "module index outside the structure";
+    case HMQ_ERR_GAIN: return "controller gains must be finite and > 0";
+    case HMQ_ERR_TRAJ_KIND: return "unknown trajectory type";
+    case HMQ_ERR_TRAJ_PARAM: return "a trajectory parameter is out of range";
+    case HMQ_ERR_ATTITUDE_DOF: return "the attitude reference needs more controllable DOF than the structure has";
+    case HMQ_ERR_PRESET: return "unknown preset";
+    case HMQ_ERR_NOT_CONFIGURED: return "the configuration has not been built";
+    default: return "unknown error";
+  }
+}

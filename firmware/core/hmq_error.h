@@ -1,0 +1,38 @@
+/*
+ * hmq_error.h: the core's error codes. Every public function that can fail
+ * returns one; HMQ_OK is zero and every error is negative, so `if (err)` reads
+ * naturally. On error the caller's state is left as it was.
+ */
+#ifndef HMQ_ERROR_H
+#define HMQ_ERROR_H
+
+enum hmq_error {
+  HMQ_OK = 0,
+  HMQ_ERR_NULL = -1,             /* a required pointer is NULL */
+  HMQ_ERR_NONFINITE = -2,        /* a NaN or an infinity in the input */
+  HMQ_ERR_MODULE_COUNT = -3,     /* no modules, or more than HMQ_MAX_MODULES */
+  HMQ_ERR_MASS = -4,             /* module mass not > 0 */
+  HMQ_ERR_SIZE = -5,             /* a cuboid extent not > 0 */
+  HMQ_ERR_ROTOR_OFFSET = -6,     /* rotor offset not > 0 */
+  HMQ_ERR_MAX_THRUST = -7,       /* a rotor's max thrust not > 0 */
+  HMQ_ERR_DRAG_RATIO = -8,       /* km/kf negative */
+  HMQ_ERR_INERTIA = -9,          /* given inertia not symmetric positive definite */
+  HMQ_ERR_TILT = -10,            /* a rotor tilt outside [-90, 90] deg */
+  HMQ_ERR_FIRST_MODULE = -11,    /* module 1 defines S: it must sit at (0, 0) with yaw 0 */
+  HMQ_ERR_OVERLAP = -12,         /* two module footprints overlap */
+  HMQ_ERR_DISCONNECTED = -13,    /* a module touches no other: not one rigid structure */
+  HMQ_ERR_RANK = -14,            /* rank(A) < 4: the structure cannot fly */
+  HMQ_ERR_ALLOCATION = -15,      /* the DOF's allocation matrix is not full row rank */
+  HMQ_ERR_MODULE_INDEX = -16,    /* module index outside the structure */
+  HMQ_ERR_GAIN = -17,            /* a controller gain not finite and > 0 */
+  HMQ_ERR_TRAJ_KIND = -18,       /* unknown trajectory type */
+  HMQ_ERR_TRAJ_PARAM = -19,      /* a trajectory parameter out of its range */
+  HMQ_ERR_ATTITUDE_DOF = -20,    /* an attitude reference the structure's DOF cannot track */
+  HMQ_ERR_PRESET = -21,          /* unknown preset */
+  HMQ_ERR_NOT_CONFIGURED = -22,  /* the configuration has not been built */
+};
+
+/* a short, constant English description of an error code */
+const char *hmq_strerror(int err);
+
+#endif /* HMQ_ERROR_H */

@@ -1,0 +1,158 @@
+#include "hmq_traj.h"
+
+#include <string.h>
+
+#include "hmq_error.h"
+
+void hmq_traj_default(struct hmq_traj *t, uint8_t kind) {
+  memset(t, 0, sizeof(*t));
+  t->kind = kind;
+  t->z = 1.0f;
+  t->radius = 0.5f;
+  t->period = 10.0f;
+  t->z_min = 0.5f;
+  t->z_max = 1.0f;
+  t->period_z = 10.0f;
+  t->length = 0.8f;
+  t->width = 0.6f;
+  t->corner = 0.5f;
+  t->ramp = 2.0f;
+}
+
+int hmq_traj_validate(const struct hmq_traj *t, int dof) {
+  if (!t) return HMQ_ERR_NULL;
+  const float f[] = {t->x, t->y, t->z, t->radius, t->period, t->z_min, t->z_max, t->period_z,
+                     t->length, t->width, t->corner, t->ramp, t->yaw, t->yaw_rate, t->pitch, t->roll};
+  for (unsigned i = 0; i < sizeof(f) / sizeof(f[0]); i++)
+    if (!isfinite(f[i])) return HMQ_ERR_NONFINITE;
+  if (t->kind >= HMQ_TRAJ_KINDS) return HMQ_ERR_TRAJ_KIND;
+  if (t->attitude & ~(HMQ_ATT_PITCH | HMQ_ATT_ROLL)) return HMQ_ERR_TRAJ_PARAM;
+  if (t->ramp < 0.0f) return HMQ_ERR_TRAJ_PARAM;
+  /* attitude references stay away from the Rot(z) Rot(y) Rot(x) singularity */
+  if (fabsf(t->pitch) >= 0.5f * HMQ_PI - 0.01f || fabsf(t->roll) >= 0.5f * HMQ_PI - 0.01f)
+    return HMQ_ERR_TRAJ_PARAM;
+  switch (t->kind) {
+    case HMQ_TRAJ_CIRCLE:
+      if (!(t->radius > 0.0f) || !(t->period > 0.0f)) return HMQ_ERR_TRAJ_PARAM;
+      break;
+    case HMQ_TRAJ_HELIX:
+      if (!(t->radius > 0.0f) || !(t->period > 0.0f) || !(t->period_z > 0.0f) || !(t->z_max >= t->z_min))
+        return HMQ_ERR_TRAJ_PARAM;
+      break;
+    case HMQ_TRAJ_RECTANGLE:
+      if (!(t->length > 0.0f) || !(t->width > 0.0f) || !(t->period > 0.0f) || t->corner < 0.0f ||
+          t->corner > 1.0f)
+        return HMQ_ERR_TRAJ_PARAM;
+      break;
+    default:
+      break;
+  }
+  if (dof >= 4 && dof <= 6) {
+    if ((t->attitude & HMQ_ATT_PITCH) && dof < 5) return HMQ_ERR_ATTITUDE_DOF;
+    if ((t->attitude & HMQ_ATT_ROLL) && dof < 6) return HMQ_ERR_ATTITUDE_DOF;
+  } else if (dof != 0) {
+    return HMQ_ERR_RANK;
+  }
+  return HMQ_OK;
+}
+
+/* quintic smoothstep s(u) on [0, 1] and its derivatives; clamped outside */
+struct smooth {
+  float s, ds, dds;
+};
+static struct smooth smoothstep(float u) {
+  struct smooth r = {0.0f, 0.0f, 0.0f};
+  if (u <= 0.0f) return r;
+  if (u >= 1.0f) {
+    r.s = 1.0f;
+    return r;
+  }
+  float u2 = u * u, u3 = u2 * u;
+  r.s = u3 * (10.0f - 15.0f * u + 6.0f * u2);
+  r.ds = 30.0f * u2 * (1.0f - 2.0f * u + u2);
+  r.dds = 60.0f * u * (1.0f - 3.0f * u + 2.0f * u2);
+  return r;
+}
+
+/* ramped time rho(t) and its derivatives (rho' = smoothstep(t / ramp)) */
+static struct smooth ramped_time(float t, float ramp) {
+  struct smooth r = {0.0f, 0.0f, 0.0f};
+  if (t <= 0.0f) return r;
+  if (ramp <= 0.0f || t >= ramp) {
+    r.s = t - 0.5f * ramp;
+    r.ds = 1.0f;
+    return r;
+  }
+  float u = t / ramp, u2 = u * u, u4 = u2 * u2;
+  struct smooth st = smoothstep(u);
+  r.s = ramp * u4 * (2.5f - 3.0f * u + u2);
+  r.ds = st.s;
+  r.dds = st.ds / ramp;
+  return r;
+}
+
+/* a point moving on a circle with phase phi = w rho(t) */
+static void circle_xy(float r, float w, struct smooth rho, float *p, float *v, float *a) {
+  float phi = w * rho.s, dphi = w * rho.ds, ddphi = w * rho.dds;
+  float c = cosf(phi), s = sinf(phi);
+  p[0] = r * c;
+  p[1] = r * s;
+  v[0] = -r * s * dphi;
+  v[1] = r * c * dphi;
+  a[0] = -r * (s * ddphi + c * dphi * dphi);
+  a[1] = r * (c * ddphi - s * dphi * dphi);
+}
+
+static void rectangle(const struct hmq_traj *t, float time, struct hmq_reference *out) {
+  const float side[4][2] = {{t->length, 0.0f}, {0.0f, t->width}, {-t->length, 0.0f}, {0.0f, -t->width}};
+  float quarter = 0.25f * t->period, move = quarter * (1.0f + t->corner);
+  out->pos = hmq_mkvec(t->x - 0.5f * t->length, t->y - 0.5f * t->width, t->z);
+  if (time <= 0.0f) return;
+  /* loops before the previous one are closed (their moves sum to zero) */
+  int loop = (int)floorf(time / t->period);
+  for (int k = loop - 1; k <= loop; k++) {
+    if (k < 0) continue;
+    for (int i = 0; i < 4; i++) {
+      float start = (float)k * t->period + (float)i * quarter;
+      struct smooth s = smoothstep((time - start) / move);
+      out->pos.x += side[i][0] * s.s;
+      out->pos.y += side[i][1] * s.s;
+      out->vel.x += side[i][0] * s.ds / move;
+      out->vel.y += side[i][1] * s.ds / move;
+      out->acc.x += side[i][0] * s.dds / (move * move);
+      out->acc.y += side[i][1] * s.dds / (move * move);
+    }
+  }
+}
+
+void hmq_traj_eval(const struct hmq_traj *t, float time, struct hmq_reference *out) {
+  memset(out, 0, sizeof(*out));
+  struct smooth rho = ramped_time(time, t->ramp);
+  out->yaw = t->yaw + t->yaw_rate * rho.s;
+  out->yaw_rate = t->yaw_rate * rho.ds;
+  out->pitch = t->pitch;
+  out->roll = t->roll;
+  float p[2], v[2], a[2];
+  switch (t->kind) {
+    case HMQ_TRAJ_CIRCLE:
+    case HMQ_TRAJ_HELIX:
+      circle_xy(t->radius, 2.0f * HMQ_PI / t->period, rho, p, v, a);
+      out->pos = hmq_mkvec(t->x + p[0], t->y + p[1], t->z);
+      out->vel = hmq_mkvec(v[0], v[1], 0.0f);
+      out->acc = hmq_mkvec(a[0], a[1], 0.0f);
+      if (t->kind == HMQ_TRAJ_HELIX) {
+        float amp = 0.5f * (t->z_max - t->z_min), w = 2.0f * HMQ_PI / t->period_z;
+        float phi = w * rho.s, dphi = w * rho.ds, ddphi = w * rho.dds;
+        out->pos.z = t->z_min + amp * (1.0f - cosf(phi));
+        out->vel.z = amp * sinf(phi) * dphi;
+        out->acc.z = amp * (cosf(phi) * dphi * dphi + sinf(phi) * ddphi);
+      }
+      break;
+    case HMQ_TRAJ_RECTANGLE:
+      rectangle(t, time, out);
+      break;
+    default: /* hover */
+      out->pos = hmq_mkvec(t->x, t->y, t->z);
+      break;
+  }
+}
