@@ -1,6 +1,7 @@
 #include "hmq_abi.h"
 
 #include "hmq_config.h"
+#include "hmq_linalg.h"
 #include "hmq_control.h"
 #include "hmq_structure.h"
 #include "hmq_traj.h"
@@ -18,6 +19,7 @@ size_t hmq_abi_sizeof(int which) {
     case HMQ_ABI_TRAJ: return sizeof(struct hmq_traj);
     case HMQ_ABI_BALANCE: return sizeof(struct hmq_balance);
     case HMQ_ABI_MODULE_SPEC: return sizeof(struct hmq_module_spec);
+    case HMQ_ABI_SVD: return sizeof(struct hmq_svd);
     default: return 0;
   }
 }

@@ -19,6 +19,7 @@ enum hmq_abi_struct {
   HMQ_ABI_TRAJ = 6,
   HMQ_ABI_BALANCE = 7,
   HMQ_ABI_MODULE_SPEC = 8,
+  HMQ_ABI_SVD = 9,
 };
 
 int hmq_abi_version(void);

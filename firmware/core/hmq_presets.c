@@ -34,14 +34,16 @@ int hmq_preset_structure(int preset, struct hmq_structure_spec *out) {
     case HMQ_PRESET_RECT5:
       out->n_modules = 2;
       rmodule(&out->modules[0], 0.0f, 0.0f, 0.0f, 30.0f);
-      rmodule(&out->modules[1], 0.0f, -side, 0.0f, -30.0f);
+      rmodule(&out->modules[1], -side, 0.0f, 0.0f, -30.0f);
       break;
     default: /* HMQ_PRESET_RECT6 */
       out->n_modules = 4;
+      /* pitch pair on one diagonal, roll pair on the other: their thrust
+       * couples about z cancel (see the header) */
       rmodule(&out->modules[0], 0.0f, 0.0f, 0.0f, 30.0f);
-      rmodule(&out->modules[1], 0.0f, -side, 0.0f, -30.0f);
+      rmodule(&out->modules[1], -side, -side, 0.0f, -30.0f);
       rmodule(&out->modules[2], -side, 0.0f, 30.0f, 0.0f);
-      rmodule(&out->modules[3], -side, -side, -30.0f, 0.0f);
+      rmodule(&out->modules[3], 0.0f, -side, -30.0f, 0.0f);
       break;
   }
   return HMQ_OK;

@@ -1,0 +1,103 @@
+"""``hmodquad design``: what a structure can do, as a report for people and for programs."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .structure import Structure, module_balance
+
+
+def euler_zyx_deg(R: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in degrees with R = Rot(z, yaw) Rot(y, pitch) Rot(x, roll)."""
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    roll = math.atan2(R[2, 1], R[2, 2])
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return tuple(math.degrees(a) + 0.0 for a in (roll, pitch, yaw))  # type: ignore[return-value]
+
+
+def _rows(a: np.ndarray, digits: int = 6) -> list[list[float]]:
+    return [[round(float(v), digits) + 0.0 for v in row] for row in np.atleast_2d(a)]
+
+
+def design_report(s: Structure) -> dict[str, Any]:
+    """Everything `hmodquad design --json` prints."""
+    roll, pitch, yaw = euler_zyx_deg(s.R_SF)
+    modules = []
+    for i, m in enumerate(s.spec.modules):
+        b = module_balance(m)
+        axis = b.force / np.linalg.norm(b.force) if np.linalg.norm(b.force) > 0 else b.force
+        modules.append(
+            {
+                "name": m.name,
+                "position": [float(m.position[0]), float(m.position[1])],
+                "yaw_deg": math.degrees(m.yaw),
+                "tilts_deg": [[math.degrees(r), math.degrees(p)] for r, p in m.tilts],
+                "balanced": b.balanced,
+                "torque_at_unit_thrust": _rows(b.torque)[0],
+                "thrust_axis": _rows(axis)[0],
+                "hover_thrust_n": _rows(s.hover.thrusts[4 * i : 4 * i + 4])[0],
+            }
+        )
+    return {
+        "name": s.spec.name,
+        "n_modules": s.n_modules,
+        "n_rotors": 4 * s.n_modules,
+        "dof": s.dof,
+        "rank": s.rank,
+        "rank_force": s.rank_force,
+        "sigma": _rows(s.sigma)[0],
+        "sigma_force": _rows(s.sigma_force)[0],
+        "F": _rows(s.R_SF),
+        "F_euler_deg": {"roll": round(roll, 4), "pitch": round(pitch, 4), "yaw": round(yaw, 4)},
+        "A": _rows(s.A),
+        "mass": round(s.mass, 6),
+        "com": _rows(s.com)[0],
+        "inertia": _rows(s.inertia, 9),
+        "allocation_axis5": s.axis5 if s.dof == 5 else None,
+        "modules": modules,
+        "hover": {
+            "feasible": s.hover.feasible,
+            "max_rotor_fraction": round(s.hover.max_rotor_fraction, 6),
+            "min_rotor_fraction": round(s.hover.min_rotor_fraction, 6),
+        },
+    }
+
+
+def format_report(r: dict[str, Any]) -> str:
+    """A summary a person can read at a glance."""
+
+    def vec(v: list[float], fmt: str = "{:+.3f}") -> str:
+        return "(" + ", ".join(fmt.format(x) for x in v) + ")"
+
+    e = r["F_euler_deg"]
+    lines = [
+        f"structure {r['name']}: {r['n_modules']} module(s), {r['n_rotors']} rotors, mass {r['mass']:.3f} kg",
+        f"  controllable DOF   {r['dof']}   (rank A = {r['rank']}, rank A_f = {r['rank_force']})",
+        "  singular values    A_f: " + " ".join(f"{x:.4f}" for x in r["sigma_force"]),
+        "                     A:   " + " ".join(f"{x:.4f}" for x in r["sigma"]),
+        f"  F-frame ^S R_F     roll {e['roll']:+.2f} deg, pitch {e['pitch']:+.2f} deg, yaw {e['yaw']:+.2f} deg",
+    ]
+    lines += ["                     " + "  ".join(f"{x:+.4f}" for x in row) for row in r["F"]]
+    lines += [
+        f"  centre of mass     {vec(r['com'])} m in the first module's frame",
+        "  inertia (kg m^2)   " + "  ".join(f"{x:+.3e}" for x in r["inertia"][0]),
+    ]
+    lines += ["                     " + "  ".join(f"{x:+.3e}" for x in row) for row in r["inertia"][1:]]
+    h = r["hover"]
+    verdict = "feasible" if h["feasible"] else "NOT feasible"
+    lines.append(
+        f"  hover              {verdict}: rotors at {100 * h['min_rotor_fraction']:.1f}% .. "
+        f"{100 * h['max_rotor_fraction']:.1f}% of max thrust"
+    )
+    lines.append("  modules")
+    width = max(len(m["name"]) for m in r["modules"])
+    for m in r["modules"]:
+        state = "balanced" if m["balanced"] else "NOT balanced, torque " + vec(m["torque_at_unit_thrust"], "{:+.4f}") + " N m/N"
+        lines.append(
+            f"    {m['name']:<{width}}  at {vec(m['position'])} m, yaw {m['yaw_deg']:+.0f} deg, "
+            f"thrust axis {vec(m['thrust_axis'], '{:+.3f}')}: {state}"
+        )
+    return "\n".join(lines)
