@@ -276,3 +276,13 @@ def rk4_step(s: RefStructure, state: np.ndarray, thrusts: np.ndarray, dt: float)
     out = state + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     out[6:10] /= np.linalg.norm(out[6:10])
     return out
+
+
+def refusal(s: RefStructure) -> str | None:
+    """Why a structure cannot be configured ('rank' or 'allocation'), or None if it can."""
+    dof = rank(s.A)
+    if dof < 4:
+        return "rank"
+    R_SF, _, _ = fframe(s)
+    B, _ = allocation(s, R_SF, dof)
+    return "allocation" if rank(B) < dof else None

@@ -58,3 +58,20 @@ def structures(draw: st.DrawFn, min_modules: int = 1, max_modules: int = 8) -> S
         yaw = 0.0 if i == 0 else math.radians(draw(st.sampled_from([0, 90, 180, 270])))
         modules.append(ModuleSpec(f"m{i + 1}", (cx * GRID, cy * GRID), yaw, draw(tilts()), draw(module_params())))
     return StructureSpec(tuple(modules), name="random")
+
+
+MAGIC_DEG = math.degrees(math.atan(math.sqrt(2.0)))  # 54.74 deg: all three force singular values tie
+
+
+@st.composite
+def symmetric_structures(draw: st.DrawFn) -> StructureSpec:
+    """Four equal R-modules yawed 0, 90, 180, 270 deg in some order: sigma_x = sigma_y, maybe = sigma_z."""
+    pitch = math.radians(draw(st.sampled_from([10.0, 20.0, 30.0, 45.0, MAGIC_DEG, 60.0])))
+    cells = draw(grid_cells(4))
+    yaws = [0] + draw(st.permutations([90, 180, 270]))
+    params = ModuleParams.default()
+    modules = tuple(
+        ModuleSpec(f"m{i + 1}", (cx * GRID, cy * GRID), math.radians(yaw), ((0.0, pitch),) * 4, params)
+        for i, ((cx, cy), yaw) in enumerate(zip(cells, yaws))
+    )
+    return StructureSpec(modules, name="symmetric")

@@ -91,9 +91,13 @@ static struct smooth ramped_time(float t, float ramp) {
   return r;
 }
 
+/* the phase 2 pi rho / period, reduced to one period first so float32 keeps its precision */
+static float phase(float rho, float period) { return (2.0f * HMQ_PI / period) * fmodf(rho, period); }
+
 /* a point moving on a circle with phase phi = w rho(t) */
-static void circle_xy(float r, float w, struct smooth rho, float *p, float *v, float *a) {
-  float phi = w * rho.s, dphi = w * rho.ds, ddphi = w * rho.dds;
+static void circle_xy(float r, float period, struct smooth rho, float *p, float *v, float *a) {
+  float w = 2.0f * HMQ_PI / period;
+  float phi = phase(rho.s, period), dphi = w * rho.ds, ddphi = w * rho.dds;
   float c = cosf(phi), s = sinf(phi);
   p[0] = r * c;
   p[1] = r * s;
@@ -136,13 +140,13 @@ void hmq_traj_eval(const struct hmq_traj *t, float time, struct hmq_reference *o
   switch (t->kind) {
     case HMQ_TRAJ_CIRCLE:
     case HMQ_TRAJ_HELIX:
-      circle_xy(t->radius, 2.0f * HMQ_PI / t->period, rho, p, v, a);
+      circle_xy(t->radius, t->period, rho, p, v, a);
       out->pos = hmq_mkvec(t->x + p[0], t->y + p[1], t->z);
       out->vel = hmq_mkvec(v[0], v[1], 0.0f);
       out->acc = hmq_mkvec(a[0], a[1], 0.0f);
       if (t->kind == HMQ_TRAJ_HELIX) {
         float amp = 0.5f * (t->z_max - t->z_min), w = 2.0f * HMQ_PI / t->period_z;
-        float phi = w * rho.s, dphi = w * rho.ds, ddphi = w * rho.dds;
+        float phi = phase(rho.s, t->period_z), dphi = w * rho.ds, ddphi = w * rho.dds;
         out->pos.z = t->z_min + amp * (1.0f - cosf(phi));
         out->vel.z = amp * sinf(phi) * dphi;
         out->acc.z = amp * (cosf(phi) * dphi * dphi + sinf(phi) * ddphi);
