@@ -60,6 +60,10 @@ def main(argv: list[str] | None = None) -> int:
     except (CliError, StructureFileError) as e:
         print(f"hmodquad: error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:
+        # the reader (`| head`) went away: not an error of ours
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -211,5 +211,5 @@ def build_from_spec(spec: StructureSpec, source: str) -> Structure:
             if key == "tilt" and len(set(spec.modules[e.module].tilts)) > 1:
                 key = "rotors"
             field = f"modules[{e.module}]" + (f".{key}" if key else "")
-            raise StructureFileError(source, field, f"{e} (module {spec.modules[e.module].name!r})") from None
+            raise StructureFileError(source, field, f"module {spec.modules[e.module].name!r}: {e}") from None
         raise StructureFileError(source, "modules", str(e)) from None

@@ -1,0 +1,54 @@
+"""The Makefile's guards: the firmware check must be able to fail, the benchmark must print its JSON."""
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+ARM_CC = shutil.which("arm-none-eabi-gcc")
+ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-Os", "-c"]
+
+
+def compile_arm(tmp_path: Path, source: str) -> Path:
+    c = tmp_path / "probe.c"
+    c.write_text(source)
+    obj = tmp_path / "probe.o"
+    subprocess.run([ARM_CC, *ARM_FLAGS, "-o", str(obj), str(c)], check=True)  # type: ignore[list-item]
+    return obj
+
+
+@pytest.mark.skipif(ARM_CC is None, reason="arm-none-eabi-gcc missing: `make firmware-check` installs it")
+@pytest.mark.parametrize(
+    ("source", "complaint"),
+    [
+        ("double twice(float x) { return x * 2.5; }\n", "double precision"),
+        ("#include <stdlib.h>\nvoid *grab(void) { return malloc(8); }\n", "heap"),
+    ],
+)
+def test_firmware_check_rejects_doubles_and_heap(tmp_path: Path, source: str, complaint: str) -> None:
+    obj = compile_arm(tmp_path, source)
+    proc = subprocess.run([str(ROOT / "firmware/check-objects.sh"), str(obj)], capture_output=True, text=True)
+    assert proc.returncode != 0
+    assert complaint in proc.stdout
+
+
+@pytest.mark.skipif(ARM_CC is None, reason="arm-none-eabi-gcc missing: `make firmware-check` installs it")
+def test_firmware_check_accepts_single_precision(tmp_path: Path) -> None:
+    obj = compile_arm(tmp_path, "#include <math.h>\nfloat f(float x) { return sqrtf(x) * 2.5f; }\n")
+    proc = subprocess.run([str(ROOT / "firmware/check-objects.sh"), str(obj)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout
+
+
+def test_bench_prints_every_case_as_json() -> None:
+    proc = subprocess.run(["make", "-s", "bench"], cwd=ROOT, capture_output=True, text=True, check=True)
+    report = json.loads(proc.stdout)
+    cases = {(c["dof"], c["modules"]): c for c in report["cases"]}
+    assert set(cases) == {(d, n) for d in (4, 5, 6) for n in (1, 2, 4, 8)}
+    for (dof, n), c in cases.items():
+        if n == 1 and dof > 4:
+            assert c["control_module_ns"] is None and "rank(A) <= 4" in c["note"]
+        else:
+            assert c["control_structure_ns"] > 0 and c["control_module_ns"] > 0 and c["configure_us"] > 0
