@@ -41,7 +41,7 @@ $(LIB): $(CORE_SRC) $(CORE_HDR) Makefile
 	@mkdir -p $(dir $@)
 	$(CC) $(HOST_CFLAGS) -shared -o $@ $(CORE_SRC) -lm
 
-test: setup
+test: setup arm-toolchain
 	$(VPY) -m pytest
 	$(MAKE) --no-print-directory firmware-check
 
@@ -56,7 +56,7 @@ arm-toolchain:
 
 $(FW_CHECK)/%.o: $(CORE_DIR)/%.c $(CORE_HDR) Makefile | arm-toolchain
 	@mkdir -p $(dir $@)
-	$(ARM_CC) $(ARM_CFLAGS) -c -o $@ $<
+	$(ARM_CC) $(ARM_CFLAGS) -fstack-usage -c -o $@ $<
 
 firmware-check: arm-toolchain $(ARM_OBJS)
 	@firmware/check-objects.sh $(ARM_OBJS)

@@ -13,5 +13,11 @@ for obj in "$@"; do
   if [ -n "$heap" ]; then echo "error: $obj uses the heap: $(echo $heap)"; bad=1; fi
 done
 arm-none-eabi-size -t "$@"
+# -fstack-usage leaves a .su file beside each object: the deepest frames, in bytes
+su=$(for obj in "$@"; do if [ -f "${obj%.o}.su" ]; then cat "${obj%.o}.su"; fi; done)
+if [ -n "$su" ]; then
+  echo "largest stack frames (bytes, per function, not including callees):"
+  sort -t$'\t' -k2 -n -r <<<"$su" | head -5 | awk -F'\t' '{printf "  %6s  %s\n", $2, $1}'
+fi
 if [ "$bad" != 0 ]; then exit 1; fi
 echo "firmware-check: $# objects, no double-precision helpers, no heap"

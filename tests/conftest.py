@@ -6,9 +6,11 @@ from hypothesis import HealthCheck, settings
 
 sys.path.insert(0, str(Path(__file__).parent))  # tests/reference.py, tests/strategies.py
 
-# Property tests draw random structures; a derandomized profile keeps CI repeatable.
-settings.register_profile(
-    "ci", max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
-)
-settings.register_profile("dev", max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+_common = {"deadline": None, "suppress_health_check": [HealthCheck.too_slow]}
+# CI: derandomized, so a run is repeatable
+settings.register_profile("ci", max_examples=150, derandomize=True, **_common)
+# dev (default outside CI): a fresh random draw each run
+settings.register_profile("dev", max_examples=150, **_common)
+# a long hunt: HYPOTHESIS_PROFILE=soak .venv/bin/python -m pytest
+settings.register_profile("soak", max_examples=3000, **_common)
 settings.load_profile("ci" if os.environ.get("CI") else os.environ.get("HYPOTHESIS_PROFILE", "dev"))

@@ -153,6 +153,9 @@ def test_bad_inputs_are_refused_and_change_nothing() -> None:
     bad = State(np.array([np.nan, 0, 1.0]), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3))
     with pytest.raises(CoreError, match="NaN"):
         c.thrusts(bad, r)
+    zero_q = State(np.array([0, 0, 1.0]), np.zeros(3), np.zeros(4), np.zeros(3))
+    with pytest.raises(CoreError, match="quaternion"):
+        c.thrusts(zero_q, r)
     with pytest.raises(CoreError, match="module index"):
         c.module_forces(4, ok, r)
     after, _ = c.thrusts(ok, r)

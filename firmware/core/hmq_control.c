@@ -69,54 +69,57 @@ int hmq_control_wrench(const struct hmq_config *c, const struct hmq_gains *g, co
   if (!c || !g || !x || !ref || !out) return HMQ_ERR_NULL;
   if (!c->valid) return HMQ_ERR_NOT_CONFIGURED;
   if (!state_is_finite(x, ref)) return HMQ_ERR_NONFINITE;
-  struct hmq_control_out o;
-  memset(&o, 0, sizeof(o));
-  o.rows = c->dof;
+  /* a quaternion that far from unit norm is a corrupted estimate, not round-off */
+  float qn = hmq_qnorm(x->quat);
+  if (qn < 0.9f || qn > 1.1f) return HMQ_ERR_QUATERNION;
+  /* every check is above: from here on nothing fails, so out is written in place */
+  struct hmq_control_out *o = out;
+  memset(o, 0, sizeof(*o));
+  o->rows = c->dof;
 
   /* eq. (fd) */
   struct hmq_vec e_r = hmq_vsub(ref->pos, x->pos), e_v = hmq_vsub(ref->vel, x->vel);
-  o.a_r = hmq_vadd(hmq_vadd(hmq_veltmul(g->kp, e_r), hmq_veltmul(g->kv, e_v)),
+  o->a_r = hmq_vadd(hmq_vadd(hmq_veltmul(g->kp, e_r), hmq_veltmul(g->kv, e_v)),
                    hmq_vadd(hmq_mkvec(0.0f, 0.0f, HMQ_GRAVITY), ref->acc));
 
   struct hmq_mat33 R_SF = c->f.R_SF;
   struct hmq_mat33 R_WS = hmq_quat2rotmat(hmq_qnormalize(x->quat));
   struct hmq_mat33 R = hmq_mmul(R_WS, R_SF); /* ^W R_F now */
 
-  if (c->dof == 4) o.R_des = desired_attitude4(o.a_r, ref->yaw);
-  else if (c->dof == 5) o.R_des = desired_attitude5(o.a_r, ref->yaw, ref->pitch);
-  else o.R_des = desired_attitude6(ref->yaw, ref->pitch, ref->roll);
+  if (c->dof == 4) o->R_des = desired_attitude4(o->a_r, ref->yaw);
+  else if (c->dof == 5) o->R_des = desired_attitude5(o->a_r, ref->yaw, ref->pitch);
+  else o->R_des = desired_attitude6(ref->yaw, ref->pitch, ref->roll);
 
-  /* attitude error on F */
-  struct hmq_mat33 Rd = o.R_des;
-  o.e_R = hmq_vscl(0.5f, hmq_mvee(hmq_msub(hmq_mmul(hmq_mtranspose(Rd), R), hmq_mmul(hmq_mtranspose(R), Rd))));
+  /* attitude error on F; R_d^T R - R^T R_d = M - M^T with M = R_d^T R */
+  struct hmq_mat33 M = hmq_mmul(hmq_mtranspose(o->R_des), R);
+  o->e_R = hmq_vscl(0.5f, hmq_mvee(hmq_msub(M, hmq_mtranspose(M))));
   struct hmq_vec w_F = hmq_mtvmul(R_SF, x->omega);
   struct hmq_vec w_d = hmq_mkvec(0.0f, 0.0f, ref->yaw_rate);
-  o.e_w = hmq_vsub(w_F, hmq_mtvmul(R, w_d));
-  struct hmq_vec a_R = hmq_vneg(hmq_vadd(hmq_veltmul(g->kR, o.e_R), hmq_veltmul(g->kw, o.e_w)));
+  o->e_w = hmq_vsub(w_F, hmq_mtvmul(R, w_d));
+  struct hmq_vec a_R = hmq_vneg(hmq_vadd(hmq_veltmul(g->kR, o->e_R), hmq_veltmul(g->kw, o->e_w)));
   const struct hmq_mat33 *I = &c->s.inertia;
-  o.torque = hmq_vadd(hmq_mvmul(*I, hmq_mvmul(R_SF, a_R)), hmq_vcross(x->omega, hmq_mvmul(*I, x->omega)));
+  o->torque = hmq_vadd(hmq_mvmul(*I, hmq_mvmul(R_SF, a_R)), hmq_vcross(x->omega, hmq_mvmul(*I, x->omega)));
 
   /* the force rows of the wrench */
-  struct hmq_vec force = hmq_vscl(c->s.mass, o.a_r); /* N, world */
+  struct hmq_vec force = hmq_vscl(c->s.mass, o->a_r); /* N, world */
   int t0;
   if (c->dof == 4) {
-    o.wrench[0] = hmq_vdot(force, hmq_mcolumn(R, 2));
+    o->wrench[0] = hmq_vdot(force, hmq_mcolumn(R, 2));
     t0 = 1;
   } else if (c->dof == 5) {
-    o.wrench[0] = hmq_vdot(force, hmq_mcolumn(R, 2));
-    o.wrench[1] = hmq_vdot(force, hmq_mcolumn(R, c->alloc.axis5 == HMQ_AXIS5_Y ? 1 : 0));
+    o->wrench[0] = hmq_vdot(force, hmq_mcolumn(R, 2));
+    o->wrench[1] = hmq_vdot(force, hmq_mcolumn(R, c->alloc.axis5 == HMQ_AXIS5_Y ? 1 : 0));
     t0 = 2;
   } else {
     struct hmq_vec f_S = hmq_mtvmul(R_WS, force);
-    o.wrench[0] = f_S.x;
-    o.wrench[1] = f_S.y;
-    o.wrench[2] = f_S.z;
+    o->wrench[0] = f_S.x;
+    o->wrench[1] = f_S.y;
+    o->wrench[2] = f_S.z;
     t0 = 3;
   }
-  o.wrench[t0] = o.torque.x;
-  o.wrench[t0 + 1] = o.torque.y;
-  o.wrench[t0 + 2] = o.torque.z;
-  *out = o;
+  o->wrench[t0] = o->torque.x;
+  o->wrench[t0 + 1] = o->torque.y;
+  o->wrench[t0 + 2] = o->torque.z;
   return HMQ_OK;
 }
 

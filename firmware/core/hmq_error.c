@@ -25,6 +25,7 @@ const char *hmq_strerror(int err) {
     case HMQ_ERR_ATTITUDE_DOF: return "the attitude reference needs more controllable DOF than the structure has";
     case HMQ_ERR_PRESET: return "unknown preset";
     case HMQ_ERR_NOT_CONFIGURED: return "the configuration has not been built";
+    case HMQ_ERR_QUATERNION: return "the attitude quaternion is not of unit norm";
     default: return "unknown error";
   }
 }

@@ -30,6 +30,7 @@ enum hmq_error {
   HMQ_ERR_ATTITUDE_DOF = -20,    /* an attitude reference the structure's DOF cannot track */
   HMQ_ERR_PRESET = -21,          /* unknown preset */
   HMQ_ERR_NOT_CONFIGURED = -22,  /* the configuration has not been built */
+  HMQ_ERR_QUATERNION = -23,      /* an attitude quaternion far from unit norm */
 };
 
 /* a short, constant English description of an error code */
