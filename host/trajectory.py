@@ -12,7 +12,7 @@ import numpy as np
 
 from . import _native as N
 
-KINDS = ("hover", "circle", "helix", "rectangle")
+KINDS = ("hover", "circle", "helix", "rectangle", "goto")
 PITCH, ROLL = 1, 2  # hmq_attitude_mask
 
 
@@ -62,6 +62,9 @@ class Trajectory:
     x: float = 0.0
     y: float = 0.0
     z: float = 1.0
+    x0: float = 0.0  # goto's start
+    y0: float = 0.0
+    z0: float = 0.0
     radius: float = 0.5
     period: float = 10.0
     z_min: float = 0.5

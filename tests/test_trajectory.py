@@ -39,6 +39,12 @@ trajectories = st.one_of(
         length=st.floats(0.2, 2.0), width=st.floats(0.2, 2.0), period=st.floats(8, 30),
         corner=st.floats(0, 1),
     ),
+    st.builds(
+        Trajectory,
+        kind=st.just("goto"),
+        x0=st.floats(-1, 1), y0=st.floats(-1, 1), z0=st.floats(0, 0.5),
+        x=st.floats(-1, 1), y=st.floats(-1, 1), z=st.floats(0.3, 2), period=st.floats(1, 10),
+    ),
 )
 
 
@@ -49,6 +55,8 @@ def central(traj: Trajectory, t: float) -> tuple[np.ndarray, np.ndarray]:
 
 def joints(traj: Trajectory) -> list[float]:
     """Times where a higher derivative (jerk) jumps: ramp end, rectangle side starts and ends."""
+    if traj.kind == "goto":
+        return [traj.period]
     if traj.kind == "rectangle":
         q = traj.period / 4
         move = q * (1 + traj.corner)
@@ -74,7 +82,7 @@ def test_derivatives_match_finite_differences(traj: Trajectory, t: float) -> Non
 @given(trajectories)
 def test_starts_at_rest_when_ramped(traj: Trajectory) -> None:
     r0 = traj.evaluate(0.0)
-    if traj.kind == "rectangle" or traj.ramp > 0:
+    if traj.kind in ("rectangle", "goto") or traj.ramp > 0:
         np.testing.assert_allclose(r0.vel, 0, atol=1e-6)
         np.testing.assert_allclose(r0.acc, 0, atol=1e-6)
     # before the start: the start pose, at rest
@@ -136,6 +144,16 @@ def test_rectangle_shape_and_period() -> None:
     # rounded corners never stop after the first one
     speed = np.linalg.norm(rounded.sample(np.arange(6, 60, 0.01))["vel"], axis=1)
     assert speed.min() > 0.01
+
+
+def test_goto_moves_from_start_to_end_and_holds() -> None:
+    traj = Trajectory(kind="goto", x0=0.1, y0=0.2, z0=0.03, x=-0.5, y=0.0, z=1.0, period=3.0)
+    np.testing.assert_allclose(traj.evaluate(0.0).pos, [0.1, 0.2, 0.03], atol=1e-6)
+    np.testing.assert_allclose(traj.evaluate(1.5).pos, [-0.2, 0.1, 0.515], atol=1e-5)
+    for t in (3.0, 10.0):
+        r = traj.evaluate(t)
+        np.testing.assert_allclose(r.pos, [-0.5, 0.0, 1.0], atol=1e-6)
+        np.testing.assert_allclose(r.vel, 0, atol=1e-6)
 
 
 def test_rect_presets_reference_attitude() -> None:

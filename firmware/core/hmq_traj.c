@@ -21,7 +21,7 @@ void hmq_traj_default(struct hmq_traj *t, uint8_t kind) {
 
 int hmq_traj_validate(const struct hmq_traj *t, int dof) {
   if (!t) return HMQ_ERR_NULL;
-  const float f[] = {t->x, t->y, t->z, t->radius, t->period, t->z_min, t->z_max, t->period_z,
+  const float f[] = {t->x, t->y, t->z, t->x0, t->y0, t->z0, t->radius, t->period, t->z_min, t->z_max, t->period_z,
                      t->length, t->width, t->corner, t->ramp, t->yaw, t->yaw_rate, t->pitch, t->roll};
   for (unsigned i = 0; i < sizeof(f) / sizeof(f[0]); i++)
     if (!isfinite(f[i])) return HMQ_ERR_NONFINITE;
@@ -38,6 +38,9 @@ int hmq_traj_validate(const struct hmq_traj *t, int dof) {
     case HMQ_TRAJ_HELIX:
       if (!(t->radius > 0.0f) || !(t->period > 0.0f) || !(t->period_z > 0.0f) || !(t->z_max >= t->z_min))
         return HMQ_ERR_TRAJ_PARAM;
+      break;
+    case HMQ_TRAJ_GOTO:
+      if (!(t->period > 0.0f)) return HMQ_ERR_TRAJ_PARAM;
       break;
     case HMQ_TRAJ_RECTANGLE:
       if (!(t->length > 0.0f) || !(t->width > 0.0f) || !(t->period > 0.0f) || t->corner < 0.0f ||
@@ -155,6 +158,14 @@ void hmq_traj_eval(const struct hmq_traj *t, float time, struct hmq_reference *o
     case HMQ_TRAJ_RECTANGLE:
       rectangle(t, time, out);
       break;
+    case HMQ_TRAJ_GOTO: {
+      struct hmq_vec from = hmq_mkvec(t->x0, t->y0, t->z0), d = hmq_vsub(hmq_mkvec(t->x, t->y, t->z), from);
+      struct smooth s = smoothstep(time / t->period);
+      out->pos = hmq_vadd(from, hmq_vscl(s.s, d));
+      out->vel = hmq_vscl(s.ds / t->period, d);
+      out->acc = hmq_vscl(s.dds / (t->period * t->period), d);
+      break;
+    }
     default: /* hover */
       out->pos = hmq_mkvec(t->x, t->y, t->z);
       break;

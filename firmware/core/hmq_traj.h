@@ -8,6 +8,9 @@
  *   circle     centre (x, y, z), radius, period; starts at centre + (radius, 0, 0)
  *   helix      centre (x, y), radius, period (one turn in xy), z oscillating
  *              between z_min and z_max with period_z, starting at z_min
+ *   goto       from (x0, y0, z0) to (x, y, z) in `period` seconds, a minimum-jerk
+ *              move (quintic time scaling), then holding there: a take-off or a
+ *              transfer between two hovers
  *   rectangle  centre (x, y, z), length along world x, width along world y,
  *              period per loop; starts at the (-x, -y) corner, counter-clockwise.
  *              Each side is a minimum-jerk move (quintic time scaling) lasting
@@ -33,8 +36,14 @@
 
 #include "hmq_math.h"
 
-enum hmq_traj_kind { HMQ_TRAJ_HOVER = 0, HMQ_TRAJ_CIRCLE = 1, HMQ_TRAJ_HELIX = 2, HMQ_TRAJ_RECTANGLE = 3 };
-#define HMQ_TRAJ_KINDS 4
+enum hmq_traj_kind {
+  HMQ_TRAJ_HOVER = 0,
+  HMQ_TRAJ_CIRCLE = 1,
+  HMQ_TRAJ_HELIX = 2,
+  HMQ_TRAJ_RECTANGLE = 3,
+  HMQ_TRAJ_GOTO = 4,
+};
+#define HMQ_TRAJ_KINDS 5
 
 enum hmq_attitude_mask { HMQ_ATT_PITCH = 1, HMQ_ATT_ROLL = 2 };
 
@@ -42,6 +51,7 @@ struct hmq_traj {
   uint8_t kind;
   uint8_t attitude;          /* hmq_attitude_mask bits */
   float x, y, z;             /* m */
+  float x0, y0, z0;          /* m: goto's start */
   float radius;              /* m: circle, helix */
   float period;              /* s: circle, helix (xy turn), rectangle (loop) */
   float z_min, z_max;        /* m: helix */
