@@ -2,6 +2,8 @@
 
 #include "hmq_config.h"
 #include "hmq_linalg.h"
+#include "hmq_module.h"
+#include "hmq_program.h"
 #include "hmq_control.h"
 #include "hmq_structure.h"
 #include "hmq_traj.h"
@@ -20,6 +22,10 @@ size_t hmq_abi_sizeof(int which) {
     case HMQ_ABI_BALANCE: return sizeof(struct hmq_balance);
     case HMQ_ABI_MODULE_SPEC: return sizeof(struct hmq_module_spec);
     case HMQ_ABI_SVD: return sizeof(struct hmq_svd);
+    case HMQ_ABI_MODULE: return sizeof(struct hmq_module);
+    case HMQ_ABI_MODULE_STATUS: return sizeof(struct hmq_module_status);
+    case HMQ_ABI_LIMITS: return sizeof(struct hmq_limits);
+    case HMQ_ABI_PROGRAM: return sizeof(struct hmq_program);
     default: return 0;
   }
 }

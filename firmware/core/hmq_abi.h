@@ -20,6 +20,10 @@ enum hmq_abi_struct {
   HMQ_ABI_BALANCE = 7,
   HMQ_ABI_MODULE_SPEC = 8,
   HMQ_ABI_SVD = 9,
+  HMQ_ABI_MODULE = 10,
+  HMQ_ABI_MODULE_STATUS = 11,
+  HMQ_ABI_LIMITS = 12,
+  HMQ_ABI_PROGRAM = 13,
 };
 
 int hmq_abi_version(void);

@@ -26,6 +26,21 @@ const char *hmq_strerror(int err) {
     case HMQ_ERR_PRESET: return "unknown preset";
     case HMQ_ERR_NOT_CONFIGURED: return "the configuration has not been built";
     case HMQ_ERR_QUATERNION: return "the attitude quaternion is not of unit norm";
+    case HMQ_ERR_HOVER: return "the structure cannot hover within its rotors' thrust limits";
+    case HMQ_ERR_STALE: return "measurement older than the previous one or than the history kept";
+    case HMQ_ERR_PACKET_LENGTH: return "packet length wrong for its type";
+    case HMQ_ERR_PACKET_VERSION: return "packet of another protocol version";
+    case HMQ_ERR_PACKET_TYPE: return "unknown packet type";
+    case HMQ_ERR_PACKET_RANGE: return "packet field out of range";
+    case HMQ_ERR_CHUNK_ORDER: return "upload chunk out of order";
+    case HMQ_ERR_UPLOAD_CRC: return "upload CRC-32 mismatch";
+    case HMQ_ERR_UPLOAD_STATE: return "no upload in progress, or more data than announced";
+    case HMQ_ERR_UPLOAD_FORMAT: return "upload does not decode";
+    case HMQ_ERR_BUSY: return "refused in this mode (armed or flying)";
+    case HMQ_ERR_NOT_SYNCED: return "clock not synchronised";
+    case HMQ_ERR_NO_PROGRAM: return "no valid trajectory program";
+    case HMQ_ERR_NO_MOCAP: return "no fresh motion-capture pose";
+    case HMQ_ERR_NO_CONFIG: return "no configuration";
     default: return "unknown error";
   }
 }

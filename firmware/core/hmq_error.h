@@ -31,6 +31,22 @@ enum hmq_error {
   HMQ_ERR_PRESET = -21,          /* unknown preset */
   HMQ_ERR_NOT_CONFIGURED = -22,  /* the configuration has not been built */
   HMQ_ERR_QUATERNION = -23,      /* an attitude quaternion far from unit norm */
+  HMQ_ERR_HOVER = -24,           /* the structure cannot hover within its rotors' limits */
+  HMQ_ERR_STALE = -25,           /* a measurement older than the last one or than the history */
+  /* the module runtime and its protocol */
+  HMQ_ERR_PACKET_LENGTH = -40,   /* too short, too long, or not this type's size */
+  HMQ_ERR_PACKET_VERSION = -41,  /* another protocol version */
+  HMQ_ERR_PACKET_TYPE = -42,     /* unknown message type */
+  HMQ_ERR_PACKET_RANGE = -43,    /* a field outside its range */
+  HMQ_ERR_CHUNK_ORDER = -44,     /* a chunk other than the next one expected */
+  HMQ_ERR_UPLOAD_CRC = -45,      /* the upload's CRC-32 does not match */
+  HMQ_ERR_UPLOAD_STATE = -46,    /* a chunk or commit with no upload begun, or too much data */
+  HMQ_ERR_UPLOAD_FORMAT = -47,   /* the upload decodes to nonsense */
+  HMQ_ERR_BUSY = -48,            /* not in this mode: e.g. a new program while flying */
+  HMQ_ERR_NOT_SYNCED = -49,      /* arming needs a synchronised clock */
+  HMQ_ERR_NO_PROGRAM = -50,      /* arming needs a trajectory program */
+  HMQ_ERR_NO_MOCAP = -51,        /* arming needs a fresh pose */
+  HMQ_ERR_NO_CONFIG = -52,       /* arming needs a configuration */
 };
 
 /* a short, constant English description of an error code */

@@ -52,22 +52,6 @@ enum hmq_msg_module {
 
 enum hmq_upload_kind { HMQ_UPLOAD_CONFIG = 1, HMQ_UPLOAD_PROGRAM = 2 };
 
-/* error codes that only the protocol produces (the core's are in hmq_error.h) */
-enum hmq_proto_error {
-  HMQ_ERR_PACKET_LENGTH = -40,  /* too short, too long, or not this type's size */
-  HMQ_ERR_PACKET_VERSION = -41, /* another protocol version */
-  HMQ_ERR_PACKET_TYPE = -42,    /* unknown message type */
-  HMQ_ERR_PACKET_RANGE = -43,   /* a field outside its range */
-  HMQ_ERR_CHUNK_ORDER = -44,    /* a chunk other than the next one expected */
-  HMQ_ERR_UPLOAD_CRC = -45,     /* the upload's CRC-32 does not match */
-  HMQ_ERR_UPLOAD_STATE = -46,   /* a chunk or commit with no upload begun, or too much data */
-  HMQ_ERR_UPLOAD_FORMAT = -47,  /* the upload decodes to nonsense */
-  HMQ_ERR_BUSY = -48,           /* not in this mode: e.g. a new program while flying */
-  HMQ_ERR_NOT_SYNCED = -49,     /* arming needs a synchronised clock */
-  HMQ_ERR_NO_PROGRAM = -50,     /* arming needs a trajectory program */
-  HMQ_ERR_NO_MOCAP = -51,       /* arming needs a fresh pose */
-};
-
 /* ---- little-endian fields ---- */
 
 static inline void hmq_put_u16(uint8_t *p, uint16_t v) {

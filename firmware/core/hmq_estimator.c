@@ -1,0 +1,156 @@
+#include "hmq_estimator.h"
+
+#include <string.h>
+
+#include "hmq_alloc.h" /* HMQ_GRAVITY */
+#include "hmq_error.h"
+
+#define HMQ_EST_MAX_DT_US 20000u   /* a longer gap between steps is integrated as this */
+#define HMQ_EST_FUTURE_US 5000u    /* a pose this far ahead of us means a clock problem */
+
+void hmq_est_gains_default(struct hmq_est_gains *g) {
+  const float w = 2.0f * HMQ_PI * 3.0f, zeta = 0.7f;
+  g->pos_l1 = 2.0f * zeta * w;
+  g->pos_l2 = w * w;
+  g->att = 10.0f;
+  g->use_accel = true;
+}
+
+void hmq_est_init(struct hmq_estimator *e, float module_yaw, const struct hmq_est_gains *g) {
+  memset(e, 0, sizeof(*e));
+  e->gains = *g;
+  e->R_SM = hmq_rot_z(module_yaw);
+  e->q = hmq_mkquat(1.0f, 0.0f, 0.0f, 0.0f);
+}
+
+static void push_history(struct hmq_estimator *e) {
+  struct hmq_est_entry *h = &e->hist[e->hist_head];
+  h->t_us = e->t_us;
+  h->pos = e->pos;
+  h->q = e->q;
+  e->hist_head = (uint8_t)((e->hist_head + 1) % HMQ_EST_HISTORY);
+  if (e->hist_count < HMQ_EST_HISTORY) e->hist_count++;
+}
+
+/* q advanced by the rotation w dt (body rates) */
+static struct hmq_quat integrate(struct hmq_quat q, struct hmq_vec w, float dt) {
+  struct hmq_vec half = hmq_vscl(0.5f * dt, w);
+  float angle = hmq_vmag(half);
+  struct hmq_quat dq;
+  if (angle > 1e-6f) {
+    float s = sinf(angle) / angle;
+    dq = hmq_mkquat(cosf(angle), s * half.x, s * half.y, s * half.z);
+  } else {
+    dq = hmq_mkquat(1.0f, half.x, half.y, half.z);
+  }
+  return hmq_qnormalize(hmq_qqmul(q, dq));
+}
+
+void hmq_est_predict(struct hmq_estimator *e, uint64_t t_us, struct hmq_vec gyro, struct hmq_vec accel) {
+  e->omega = hmq_mvmul(e->R_SM, gyro);
+  if (!e->initialized) {
+    e->t_us = t_us;
+    return;
+  }
+  uint64_t dt_us = t_us > e->t_us ? t_us - e->t_us : 0;
+  if (dt_us > HMQ_EST_MAX_DT_US) dt_us = HMQ_EST_MAX_DT_US;
+  float dt = (float)dt_us * 1e-6f;
+  e->t_us = t_us;
+  struct hmq_vec a = hmq_vzero();
+  if (e->gains.use_accel) {
+    struct hmq_mat33 R = hmq_quat2rotmat(e->q);
+    a = hmq_vsub(hmq_mvmul(R, hmq_mvmul(e->R_SM, accel)), hmq_mkvec(0.0f, 0.0f, HMQ_GRAVITY));
+  }
+  e->pos = hmq_vadd(e->pos, hmq_vadd(hmq_vscl(dt, e->vel), hmq_vscl(0.5f * dt * dt, a)));
+  e->vel = hmq_vadd(e->vel, hmq_vscl(dt, a));
+  e->q = integrate(e->q, e->omega, dt);
+  push_history(e);
+}
+
+/* the newest history entry at or before t; NULL if t is older than all of it */
+static const struct hmq_est_entry *history_at(const struct hmq_estimator *e, uint64_t t) {
+  for (int k = 0; k < e->hist_count; k++) {
+    int i = (e->hist_head + HMQ_EST_HISTORY - 1 - k) % HMQ_EST_HISTORY;
+    if (e->hist[i].t_us <= t) return &e->hist[i];
+  }
+  return NULL;
+}
+
+/* the rotation vector of a unit quaternion */
+static struct hmq_vec rotation_vector(struct hmq_quat q) {
+  if (q.w < 0.0f) q = hmq_mkquat(-q.w, -q.x, -q.y, -q.z);
+  struct hmq_vec v = hmq_mkvec(q.x, q.y, q.z);
+  float s = hmq_vmag(v);
+  if (s < 1e-7f) return hmq_vscl(2.0f, v);
+  return hmq_vscl(2.0f * atan2f(s, q.w) / s, v);
+}
+
+static struct hmq_quat from_rotation_vector(struct hmq_vec r) {
+  float angle = hmq_vmag(r);
+  if (angle < 1e-7f) return hmq_qnormalize(hmq_mkquat(1.0f, 0.5f * r.x, 0.5f * r.y, 0.5f * r.z));
+  float s = sinf(0.5f * angle) / angle;
+  return hmq_mkquat(cosf(0.5f * angle), s * r.x, s * r.y, s * r.z);
+}
+
+int hmq_est_mocap(struct hmq_estimator *e, uint64_t t_meas_us, struct hmq_vec pos, struct hmq_quat q) {
+  if (!hmq_visfinite(pos) || !isfinite(q.w) || !isfinite(q.x) || !isfinite(q.y) || !isfinite(q.z)) {
+    e->mocap_rejected++;
+    return HMQ_ERR_NONFINITE;
+  }
+  float qn = hmq_qnorm(q);
+  if (qn < 0.9f || qn > 1.1f) {
+    e->mocap_rejected++;
+    return HMQ_ERR_QUATERNION;
+  }
+  q = hmq_qnormalize(q);
+  if (!e->initialized) {
+    e->initialized = true;
+    e->pos = pos;
+    e->vel = hmq_vzero();
+    e->q = q;
+    e->t_us = t_meas_us > e->t_us ? t_meas_us : e->t_us;
+    e->last_mocap_us = t_meas_us;
+    e->hist_count = 0;
+    push_history(e);
+    e->mocap_used++;
+    return HMQ_OK;
+  }
+  if (t_meas_us <= e->last_mocap_us || t_meas_us > e->t_us + HMQ_EST_FUTURE_US) {
+    e->mocap_rejected++;
+    return HMQ_ERR_STALE;
+  }
+  const struct hmq_est_entry *then = t_meas_us >= e->t_us ? NULL : history_at(e, t_meas_us);
+  struct hmq_vec p_then = e->pos;
+  struct hmq_quat q_then = e->q;
+  if (t_meas_us < e->t_us) {
+    if (!then) {
+      e->mocap_rejected++;
+      return HMQ_ERR_STALE; /* older than the history we keep */
+    }
+    p_then = then->pos;
+    q_then = then->q;
+  }
+  float dt = (float)(t_meas_us - e->last_mocap_us) * 1e-6f;
+  dt = hmq_clampf(dt, 0.001f, 0.05f);
+  e->last_mocap_us = t_meas_us;
+  e->mocap_used++;
+
+  struct hmq_vec innov = hmq_vsub(pos, p_then);
+  struct hmq_vec dp = hmq_vscl(hmq_clampf(e->gains.pos_l1 * dt, 0.0f, 1.0f), innov);
+  struct hmq_vec dv = hmq_vscl(e->gains.pos_l2 * dt, innov);
+  /* world-frame attitude error and the fraction of it corrected now */
+  struct hmq_vec rot_err = rotation_vector(hmq_qqmul(q, hmq_qinv(q_then)));
+  struct hmq_quat dq = from_rotation_vector(hmq_vscl(hmq_clampf(e->gains.att * dt, 0.0f, 1.0f), rot_err));
+
+  e->pos = hmq_vadd(e->pos, dp);
+  e->vel = hmq_vadd(e->vel, dv);
+  e->q = hmq_qnormalize(hmq_qqmul(dq, e->q));
+  /* the history after t_meas was predicted without this correction */
+  for (int k = 0; k < e->hist_count; k++) {
+    struct hmq_est_entry *h = &e->hist[k];
+    if (h->t_us < t_meas_us) continue;
+    h->pos = hmq_vadd(h->pos, dp);
+    h->q = hmq_qnormalize(hmq_qqmul(dq, h->q));
+  }
+  return HMQ_OK;
+}

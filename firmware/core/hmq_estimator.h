@@ -1,0 +1,74 @@
+/*
+ * hmq_estimator.h: the structure's pose and velocity on one module, from its
+ * own gyro and accelerometer (at the control rate) and motion-capture poses
+ * stamped in structure time.
+ *
+ *   predict (every control step): the gyro, rotated from the module frame into
+ *     S by the module's yaw, integrates the attitude; the accelerometer's
+ *     specific force, rotated into the world, minus gravity integrates
+ *     velocity and position. No assumption that thrust is along body z: the
+ *     specific force is measured, whatever the rotors' tilts.
+ *   correct (each mocap pose): the pose was taken at t_meas, in the past. The
+ *     module keeps a short history of its predictions; the innovation is the
+ *     pose minus the prediction *at t_meas*, and the correction is applied to
+ *     the present state and to the history after t_meas (so the next pose is
+ *     not corrected twice). This compensates the mocap's latency.
+ *   The correction is a second-order complementary filter on position
+ *   (gains L1 = 2 zeta w, L2 = w^2 with w = 2 pi 3 Hz, zeta = 0.7, scaled by
+ *   the time between poses) and a first-order one on attitude (10 1/s).
+ *
+ * The accelerometer sits on the module, not at the COM: rotational terms
+ * (w x (w x r), dw/dt x r) are small at the rates a structure flies and the
+ * mocap correction absorbs them.
+ */
+#ifndef HMQ_ESTIMATOR_H
+#define HMQ_ESTIMATOR_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "hmq_math.h"
+
+#define HMQ_EST_HISTORY 64 /* control steps kept: 128 ms at 500 Hz, the longest mocap latency we compensate */
+
+struct hmq_est_gains {
+  float pos_l1;   /* 1/s */
+  float pos_l2;   /* 1/s^2 */
+  float att;      /* 1/s */
+  bool use_accel; /* integrate the accelerometer (else constant velocity between poses) */
+};
+
+struct hmq_est_entry {
+  uint64_t t_us;
+  struct hmq_vec pos;
+  struct hmq_quat q;
+};
+
+struct hmq_estimator {
+  bool initialized;
+  struct hmq_est_gains gains;
+  struct hmq_mat33 R_SM;   /* module frame -> S: the module's yaw in the structure */
+  uint64_t t_us;           /* structure time of the state */
+  struct hmq_vec pos, vel; /* world */
+  struct hmq_quat q;       /* ^W q_S */
+  struct hmq_vec omega;    /* rad/s, S */
+  struct hmq_est_entry hist[HMQ_EST_HISTORY];
+  uint8_t hist_head, hist_count;
+  uint64_t last_mocap_us;  /* structure time of the newest pose used */
+  uint32_t mocap_used, mocap_rejected;
+};
+
+void hmq_est_gains_default(struct hmq_est_gains *g);
+void hmq_est_init(struct hmq_estimator *e, float module_yaw, const struct hmq_est_gains *g);
+
+/* one control step at structure time t_us; gyro rad/s and specific force m/s^2, both in the module frame */
+void hmq_est_predict(struct hmq_estimator *e, uint64_t t_us, struct hmq_vec gyro, struct hmq_vec accel);
+
+/*
+ * A pose of S (world position m, ^W q_S) taken at structure time t_meas_us.
+ * Refused (HMQ_ERR_...) when not finite, older than the history or than the
+ * previous pose, or from the future by more than 5 ms.
+ */
+int hmq_est_mocap(struct hmq_estimator *e, uint64_t t_meas_us, struct hmq_vec pos, struct hmq_quat q);
+
+#endif /* HMQ_ESTIMATOR_H */
