@@ -203,6 +203,50 @@ class Traj(C.Structure):
     ]
 
 
+class Program(C.Structure):
+    _fields_ = [("n", C.c_uint8), ("duration", C.c_float * 8), ("seg", Traj * 8)]
+
+
+class Limits(C.Structure):
+    _fields_ = [
+        ("mocap_timeout_us", C.c_uint32),
+        ("arm_mocap_age_us", C.c_uint32),
+        ("failsafe_hold_us", C.c_uint32),
+        ("blind_descent_us", C.c_uint32),
+        ("blind_thrust", C.c_float),
+        ("host_timeout_us", C.c_uint32),
+        ("land_speed", C.c_float),
+        ("land_z", C.c_float),
+        ("status_period_us", C.c_uint32),
+    ]
+
+
+class ModuleStatus(C.Structure):
+    _fields_ = [
+        ("mode", C.c_uint8),
+        ("last_error", C.c_int8),
+        ("index", C.c_uint8),
+        ("configured", C.c_bool),
+        ("has_program", C.c_bool),
+        ("synced", C.c_bool),
+        ("mocap_fresh", C.c_bool),
+        ("dof", C.c_uint8),
+        ("clock_spread_us", C.c_uint32),
+        ("latency_us", C.c_uint32),
+        ("mocap_age_us", C.c_uint32),
+        ("rx_ok", C.c_uint32),
+        ("rx_errors", C.c_uint32),
+        ("saturated_steps", C.c_uint32),
+        ("tx_dropped", C.c_uint32),
+        ("mocap_dropped", C.c_uint32),
+        ("structure_time_us", C.c_uint64),
+        ("pos", Vec),
+        ("vel", Vec),
+        ("quat", Quat),
+        ("forces", C.c_float * 4),
+    ]
+
+
 # index in enum hmq_abi_struct -> the mirror
 _ABI_STRUCTS: dict[int, type[C.Structure]] = {
     0: StructureSpec,
@@ -215,6 +259,9 @@ _ABI_STRUCTS: dict[int, type[C.Structure]] = {
     7: Balance,
     8: ModuleSpec,
     9: Svd,
+    11: ModuleStatus,
+    12: Limits,
+    13: Program,
 }
 
 _P = C.POINTER
@@ -244,6 +291,25 @@ _SIGNATURES: dict[str, tuple[object, list[object]]] = {
     "hmq_traj_validate": (C.c_int, [_P(Traj), C.c_int]),
     "hmq_traj_eval": (None, [_P(Traj), C.c_float, _P(Reference)]),
     "hmq_preset_name": (C.c_char_p, [C.c_int]),
+    "hmq_crc32": (C.c_uint32, [C.c_uint32, C.c_char_p, C.c_size_t]),
+    "hmq_quat_pack": (C.c_uint32, [Quat]),
+    "hmq_quat_unpack": (Quat, [C.c_uint32]),
+    "hmq_decode_config": (C.c_int, [C.c_char_p, C.c_size_t, _P(StructureSpec), _P(C.c_uint8)]),
+    "hmq_decode_program": (C.c_int, [C.c_char_p, C.c_size_t, _P(Program)]),
+    "hmq_config_digest": (C.c_uint32, [_P(Config)]),
+    "hmq_limits_default": (None, [_P(Limits)]),
+    "hmq_clock_init": (None, [C.c_void_p]),
+    "hmq_clock_add_sample": (C.c_bool, [C.c_void_p, C.c_uint64, C.c_uint64]),
+    "hmq_clock_add_rtt": (None, [C.c_void_p, C.c_uint32]),
+    "hmq_clock_synced": (C.c_bool, [C.c_void_p]),
+    "hmq_clock_host_time": (C.c_uint64, [C.c_void_p, C.c_uint64]),
+    "hmq_module_init": (None, [C.c_void_p]),
+    "hmq_module_set_limits": (C.c_int, [C.c_void_p, _P(Limits)]),
+    "hmq_module_set_gains": (C.c_int, [C.c_void_p, _P(Gains)]),
+    "hmq_module_receive": (C.c_int, [C.c_void_p, C.c_char_p, C.c_size_t, C.c_uint64]),
+    "hmq_module_step": (None, [C.c_void_p, C.c_uint64, Vec, Vec, _P(C.c_float)]),
+    "hmq_module_pop_tx": (C.c_size_t, [C.c_void_p, C.c_char_p]),
+    "hmq_module_get_status": (None, [C.c_void_p, _P(ModuleStatus)]),
     "hmq_preset_structure": (C.c_int, [C.c_int, _P(StructureSpec)]),
     "hmq_preset_trajectory": (C.c_int, [C.c_int, C.c_float, _P(Traj)]),
 }
@@ -277,6 +343,19 @@ def lib() -> C.CDLL:
                 f"{path}: struct layout mismatch for {mirror.__name__}: C has {native} bytes, Python {C.sizeof(mirror)}"
             )
     return dll
+
+
+def clock_size() -> int:
+    return int(lib().hmq_abi_sizeof(14))
+
+
+def module_size() -> int:
+    """sizeof(struct hmq_module): the runtime is opaque to Python, only its size matters."""
+    return int(lib().hmq_abi_sizeof(10))
+
+
+def strerror(code: int) -> str:
+    return lib().hmq_strerror(code).decode()
 
 
 def check(code: int, module: int | None = None) -> None:

@@ -26,6 +26,7 @@ size_t hmq_abi_sizeof(int which) {
     case HMQ_ABI_MODULE_STATUS: return sizeof(struct hmq_module_status);
     case HMQ_ABI_LIMITS: return sizeof(struct hmq_limits);
     case HMQ_ABI_PROGRAM: return sizeof(struct hmq_program);
+    case HMQ_ABI_CLOCK: return sizeof(struct hmq_clock);
     default: return 0;
   }
 }

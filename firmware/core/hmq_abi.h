@@ -24,6 +24,7 @@ enum hmq_abi_struct {
   HMQ_ABI_MODULE_STATUS = 11,
   HMQ_ABI_LIMITS = 12,
   HMQ_ABI_PROGRAM = 13,
+  HMQ_ABI_CLOCK = 14,
 };
 
 int hmq_abi_version(void);

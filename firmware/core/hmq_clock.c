@@ -4,69 +4,106 @@
 
 void hmq_clock_init(struct hmq_clock *c) { memset(c, 0, sizeof(*c)); }
 
+/* i = 0 is the oldest */
 static const struct hmq_clock_sample *sample(const struct hmq_clock *c, int i) {
-  /* i = 0 is the oldest */
   int start = c->count < HMQ_CLOCK_WINDOW ? 0 : c->head;
   return &c->s[(start + i) % HMQ_CLOCK_WINDOW];
 }
 
+static const struct hmq_clock_sample *bucket(const struct hmq_clock *c, int i) {
+  int start = c->bucket_count < HMQ_CLOCK_BUCKETS ? 0 : c->bucket_head;
+  return &c->bucket[(start + i) % HMQ_CLOCK_BUCKETS];
+}
+
 static int64_t delay(const struct hmq_clock_sample *s) { return (int64_t)(s->local_us - s->host_us); }
 
-/* index of the least-delayed sample in [from, to) */
-static int least_delayed(const struct hmq_clock *c, int from, int to) {
-  int best = from;
-  for (int i = from + 1; i < to; i++)
-    if (delay(sample(c, i)) < delay(sample(c, best))) best = i;
-  return best;
+static void close_bucket(struct hmq_clock *c) {
+  c->bucket[c->bucket_head] = c->open;
+  c->bucket_head = (uint8_t)((c->bucket_head + 1) % HMQ_CLOCK_BUCKETS);
+  if (c->bucket_count < HMQ_CLOCK_BUCKETS) c->bucket_count++;
+  c->open_valid = false;
+}
+
+/* least-squares slope of delay against local time through the bucket minima (and the open bucket) */
+static float drift_from_buckets(const struct hmq_clock *c) {
+  int n = c->bucket_count;
+  if (n < 4) return 0.0f;
+  const struct hmq_clock_sample *last = bucket(c, n - 1);
+  /* over a shorter span the slope is noise */
+  if (last->local_us - bucket(c, 0)->local_us < HMQ_CLOCK_DRIFT_SPAN_US) return 0.0f;
+  float sx = 0.0f, sy = 0.0f, sxx = 0.0f, sxy = 0.0f;
+  for (int i = 0; i < n; i++) {
+    const struct hmq_clock_sample *b = bucket(c, i);
+    float x = (float)(int64_t)(b->local_us - last->local_us) * 1e-6f; /* s, <= 0 */
+    float y = (float)(delay(b) - delay(last));                         /* us */
+    sx += x;
+    sy += y;
+    sxx += x * x;
+    sxy += x * y;
+  }
+  float den = (float)n * sxx - sx * sx;
+  if (!(den > 0.0f)) return 0.0f;
+  float slope = ((float)n * sxy - sx * sy) / den * 1e-6f; /* us per us */
+  if (slope > HMQ_CLOCK_MAX_DRIFT) slope = HMQ_CLOCK_MAX_DRIFT;
+  if (slope < -HMQ_CLOCK_MAX_DRIFT) slope = -HMQ_CLOCK_MAX_DRIFT;
+  return slope;
 }
 
 static void estimate(struct hmq_clock *c) {
   int n = c->count;
-  const struct hmq_clock_sample *newest = sample(c, n - 1);
-  c->ref_local_us = newest->local_us;
-  c->drift = 0.0f;
-  if (n >= 4) {
-    const struct hmq_clock_sample *a = sample(c, least_delayed(c, 0, n / 2));
-    const struct hmq_clock_sample *b = sample(c, least_delayed(c, n / 2, n));
-    int64_t dt = (int64_t)(b->local_us - a->local_us);
-    if (dt > 100000) { /* 100 ms at least, or the slope is noise */
-      float drift = (float)(delay(b) - delay(a)) / (float)dt;
-      if (drift > HMQ_CLOCK_MAX_DRIFT) drift = HMQ_CLOCK_MAX_DRIFT;
-      if (drift < -HMQ_CLOCK_MAX_DRIFT) drift = -HMQ_CLOCK_MAX_DRIFT;
-      c->drift = drift;
-    }
-  }
-  /* corrected delay of sample i, referred to ref_local_us */
+  if (n < 1) return;
+  c->ref_local_us = sample(c, n - 1)->local_us;
+  c->drift = drift_from_buckets(c);
   int64_t best = INT64_MAX;
-  int64_t corrected[HMQ_CLOCK_WINDOW];
   for (int i = 0; i < n; i++) {
     const struct hmq_clock_sample *s = sample(c, i);
     float back = (float)(int64_t)(s->local_us - c->ref_local_us); /* <= 0 */
-    corrected[i] = delay(s) - (int64_t)(c->drift * back);
-    if (corrected[i] < best) best = corrected[i];
+    int64_t corrected = delay(s) - (int64_t)(c->drift * back);
+    if (corrected < best) best = corrected;
+  }
+  uint64_t above = 0;
+  for (int i = 0; i < n; i++) {
+    const struct hmq_clock_sample *s = sample(c, i);
+    float back = (float)(int64_t)(s->local_us - c->ref_local_us);
+    above += (uint64_t)(delay(s) - (int64_t)(c->drift * back) - best);
   }
   c->offset_us = best;
-  uint64_t above = 0;
-  for (int i = 0; i < n; i++) above += (uint64_t)(corrected[i] - best);
   c->spread_us = (uint32_t)(above / (uint64_t)n);
+}
+
+/* drop every sample, keep the round trips (the link has not changed) */
+static void forget_samples(struct hmq_clock *c) {
+  c->head = c->count = 0;
+  c->bucket_head = c->bucket_count = 0;
+  c->open_valid = false;
 }
 
 bool hmq_clock_add_sample(struct hmq_clock *c, uint64_t local_us, uint64_t host_us) {
   if (c->count > 0) {
     const struct hmq_clock_sample *last = sample(c, c->count - 1);
     if (host_us + HMQ_CLOCK_RESET_US < last->host_us) {
-      /* the host restarted: its old samples describe another clock */
-      uint32_t rejected = c->rejected;
-      hmq_clock_init(c);
-      c->rejected = rejected;
+      forget_samples(c); /* the host restarted: its old samples describe another clock */
     } else if (host_us <= last->host_us || local_us <= last->local_us) {
       c->rejected++; /* reordered or duplicated */
       return false;
     }
   }
-  c->s[c->head] = (struct hmq_clock_sample){local_us, host_us};
+  struct hmq_clock_sample s = {local_us, host_us};
+  c->s[c->head] = s;
   c->head = (uint8_t)((c->head + 1) % HMQ_CLOCK_WINDOW);
   if (c->count < HMQ_CLOCK_WINDOW) c->count++;
+  if (c->open_valid && local_us - c->open_start_us >= HMQ_CLOCK_BUCKET_US &&
+      c->open_samples >= HMQ_CLOCK_BUCKET_SAMPLES)
+    close_bucket(c);
+  if (!c->open_valid) {
+    c->open = s;
+    c->open_start_us = local_us;
+    c->open_valid = true;
+    c->open_samples = 0;
+  } else if (delay(&s) < delay(&c->open)) {
+    c->open = s;
+  }
+  c->open_samples++;
   estimate(c);
   return true;
 }

@@ -2,15 +2,23 @@
  * hmq_clock.h: the structure clock. The host is the reference; each module
  * estimates the offset and drift of its local microsecond clock against it.
  *
- * Samples: (local receive time, host send time) pairs from sync beacons
+ * Samples are (local receive time, host send time) pairs from sync beacons
  * (broadcast or unicast) and sync requests. Radio latency is positive and
- * jittery, so local - host = offset + latency: the samples with the least
- * delay tell the truth. Like NTP's clock filter we keep the minimum:
- *   - drift: the slope between the least-delayed sample of the older half of
- *     the window and that of the newer half (clamped to +-HMQ_CLOCK_MAX_DRIFT);
- *   - offset: the least drift-corrected delay over the whole window;
- *   - latency: half the smallest round-trip time the host has reported
- *     (SYNC_RTT), which assumes symmetric links.
+ * jittery: local - host = offset + drift t + latency + jitter, with jitter >= 0,
+ * so the least-delayed samples tell the truth, as in NTP's clock filter.
+ *   - drift: a least-squares line through the least-delayed sample of each
+ *     bucket of 16 samples and at least 250 ms, over the last 32 buckets (used
+ *     once they span 1 s, taken as 0 before; clamped to +-HMQ_CLOCK_MAX_DRIFT).
+ *     With broadcast beacons the slope's early noise is common to all modules
+ *     and cancels between them; with unicast beacons it does not, and a
+ *     structure synchronised by unicast needs about 4 s to agree within 0.2 ms
+ *     (see the README's clock figures). Bucket minima are
+ *     nearly free of jitter, and a long span makes the slope precise.
+ *   - offset: the least drift-corrected delay over the last HMQ_CLOCK_WINDOW
+ *     samples, referred to the newest one.
+ *   - latency: half the smallest round-trip time the host reports (SYNC_RTT).
+ *     The commander reports the structure-wide minimum to every module, so all
+ *     modules subtract the same latency from the same broadcast.
  * host_time(local) = local - (offset + drift (local - ref)) + latency.
  *
  * The estimate is recomputed when a sample arrives (tens of Hz), never in the
@@ -22,11 +30,15 @@
 #include <stdbool.h>
 #include <stdint.h>
 
-#define HMQ_CLOCK_WINDOW 64          /* samples: 1.3 s of beacons at 50 Hz */
-#define HMQ_CLOCK_RTT_WINDOW 16      /* round-trip samples */
+#define HMQ_CLOCK_WINDOW 128         /* samples for the offset: 1.3 s of beacons at 100 Hz */
+#define HMQ_CLOCK_BUCKETS 32         /* bucket minima for the drift ... */
+#define HMQ_CLOCK_BUCKET_US 250000   /* ... each at least 250 ms ... */
+#define HMQ_CLOCK_BUCKET_SAMPLES 16  /* ... and 16 samples long: 8 s at 100 Hz, 25 s at 20 Hz */
+#define HMQ_CLOCK_RTT_WINDOW 16      /* round-trip reports */
 #define HMQ_CLOCK_MIN_SAMPLES 16     /* synced needs this many samples ... */
 #define HMQ_CLOCK_MIN_SPAN_US 500000 /* ... spanning this long, and one RTT */
-#define HMQ_CLOCK_MAX_DRIFT 5e-4f    /* 500 ppm: far beyond any crystal */
+#define HMQ_CLOCK_DRIFT_SPAN_US 1000000 /* the drift is estimated once the buckets span 1 s */
+#define HMQ_CLOCK_MAX_DRIFT 2e-4f    /* 200 ppm: twice the crystals' worst case */
 #define HMQ_CLOCK_RESET_US 1000000   /* host time stepping back by more than this: the host restarted */
 
 struct hmq_clock_sample {
@@ -36,14 +48,20 @@ struct hmq_clock_sample {
 struct hmq_clock {
   struct hmq_clock_sample s[HMQ_CLOCK_WINDOW]; /* ring, oldest at head when full */
   uint8_t head, count;
+  struct hmq_clock_sample bucket[HMQ_CLOCK_BUCKETS]; /* least-delayed sample of each closed bucket */
+  uint8_t bucket_head, bucket_count;
+  struct hmq_clock_sample open;  /* least-delayed sample of the bucket being filled */
+  uint64_t open_start_us;        /* local time the open bucket began */
+  uint8_t open_samples;
+  bool open_valid;
   uint32_t rtt[HMQ_CLOCK_RTT_WINDOW];
   uint8_t rtt_head, rtt_count;
   /* the estimate */
   uint64_t ref_local_us; /* newest sample's local time */
-  int64_t offset_us;     /* min delay (local - host) at ref, latency included */
+  int64_t offset_us;     /* least delay (local - host) at ref, latency included */
   float drift;           /* d(local - host) / d(local) */
   uint32_t latency_us;   /* one-way, min RTT / 2 */
-  uint32_t spread_us;    /* mean corrected delay above the minimum: the jitter seen */
+  uint32_t spread_us;    /* mean corrected delay above the least: the jitter seen */
   uint32_t rejected;     /* samples refused (host time going backwards) */
 };
 
@@ -60,7 +78,7 @@ bool hmq_clock_synced(const struct hmq_clock *c);
 /* the host's clock (structure time, us) at the given local time */
 uint64_t hmq_clock_host_time(const struct hmq_clock *c, uint64_t local_us);
 
-/* span of the window, us */
+/* span of the sample window, us */
 uint64_t hmq_clock_span_us(const struct hmq_clock *c);
 
 #endif /* HMQ_CLOCK_H */

@@ -1,0 +1,135 @@
+"""One module's on-board program (``hmq_module.h``), run in this process through ctypes.
+
+This is the exact C that runs on a board: the loopback transport and the
+simulator drive it with packets, sensor readings and a local clock.
+"""
+
+from __future__ import annotations
+
+import ctypes as C
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _native as N
+from .control import Gains
+from .protocol import MODES
+
+G = 9.81
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Safety limits; units in the names. Defaults from the C core."""
+
+    mocap_timeout_us: int
+    arm_mocap_age_us: int
+    failsafe_hold_us: int
+    blind_descent_us: int
+    blind_thrust: float
+    host_timeout_us: int
+    land_speed: float
+    land_z: float
+    status_period_us: int
+
+    @classmethod
+    def default(cls) -> Limits:
+        c = N.Limits()
+        N.lib().hmq_limits_default(C.byref(c))
+        return cls(**{name: getattr(c, name) for name, _ in N.Limits._fields_})
+
+    def to_c(self) -> N.Limits:
+        return N.Limits(**self.__dict__)
+
+
+@dataclass(frozen=True)
+class RuntimeStatus:
+    """What the module reports about itself (a superset of its STATUS packet)."""
+
+    mode: str
+    last_error: int
+    index: int
+    configured: bool
+    has_program: bool
+    synced: bool
+    mocap_fresh: bool
+    dof: int
+    clock_spread_us: int
+    latency_us: int
+    mocap_age_us: int
+    rx_ok: int
+    rx_errors: int
+    saturated_steps: int
+    tx_dropped: int
+    mocap_dropped: int
+    structure_time_us: int
+    pos: np.ndarray
+    vel: np.ndarray
+    quat: np.ndarray
+    forces: np.ndarray
+
+
+class ModuleRuntime:
+    """A module's runtime state, owned by Python, stepped by the caller."""
+
+    def __init__(self) -> None:
+        self._lib = N.lib()
+        self._mem = C.create_string_buffer(N.module_size())
+        self._ptr = C.cast(self._mem, C.c_void_p)
+        self._lib.hmq_module_init(self._ptr)
+        self._forces = (C.c_float * 4)()
+        self._tx = C.create_string_buffer(32)
+
+    def set_limits(self, limits: Limits) -> None:
+        N.check(self._lib.hmq_module_set_limits(self._ptr, C.byref(limits.to_c())))
+
+    def set_gains(self, gains: Gains) -> None:
+        N.check(self._lib.hmq_module_set_gains(self._ptr, C.byref(gains.to_c())))
+
+    def receive(self, packet: bytes, local_us: int) -> int:
+        """Hand the module one packet; returns the core's code (0: accepted)."""
+        return int(self._lib.hmq_module_receive(self._ptr, packet, len(packet), local_us))
+
+    def step(self, local_us: int, gyro: np.ndarray | None = None, accel: np.ndarray | None = None) -> np.ndarray:
+        """One control step; default sensors are a module at rest (no rotation, specific force g up)."""
+        g = N.Vec(0.0, 0.0, 0.0) if gyro is None else N.Vec(*gyro)
+        a = N.Vec(0.0, 0.0, G) if accel is None else N.Vec(*accel)
+        self._lib.hmq_module_step(self._ptr, local_us, g, a, self._forces)
+        return np.array(self._forces[:], dtype=np.float64)
+
+    def pop_tx(self) -> list[bytes]:
+        out = []
+        while (n := self._lib.hmq_module_pop_tx(self._ptr, self._tx)) > 0:
+            out.append(self._tx.raw[:n])
+        return out
+
+    def status(self) -> RuntimeStatus:
+        s = N.ModuleStatus()
+        self._lib.hmq_module_get_status(self._ptr, C.byref(s))
+
+        def v(x: N.Vec) -> np.ndarray:
+            return np.array([x.x, x.y, x.z])
+
+        return RuntimeStatus(
+            mode=MODES[s.mode],
+            last_error=int(s.last_error),
+            index=int(s.index),
+            configured=bool(s.configured),
+            has_program=bool(s.has_program),
+            synced=bool(s.synced),
+            mocap_fresh=bool(s.mocap_fresh),
+            dof=int(s.dof),
+            clock_spread_us=int(s.clock_spread_us),
+            latency_us=int(s.latency_us),
+            mocap_age_us=int(s.mocap_age_us),
+            rx_ok=int(s.rx_ok),
+            rx_errors=int(s.rx_errors),
+            saturated_steps=int(s.saturated_steps),
+            tx_dropped=int(s.tx_dropped),
+            mocap_dropped=int(s.mocap_dropped),
+            structure_time_us=int(s.structure_time_us),
+            pos=v(s.pos),
+            vel=v(s.vel),
+            quat=np.array([s.quat.w, s.quat.x, s.quat.y, s.quat.z]),
+            forces=np.array(s.forces[:]),
+        )
