@@ -338,6 +338,7 @@ static void start_landing(struct hmq_module *m) {
 }
 
 static int try_arm(struct hmq_module *m) {
+  if (m->mode == HMQ_MODE_ARMED && !m->started) return HMQ_OK; /* a retry whose ack was lost */
   if (busy(m) || m->mode == HMQ_MODE_EMERGENCY) return HMQ_ERR_BUSY;
   if (!configured(m)) return HMQ_ERR_NO_CONFIG;
   if (!hmq_clock_synced(&m->clock)) return HMQ_ERR_NOT_SYNCED;
@@ -367,7 +368,10 @@ static int on_command(struct hmq_module *m, uint8_t type, const uint8_t *a, size
       break;
     case HMQ_MSG_START: {
       uint64_t start = hmq_get_u64(a);
-      if (m->mode != HMQ_MODE_ARMED) err = HMQ_ERR_BUSY;
+      bool retry = m->started && start == m->start_us &&
+                   (m->mode == HMQ_MODE_ARMED || m->mode == HMQ_MODE_FLYING); /* its ack was lost */
+      if (retry) err = HMQ_OK;
+      else if (m->mode != HMQ_MODE_ARMED) err = HMQ_ERR_BUSY;
       else if (start + 500000u < structure_now(m)) err = HMQ_ERR_PACKET_RANGE; /* more than 0.5 s late */
       else {
         m->start_us = start;
