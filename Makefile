@@ -24,7 +24,7 @@ ARM_OBJS  := $(patsubst $(CORE_DIR)/%.c,$(FW_CHECK)/%.o,$(CORE_SRC))
 
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup lib test pytest firmware-check arm-toolchain bench demo clean
+.PHONY: setup lib test pytest firmware-check arm-toolchain bench demo clean fuzz clang
 
 setup: $(VENV)/.installed $(LIB)
 
@@ -68,6 +68,26 @@ $(BENCH_BIN): firmware/bench/hmq_bench.c $(CORE_SRC) $(CORE_HDR) Makefile
 
 bench: $(BENCH_BIN)
 	@$(BENCH_BIN)
+
+# libFuzzer over the module runtime, under AddressSanitizer and UBSan: make fuzz FUZZ_SECONDS=600
+FUZZ_SECONDS ?= 60
+FUZZ_BIN := $(BUILD)/fuzz/fuzz_module
+FUZZ_CORPUS := $(BUILD)/fuzz/corpus
+
+clang:
+	@command -v clang >/dev/null 2>&1 || { \
+	  echo "installing Debian's clang and libclang-rt-14-dev (libFuzzer, sanitizers)"; \
+	  $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq clang libclang-rt-14-dev >/dev/null; }
+
+$(FUZZ_BIN): firmware/fuzz/fuzz_module.c $(CORE_SRC) $(CORE_HDR) Makefile | clang
+	@mkdir -p $(dir $@)
+	clang -std=gnu11 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined \
+	  -I$(CORE_DIR) -o $@ firmware/fuzz/fuzz_module.c $(CORE_SRC) -lm
+
+fuzz: setup $(FUZZ_BIN)
+	@$(VPY) firmware/fuzz/make_seeds.py $(FUZZ_CORPUS)
+	$(FUZZ_BIN) -max_total_time=$(FUZZ_SECONDS) -print_final_stats=1 -max_len=4096 -artifact_prefix=$(BUILD)/fuzz/ $(FUZZ_CORPUS)
 
 demo: setup
 	@for p in helix4 rect5 rect6; do $(VENV)/bin/hmodquad design $$p || exit 1; echo; done

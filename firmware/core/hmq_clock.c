@@ -79,6 +79,10 @@ static void forget_samples(struct hmq_clock *c) {
 }
 
 bool hmq_clock_add_sample(struct hmq_clock *c, uint64_t local_us, uint64_t host_us) {
+  if (local_us >= HMQ_CLOCK_MAX_US || host_us >= HMQ_CLOCK_MAX_US) {
+    c->rejected++;
+    return false;
+  }
   if (c->count > 0) {
     const struct hmq_clock_sample *last = sample(c, c->count - 1);
     if (host_us + HMQ_CLOCK_RESET_US < last->host_us) {

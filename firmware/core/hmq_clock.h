@@ -40,6 +40,7 @@
 #define HMQ_CLOCK_DRIFT_SPAN_US 1000000 /* the drift is estimated once the buckets span 1 s */
 #define HMQ_CLOCK_MAX_DRIFT 2e-4f    /* 200 ppm: twice the crystals' worst case */
 #define HMQ_CLOCK_RESET_US 1000000   /* host time stepping back by more than this: the host restarted */
+#define HMQ_CLOCK_MAX_US (1ull << 62) /* times at or beyond (146 000 years) are refused: no overflow */
 
 struct hmq_clock_sample {
   uint64_t local_us, host_us;
@@ -67,7 +68,8 @@ struct hmq_clock {
 
 void hmq_clock_init(struct hmq_clock *c);
 
-/* a beacon: the host sent at host_us, we received at local_us; false if refused */
+/* a beacon: the host sent at host_us, we received at local_us; false if refused
+ * (reordered, duplicated, or a time >= HMQ_CLOCK_MAX_US) */
 bool hmq_clock_add_sample(struct hmq_clock *c, uint64_t local_us, uint64_t host_us);
 
 /* a round-trip time measured by the host */

@@ -275,6 +275,11 @@ static int on_sync(struct hmq_module *m, uint8_t type, const uint8_t *a, size_t 
   }
   uint16_t seq = hmq_get_u16(a);
   uint64_t host_us = hmq_get_u64(a + 2);
+  if (host_us >= HMQ_CLOCK_MAX_US) {
+    m->rx_errors++;
+    m->last_error = HMQ_ERR_PACKET_RANGE;
+    return HMQ_ERR_PACKET_RANGE;
+  }
   hmq_clock_add_sample(&m->clock, local_us, host_us);
   if (type == HMQ_MSG_SYNC_REQUEST) {
     uint8_t p[26];
@@ -371,6 +376,7 @@ static int on_command(struct hmq_module *m, uint8_t type, const uint8_t *a, size
       bool retry = m->started && start == m->start_us &&
                    (m->mode == HMQ_MODE_ARMED || m->mode == HMQ_MODE_FLYING); /* its ack was lost */
       if (retry) err = HMQ_OK;
+      else if (start >= HMQ_CLOCK_MAX_US) err = HMQ_ERR_PACKET_RANGE;
       else if (m->mode != HMQ_MODE_ARMED) err = HMQ_ERR_BUSY;
       else if (start + 500000u < structure_now(m)) err = HMQ_ERR_PACKET_RANGE; /* more than 0.5 s late */
       else {
