@@ -66,8 +66,9 @@ $(BENCH_BIN): firmware/bench/hmq_bench.c $(CORE_SRC) $(CORE_HDR) Makefile
 	$(CC) -std=gnu11 -O2 -Wall -Wextra -Werror -Wdouble-promotion -fno-math-errno -I$(CORE_DIR) \
 	  -o $@ firmware/bench/hmq_bench.c $(CORE_SRC) -lm
 
-bench: $(BENCH_BIN)
-	@$(BENCH_BIN)
+BENCH_ARGS ?=
+bench: setup $(BENCH_BIN)
+	@$(VPY) -m hmodquad.bench --core $(BENCH_BIN) $(BENCH_ARGS)
 
 # libFuzzer over the module runtime, under AddressSanitizer and UBSan: make fuzz FUZZ_SECONDS=600
 FUZZ_SECONDS ?= 60

@@ -345,3 +345,25 @@ def test_times_near_the_top_of_the_clock_are_refused_not_overflowed() -> None:
     assert m.receive(P.SyncBeacon(2, 2**63 + 5).encode(), 6000) == -43
     assert m.receive(P.SyncBeacon(3, 2**62).encode(), 7000) == -43
     assert m.status().rx_errors == 2
+
+
+@pytest.mark.parametrize("latency_ms", [10, 40])
+def test_the_estimate_compensates_mocap_latency_and_tracks_velocity(latency_ms: int) -> None:
+    """Poses of a structure moving at 0.5 m/s, each arriving latency_ms late but stamped when taken."""
+    transport, c, _ = rig("rect5", seed=4)
+    c.configure()
+    c.sync(2.0)
+    velocity = np.array([0.5, -0.2, 0.1])
+    t0 = transport.now_us()
+
+    def moving(now_us: int) -> Pose:
+        taken = now_us - latency_ms * 1000
+        return Pose(taken, np.array([0.0, 0.0, 1.0]) + velocity * (taken - t0) / 1e6, np.array([1.0, 0, 0, 0]))
+
+    c.mocap = moving
+    c.pump(3.0)
+    s = transport.modules[0].status()
+    truth_now = np.array([0.0, 0.0, 1.0]) + velocity * (transport.last_step_us - t0) / 1e6
+    lag = np.linalg.norm(velocity) * latency_ms / 1000
+    assert np.linalg.norm(s.pos - truth_now) < 0.1 * lag + 0.002, "not lagging by the latency"
+    np.testing.assert_allclose(s.vel, velocity, atol=0.02)

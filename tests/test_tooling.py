@@ -43,9 +43,16 @@ def test_firmware_check_accepts_single_precision(tmp_path: Path) -> None:
 
 
 def test_bench_prints_every_case_as_json() -> None:
-    proc = subprocess.run(["make", "-s", "bench"], cwd=ROOT, capture_output=True, text=True, check=True)
+    proc = subprocess.run(
+        ["make", "-s", "bench", "BENCH_ARGS=--quick"], cwd=ROOT, capture_output=True, text=True, check=True
+    )
     report = json.loads(proc.stdout)
-    cases = {(c["dof"], c["modules"]): c for c in report["cases"]}
+    clock = report["clock_sync"]["cases"]
+    assert {(c["beacons"], c["sync_s"]) for c in clock} == {(b, s) for b in ("broadcast", "unicast") for s in (2.0, 4.0)}
+    assert all(c["inter_module_skew_us"]["p99"] >= 0 and c["host_offset_us"]["max"] >= 0 for c in clock)
+    core = report["core"]
+    assert set(core["packet_ns"]) == {"sync_beacon", "mocap", "status_request", "unknown_type"}
+    cases = {(c["dof"], c["modules"]): c for c in core["cases"]}
     assert set(cases) == {(d, n) for d in (4, 5, 6) for n in (1, 2, 4, 8)}
     for (dof, n), c in cases.items():
         if n == 1 and dof > 4:

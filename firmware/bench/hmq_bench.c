@@ -5,6 +5,7 @@
  *   control_module_ns     one control step computing one module's four forces
  *                         (what each board runs at 500 Hz)
  *   configure_us          hmq_config_build: model, SVDs, F-frame, pseudo-inverse
+ *   packet_ns             hmq_module_receive per packet, by type, on a synced module
  *
  * for structures of 1, 2, 4 and 8 modules in each DOF case. A single module
  * has four rotors, so rank(A) <= 4: its 5- and 6-DOF entries are null.
@@ -18,6 +19,8 @@
 #include "hmq_config.h"
 #include "hmq_control.h"
 #include "hmq_error.h"
+#include "hmq_module.h"
+#include "hmq_proto.h"
 #include "hmq_structure.h"
 
 #define BATCHES 15
@@ -113,11 +116,78 @@ static double time_configure(const struct hmq_structure_spec *spec, int iters) {
   return samples[BATCHES / 2] / 1e3;
 }
 
+static size_t beacon(uint8_t *p, uint16_t seq, uint64_t host_us, uint8_t type) {
+  p[0] = HMQ_PROTO_VERSION;
+  p[1] = type;
+  hmq_put_u16(p + 2, seq);
+  hmq_put_u64(p + 4, host_us);
+  return 12;
+}
+
+static void bench_packets(void) {
+  static struct hmq_module m;
+  hmq_module_init(&m);
+  uint8_t p[HMQ_PROTO_MTU], out[HMQ_PROTO_MTU];
+  uint64_t local = 5000000, host = 0;
+  for (int k = 0; k < 200; k++) {
+    host += 10000;
+    local += 10000;
+    hmq_module_receive(&m, p, beacon(p, (uint16_t)k, host, HMQ_MSG_SYNC_BEACON), local);
+  }
+  uint8_t rtt[8] = {HMQ_PROTO_VERSION, HMQ_MSG_SYNC_RTT, 0, 0};
+  hmq_put_u32(rtt + 4, 2000);
+  hmq_module_receive(&m, rtt, sizeof(rtt), local);
+
+  const int iters = 20000;
+  double b[BATCHES], mo[BATCHES], st[BATCHES], bad[BATCHES];
+  for (int r = 0; r < BATCHES; r++) {
+    double t0 = now_ns();
+    for (int k = 0; k < iters; k++) {
+      host += 10000;
+      local += 10000;
+      hmq_module_receive(&m, p, beacon(p, (uint16_t)k, host, HMQ_MSG_SYNC_BEACON), local);
+    }
+    b[r] = (now_ns() - t0) / iters;
+    uint8_t mocap[16] = {HMQ_PROTO_VERSION, HMQ_MSG_MOCAP};
+    t0 = now_ns();
+    for (int k = 0; k < iters; k++) {
+      local += 8333;
+      host += 8333;
+      hmq_put_u32(mocap + 2, (uint32_t)(host - 10000));
+      hmq_put_u16(mocap + 8, (uint16_t)(k % 7));
+      hmq_put_u16(mocap + 10, 1000);
+      hmq_put_u32(mocap + 12, hmq_quat_pack(hmq_mkquat(1.0f, 0.0f, 0.0f, 0.0f)));
+      hmq_module_receive(&m, mocap, sizeof(mocap), local);
+    }
+    mo[r] = (now_ns() - t0) / iters;
+    uint8_t status[2] = {HMQ_PROTO_VERSION, HMQ_MSG_STATUS_REQUEST};
+    t0 = now_ns();
+    for (int k = 0; k < iters; k++) {
+      hmq_module_receive(&m, status, sizeof(status), local);
+      hmq_module_pop_tx(&m, out);
+    }
+    st[r] = (now_ns() - t0) / iters;
+    uint8_t junk[7] = {HMQ_PROTO_VERSION, 0x7f, 1, 2, 3, 4, 5};
+    t0 = now_ns();
+    for (int k = 0; k < iters; k++) hmq_module_receive(&m, junk, sizeof(junk), local);
+    bad[r] = (now_ns() - t0) / iters;
+  }
+  sort(b, BATCHES);
+  sort(mo, BATCHES);
+  sort(st, BATCHES);
+  sort(bad, BATCHES);
+  printf("  \"packet_ns\": {\"sync_beacon\": %.1f, \"mocap\": %.1f, \"status_request\": %.1f, \"unknown_type\": %.1f},\n",
+         b[BATCHES / 2], mo[BATCHES / 2], st[BATCHES / 2], bad[BATCHES / 2]);
+}
+
 int main(void) {
   static const int sizes[4] = {1, 2, 4, 8};
   printf("{\n  \"what\": \"host C timings of firmware/core (median of %d batches)\",\n", BATCHES);
-  printf("  \"units\": {\"control_structure_ns\": \"ns\", \"control_module_ns\": \"ns\", \"configure_us\": \"us\"},\n");
-  printf("  \"config_bytes\": %u,\n  \"cases\": [\n", (unsigned)sizeof(struct hmq_config));
+  printf("  \"units\": {\"control_structure_ns\": \"ns\", \"control_module_ns\": \"ns\", \"configure_us\": \"us\", \"packet_ns\": \"ns\"},\n");
+  printf("  \"config_bytes\": %u,\n  \"module_bytes\": %u,\n", (unsigned)sizeof(struct hmq_config),
+         (unsigned)sizeof(struct hmq_module));
+  bench_packets();
+  printf("  \"cases\": [\n");
   int first = 1;
   for (int dof = 4; dof <= 6; dof++) {
     for (int k = 0; k < 4; k++) {
