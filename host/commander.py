@@ -126,7 +126,8 @@ class Commander:
         s = self._streams
         if now >= s.next_beacon_us:
             s.beacon_seq = (s.beacon_seq + 1) & 0xFFFF
-            self._send_all(P.SyncBeacon(s.beacon_seq, now).encode())
+            flags = P.BEACON_BROADCAST if self.transport.supports_broadcast else 0
+            self._send_all(P.SyncBeacon(s.beacon_seq, now, flags).encode())
             s.next_beacon_us = now + s.beacon_period_us
         if self.mocap is not None and now >= s.next_mocap_us:
             pose = self.mocap(now)

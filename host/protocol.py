@@ -88,12 +88,16 @@ class UploadCommit(Message):
     kind: int
 
 
+BEACON_BROADCAST = 1
+
+
 @dataclass(frozen=True)
 class SyncBeacon(Message):
     TYPE = 0x20
-    FORMAT = "HQ"
+    FORMAT = "HQB"
     seq: int
     host_us: int
+    flags: int = 0  # BEACON_BROADCAST when sent to every module at once
 
 
 @dataclass(frozen=True)

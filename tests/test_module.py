@@ -341,7 +341,7 @@ def test_clock_agreement_after_two_seconds_of_broadcast_sync() -> None:
 def test_times_near_the_top_of_the_clock_are_refused_not_overflowed() -> None:
     """A fuzz find: a beacon stamped near 2^63 us overflowed the clock filter's arithmetic."""
     m = ModuleRuntime()
-    assert m.receive(P.SyncBeacon(1, 1000).encode(), 5000) == 0
+    assert m.receive(P.SyncBeacon(1, 1000, 0).encode(), 5000) == 0
     assert m.receive(P.SyncBeacon(2, 2**63 + 5).encode(), 6000) == -43
     assert m.receive(P.SyncBeacon(3, 2**62).encode(), 7000) == -43
     assert m.status().rx_errors == 2

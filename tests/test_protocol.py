@@ -31,7 +31,7 @@ messages = st.one_of(
     st.builds(P.UploadBegin, u8, u16, u32),
     st.builds(P.UploadChunk, u8, u16, st.binary(min_size=1, max_size=P.CHUNK_DATA)),
     st.builds(P.UploadCommit, u8),
-    st.builds(P.SyncBeacon, u16, u64),
+    st.builds(P.SyncBeacon, u16, u64, u8),
     st.builds(P.SyncRequest, u16, u64),
     st.builds(P.SyncRtt, u16, u32),
     st.builds(P.Mocap, u32, i16, i16, i16, u32),

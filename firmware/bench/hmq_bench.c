@@ -121,7 +121,8 @@ static size_t beacon(uint8_t *p, uint16_t seq, uint64_t host_us, uint8_t type) {
   p[1] = type;
   hmq_put_u16(p + 2, seq);
   hmq_put_u64(p + 4, host_us);
-  return 12;
+  p[12] = HMQ_BEACON_BROADCAST;
+  return 13;
 }
 
 static void bench_packets(void) {

@@ -268,7 +268,7 @@ static int on_upload_commit(struct hmq_module *m, const uint8_t *a, size_t n) {
 /* ---- clock ---- */
 
 static int on_sync(struct hmq_module *m, uint8_t type, const uint8_t *a, size_t n, uint64_t local_us) {
-  if (n != 10) {
+  if (n != (type == HMQ_MSG_SYNC_BEACON ? 11u : 10u)) {
     m->rx_errors++;
     m->last_error = HMQ_ERR_PACKET_LENGTH;
     return HMQ_ERR_PACKET_LENGTH;
@@ -280,7 +280,15 @@ static int on_sync(struct hmq_module *m, uint8_t type, const uint8_t *a, size_t 
     m->last_error = HMQ_ERR_PACKET_RANGE;
     return HMQ_ERR_PACKET_RANGE;
   }
-  hmq_clock_add_sample(&m->clock, local_us, host_us);
+  /* a broadcast beacon reaches every module with the same delay, so its error is common to the
+   * structure and cancels between modules; when beacons are broadcast, unicast requests (each
+   * link's own jitter) stay out of the filter. Without broadcast every sample helps. */
+  if (type == HMQ_MSG_SYNC_BEACON) {
+    m->beacons_broadcast = (a[10] & HMQ_BEACON_BROADCAST) != 0;
+    hmq_clock_add_sample(&m->clock, local_us, host_us);
+  } else if (!m->beacons_broadcast) {
+    hmq_clock_add_sample(&m->clock, local_us, host_us);
+  }
   if (type == HMQ_MSG_SYNC_REQUEST) {
     uint8_t p[26];
     header(p, HMQ_MSG_SYNC_REPLY);

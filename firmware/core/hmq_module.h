@@ -104,6 +104,7 @@ struct hmq_module {
   struct hmq_vec land_from;        /* where the landing started */
   float land_yaw;
   bool host_seen;
+  bool beacons_broadcast;          /* the last beacon said it was broadcast */
   uint64_t last_rx_local_us, last_status_local_us, now_local_us;
   /* counters */
   uint32_t rx_ok, rx_errors, saturated_steps, steps, tx_dropped, mocap_dropped;

@@ -30,7 +30,7 @@ enum hmq_msg_host {
   HMQ_MSG_UPLOAD_BEGIN = 0x10,   /* kind u8, total_len u16, crc32 u32 */
   HMQ_MSG_UPLOAD_CHUNK = 0x11,   /* kind u8, seq u16, data[1..25] */
   HMQ_MSG_UPLOAD_COMMIT = 0x12,  /* kind u8 */
-  HMQ_MSG_SYNC_BEACON = 0x20,    /* seq u16, host_us u64 (no reply) */
+  HMQ_MSG_SYNC_BEACON = 0x20,    /* seq u16, host_us u64, flags u8 (no reply) */
   HMQ_MSG_SYNC_REQUEST = 0x21,   /* seq u16, host_us u64 */
   HMQ_MSG_SYNC_RTT = 0x22,       /* seq u16, rtt_us u32 (no reply) */
   HMQ_MSG_MOCAP = 0x30,          /* t_us u32, x y z i16 mm, quat u32 smallest three (no reply) */
@@ -51,6 +51,9 @@ enum hmq_msg_module {
 };
 
 enum hmq_upload_kind { HMQ_UPLOAD_CONFIG = 1, HMQ_UPLOAD_PROGRAM = 2 };
+
+/* SYNC_BEACON flags */
+#define HMQ_BEACON_BROADCAST 1u /* sent to every module at once */
 
 /* ---- little-endian fields ---- */
 

@@ -27,7 +27,7 @@ def conversation(preset: str, index: int) -> bytes:
     host = 0
     for k in range(60):  # 60 beacons, 10.5 ms apart: the target advances 2 ms a step and 0.5 ms a record
         host += 10500
-        out += record(P.SyncBeacon(k, host).encode(), steps=5)
+        out += record(P.SyncBeacon(k, host, P.BEACON_BROADCAST).encode(), steps=5)
         if k % 10 == 0:
             out += record(P.SyncRequest(k, host).encode(), steps=0) + record(P.SyncRtt(k, 2000).encode(), steps=0)
     out += record(P.Mocap.from_pose(host, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0)).encode())
