@@ -146,10 +146,13 @@ def _closest_in_span(basis: np.ndarray, prefs: list[np.ndarray]) -> np.ndarray:
     return Q[:, 0]
 
 
+ORIENT_TOL = 1e-3  # |cos| below which a reference direction counts as perpendicular
+
+
 def _signed(v: np.ndarray, refs: list[np.ndarray]) -> np.ndarray:
     for r in refs:
         d = v @ r
-        if abs(d) > 1e-5:
+        if abs(d) > ORIENT_TOL:
             return v if d > 0 else -v
     return v
 

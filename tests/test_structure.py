@@ -65,6 +65,9 @@ def test_fframe_matches_reference(spec: StructureSpec) -> None:
     assume(ref.refusal(rs) is None)
     R_ref, sig_ref, rank_f = ref.fframe(rs)
     assume(rank_f == 1 or not plane_tie_borderline(rs, R_ref[:, 2]))
+    mean = rs.A[:3].sum(axis=1)
+    cos_mean = abs(R_ref[:, 2] @ mean) / np.linalg.norm(mean)
+    assume(not (1e-4 < cos_mean < 1e-2) and not any(1e-4 < abs(R_ref[k, 0]) < 1e-2 for k in range(3)))
     s = build(spec)
     event(f"rank_force={rank_f}, tie={not np.all(np.abs(np.diff(sig_ref)) > 1e-6 * sig_ref[0])}")
     assert s.rank_force == rank_f
@@ -72,8 +75,9 @@ def test_fframe_matches_reference(spec: StructureSpec) -> None:
     np.testing.assert_allclose(s.R_SF, R_ref, atol=2e-4)
     np.testing.assert_allclose(s.R_SF.T @ s.R_SF, np.eye(3), atol=1e-5)
     assert np.linalg.det(s.R_SF) == pytest.approx(1.0, abs=1e-5)
-    # z_F points towards the mean thrust
-    assert s.R_SF[:, 2] @ rs.A[:3].sum(axis=1) > 0
+    # z_F points towards the mean thrust, unless perpendicular to it (then the e3/e1 rule decides)
+    if cos_mean > 1e-2:
+        assert s.R_SF[:, 2] @ mean > 0
 
 
 @given(structures())

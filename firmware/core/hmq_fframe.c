@@ -6,11 +6,14 @@
 
 static const struct hmq_vec e_axis[3] = {{1.0f, 0.0f, 0.0f}, {0.0f, 1.0f, 0.0f}, {0.0f, 0.0f, 1.0f}};
 
+/* below this |cos| a reference direction is taken as perpendicular: float32 cannot tell its sign */
+#define HMQ_ORIENT_TOL 1e-3f
+
 /* flip v so that its first clearly non-zero component along ref[0], ref[1], ref[2] is positive */
 static struct hmq_vec orient(struct hmq_vec v, const struct hmq_vec ref[3]) {
   for (int k = 0; k < 3; k++) {
     float d = hmq_vdot(v, ref[k]);
-    if (fabsf(d) > 1e-5f) return d > 0.0f ? v : hmq_vneg(v);
+    if (fabsf(d) > HMQ_ORIENT_TOL) return d > 0.0f ? v : hmq_vneg(v);
   }
   return v;
 }

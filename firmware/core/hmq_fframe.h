@@ -3,7 +3,8 @@
  * "Control"), from the SVD of the force rows A_f of the design matrix.
  *
  *   z_F: the left singular vector of A_f with the largest singular value,
- *        signed so that z_F . (A_f 1) > 0 (towards the mean thrust).
+ *        signed so that z_F . (A_f 1) > 0 (towards the mean thrust); when z_F
+ *        is perpendicular to the mean thrust (|cos| < 1e-3), towards e3, then e1.
  *   x_F: rank(A_f) > 1: the direction of largest thrust in the plane normal
  *        to z_F, i.e. the second left singular vector, signed so x_F . e1 > 0
  *        (then e2, e3 when that is zero).
