@@ -108,10 +108,16 @@ static void send_status(struct hmq_module *m) {
   m->last_status_local_us = m->now_local_us;
 }
 
-/* a dropped packet: counted, remembered, and answered when the host asked for an answer */
-static int refuse(struct hmq_module *m, uint8_t type, int code) {
+/* a dropped packet: counted and remembered */
+static int drop(struct hmq_module *m, int code) {
   m->rx_errors++;
   m->last_error = (int8_t)code;
+  return code;
+}
+
+/* ... and answered when the host asked for an answer */
+static int refuse(struct hmq_module *m, uint8_t type, int code) {
+  drop(m, code);
   switch (type) {
     case HMQ_MSG_STATUS_REQUEST:
     case HMQ_MSG_UPLOAD_BEGIN:
@@ -206,11 +212,7 @@ static int on_upload_begin(struct hmq_module *m, const uint8_t *a, size_t n) {
 }
 
 static int on_upload_chunk(struct hmq_module *m, const uint8_t *a, size_t n) {
-  if (n < 4) {
-    m->rx_errors++;
-    m->last_error = HMQ_ERR_PACKET_LENGTH;
-    return HMQ_ERR_PACKET_LENGTH;
-  }
+  if (n < 4) return drop(m, HMQ_ERR_PACKET_LENGTH);
   uint8_t kind = a[0];
   uint16_t seq = hmq_get_u16(a + 1);
   size_t len = n - 3;
@@ -222,10 +224,8 @@ static int on_upload_chunk(struct hmq_module *m, const uint8_t *a, size_t n) {
   } else if (seq != m->up.next_seq) err = HMQ_ERR_CHUNK_ORDER;
   else if (m->up.received + len > m->up.total) err = HMQ_ERR_UPLOAD_STATE;
   if (err) {
-    m->rx_errors++;
-    m->last_error = (int8_t)err;
     send_chunk_ack(m, kind, m->up.next_seq, err); /* says which chunk it expects */
-    return err;
+    return drop(m, err);
   }
   memcpy(m->up.data + m->up.received, a + 3, len);
   m->up.received = (uint16_t)(m->up.received + len);
@@ -235,17 +235,9 @@ static int on_upload_chunk(struct hmq_module *m, const uint8_t *a, size_t n) {
 }
 
 static int on_upload_commit(struct hmq_module *m, const uint8_t *a, size_t n) {
-  if (n != 1) {
-    m->rx_errors++;
-    m->last_error = HMQ_ERR_PACKET_LENGTH;
-    return HMQ_ERR_PACKET_LENGTH;
-  }
+  if (n != 1) return drop(m, HMQ_ERR_PACKET_LENGTH);
   uint8_t kind = a[0];
-  if (kind != HMQ_UPLOAD_CONFIG && kind != HMQ_UPLOAD_PROGRAM) {
-    m->rx_errors++;
-    m->last_error = HMQ_ERR_PACKET_RANGE;
-    return HMQ_ERR_PACKET_RANGE;
-  }
+  if (kind != HMQ_UPLOAD_CONFIG && kind != HMQ_UPLOAD_PROGRAM) return drop(m, HMQ_ERR_PACKET_RANGE);
   if (!m->up.active && m->up.last_commit_len[kind]) {
     tx_push(m, m->up.last_commit[kind], m->up.last_commit_len[kind]); /* the reply was lost: say it again */
     return HMQ_OK;
@@ -257,29 +249,17 @@ static int on_upload_commit(struct hmq_module *m, const uint8_t *a, size_t n) {
   m->up.active = false;
   if (!err) err = kind == HMQ_UPLOAD_CONFIG ? apply_config(m, m->up.data, m->up.total)
                                             : apply_program(m, m->up.data, m->up.total);
-  if (err) {
-    m->rx_errors++;
-    m->last_error = (int8_t)err;
-  }
   send_commit_result(m, kind, err);
-  return err;
+  return err ? drop(m, err) : HMQ_OK;
 }
 
 /* ---- clock ---- */
 
 static int on_sync(struct hmq_module *m, uint8_t type, const uint8_t *a, size_t n, uint64_t local_us) {
-  if (n != (type == HMQ_MSG_SYNC_BEACON ? 11u : 10u)) {
-    m->rx_errors++;
-    m->last_error = HMQ_ERR_PACKET_LENGTH;
-    return HMQ_ERR_PACKET_LENGTH;
-  }
+  if (n != (type == HMQ_MSG_SYNC_BEACON ? 11u : 10u)) return drop(m, HMQ_ERR_PACKET_LENGTH);
   uint16_t seq = hmq_get_u16(a);
   uint64_t host_us = hmq_get_u64(a + 2);
-  if (host_us >= HMQ_CLOCK_MAX_US) {
-    m->rx_errors++;
-    m->last_error = HMQ_ERR_PACKET_RANGE;
-    return HMQ_ERR_PACKET_RANGE;
-  }
+  if (host_us >= HMQ_CLOCK_MAX_US) return drop(m, HMQ_ERR_PACKET_RANGE);
   /* a broadcast beacon reaches every module with the same delay, so its error is common to the
    * structure and cancels between modules; when beacons are broadcast, unicast requests (each
    * link's own jitter) stay out of the filter. Without broadcast every sample helps. */
@@ -303,17 +283,9 @@ static int on_sync(struct hmq_module *m, uint8_t type, const uint8_t *a, size_t 
 }
 
 static int on_sync_rtt(struct hmq_module *m, const uint8_t *a, size_t n) {
-  if (n != 6) {
-    m->rx_errors++;
-    m->last_error = HMQ_ERR_PACKET_LENGTH;
-    return HMQ_ERR_PACKET_LENGTH;
-  }
+  if (n != 6) return drop(m, HMQ_ERR_PACKET_LENGTH);
   uint32_t rtt = hmq_get_u32(a + 2);
-  if (rtt > 1000000u) {
-    m->rx_errors++;
-    m->last_error = HMQ_ERR_PACKET_RANGE;
-    return HMQ_ERR_PACKET_RANGE;
-  }
+  if (rtt > 1000000u) return drop(m, HMQ_ERR_PACKET_RANGE);
   hmq_clock_add_rtt(&m->clock, rtt);
   return HMQ_OK;
 }
@@ -321,11 +293,7 @@ static int on_sync_rtt(struct hmq_module *m, const uint8_t *a, size_t n) {
 /* ---- mocap ---- */
 
 static int on_mocap(struct hmq_module *m, const uint8_t *a, size_t n, uint64_t local_us) {
-  if (n != 14) {
-    m->rx_errors++;
-    m->last_error = HMQ_ERR_PACKET_LENGTH;
-    return HMQ_ERR_PACKET_LENGTH;
-  }
+  if (n != 14) return drop(m, HMQ_ERR_PACKET_LENGTH);
   if (!hmq_clock_synced(&m->clock)) {
     m->mocap_dropped++; /* a pose stamped in a time we cannot read yet */
     return HMQ_ERR_NOT_SYNCED;
@@ -416,11 +384,7 @@ static int on_command(struct hmq_module *m, uint8_t type, const uint8_t *a, size
 
 int hmq_module_receive(struct hmq_module *m, const uint8_t *pkt, size_t len, uint64_t local_us) {
   if (!m || !pkt) return HMQ_ERR_NULL;
-  if (len < HMQ_PROTO_HEADER || len > HMQ_PROTO_MTU) {
-    m->rx_errors++;
-    m->last_error = HMQ_ERR_PACKET_LENGTH;
-    return HMQ_ERR_PACKET_LENGTH;
-  }
+  if (len < HMQ_PROTO_HEADER || len > HMQ_PROTO_MTU) return drop(m, HMQ_ERR_PACKET_LENGTH);
   uint8_t type = pkt[1];
   if (pkt[0] != HMQ_PROTO_VERSION) return refuse(m, type, HMQ_ERR_PACKET_VERSION);
   const uint8_t *a = pkt + HMQ_PROTO_HEADER;
@@ -445,9 +409,7 @@ int hmq_module_receive(struct hmq_module *m, const uint8_t *pkt, size_t len, uin
     case HMQ_MSG_DISARM:
     case HMQ_MSG_EMERGENCY: err = on_command(m, type, a, n); break;
     default:
-      m->rx_errors++;
-      m->last_error = HMQ_ERR_PACKET_TYPE;
-      return HMQ_ERR_PACKET_TYPE;
+      return drop(m, HMQ_ERR_PACKET_TYPE);
   }
   /* a well-formed packet, even a refused request, shows the host is there */
   if (err != HMQ_ERR_PACKET_LENGTH) {
