@@ -52,6 +52,7 @@ def test_bench_prints_every_case_as_json() -> None:
     assert all(c["inter_module_skew_us"]["p99"] >= 0 and c["host_offset_us"]["max"] >= 0 for c in clock)
     core = report["core"]
     assert set(core["packet_ns"]) == {"sync_beacon", "mocap", "status_request", "unknown_type"}
+    assert core["module_step_ns"] > 0, "the benchmarked module reached flying"
     cases = {(c["dof"], c["modules"]): c for c in core["cases"]}
     assert set(cases) == {(d, n) for d in (4, 5, 6) for n in (1, 2, 4, 8)}
     for (dof, n), c in cases.items():
@@ -59,3 +60,14 @@ def test_bench_prints_every_case_as_json() -> None:
             assert c["control_module_ns"] is None and "rank(A) <= 4" in c["note"]
         else:
             assert c["control_structure_ns"] > 0 and c["control_module_ns"] > 0 and c["configure_us"] > 0
+
+
+def test_demo_takes_every_preset_through_flight_and_landing(capsys: pytest.CaptureFixture[str]) -> None:
+    from hmodquad import demo
+
+    assert demo.main() == 0
+    out = capsys.readouterr().out
+    for name, n in (("helix4", 1), ("rect5", 2), ("rect6", 4)):
+        section = out.split(f"{name}:")[1].split("\n\n")[0]
+        assert f"modes {['flying'] * n}" in section
+        assert f"modes {['synced'] * n}" in section
