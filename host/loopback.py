@@ -4,8 +4,9 @@ Each module is the compiled C runtime (:class:`hmodquad.runtime.ModuleRuntime`)
 with its own crystal: local_us = boot_offset + (1 + drift) * host_us. Every
 packet, both ways, is delayed by latency + jitter (uniform) and lost with a
 probability; time is simulated, so a test runs as fast as the CPU allows. The
-modules step at their 500 Hz control rate with sensors of a structure at rest
-unless a ``sensors`` callback says otherwise. No physics: that is the simulator's.
+modules step at their 500 Hz control rate with sensors of a structure at rest,
+unless a ``sensors`` callback or a ``world`` (physics: :mod:`hmodquad.sim.world`)
+says otherwise.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import heapq
 import random
 from collections.abc import Callable
+from typing import Protocol
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,6 +25,14 @@ CONTROL_PERIOD_US = 2000
 
 # (module, host_us) -> (gyro rad/s, specific force m/s^2), both in the module frame
 SensorModel = Callable[[int, int], tuple[np.ndarray, np.ndarray]]
+
+
+class World(Protocol):
+    """Physics for the modules: what they sense, and what their rotor forces do."""
+
+    def sensors(self, module: int, now_us: int) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def apply(self, forces: np.ndarray, now_us: int, dt_us: int) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -58,6 +68,7 @@ class LoopbackTransport:
         seed: int = 0,
         broadcast: bool = True,
         sensors: SensorModel | None = None,
+        world: World | None = None,
     ) -> None:
         if not links:
             raise ValueError("a loopback needs at least one module link")
@@ -65,7 +76,8 @@ class LoopbackTransport:
         self.modules = [ModuleRuntime() for _ in links]
         self._rng = random.Random(seed)
         self._broadcast = broadcast
-        self._sensors = sensors
+        self._sensors = world.sensors if world is not None else sensors
+        self._world = world
         self._now = 0
         self._next_step = 0
         self._events: list[_Event] = []
@@ -139,6 +151,8 @@ class LoopbackTransport:
             self.forces[i] = m.step(self.local_us(i), gyro, accel)
             for packet in m.pop_tx():
                 self._schedule(True, i, packet)
+        if self._world is not None:
+            self._world.apply(self.forces, self._now, CONTROL_PERIOD_US)
 
     def _advance(self, until_us: int, stop_at_host_packet: bool = False) -> None:
         """Run deliveries and control steps in time order up to until_us (or the first packet for the host)."""
