@@ -244,6 +244,8 @@ class ModuleStatus(C.Structure):
         ("vel", Vec),
         ("quat", Quat),
         ("forces", C.c_float * 4),
+        ("ref", Reference),
+        ("att_ref", Quat),
     ]
 
 

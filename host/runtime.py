@@ -67,6 +67,8 @@ class RuntimeStatus:
     vel: np.ndarray
     quat: np.ndarray
     forces: np.ndarray
+    ref_pos: np.ndarray  # m, the last step's position reference
+    att_ref: np.ndarray  # ^W q_F desired at the last controlled step, (w, x, y, z)
 
 
 class ModuleRuntime:
@@ -132,4 +134,6 @@ class ModuleRuntime:
             vel=v(s.vel),
             quat=np.array([s.quat.w, s.quat.x, s.quat.y, s.quat.z]),
             forces=np.array(s.forces[:]),
+            ref_pos=v(s.ref.pos),
+            att_ref=np.array([s.att_ref.w, s.att_ref.x, s.att_ref.y, s.att_ref.z]),
         )

@@ -52,14 +52,22 @@ class BodyState:
 class StructurePhysics:
     """One rigid structure and its rotors."""
 
-    def __init__(self, structure: Structure, rotor_tau_s: float = ROTOR_TAU_S) -> None:
+    def __init__(
+        self,
+        structure: Structure,
+        rotor_tau_s: float = ROTOR_TAU_S,
+        thrust_gain: np.ndarray | None = None,
+        mass_scale: float = 1.0,
+    ) -> None:
+        """thrust_gain (per rotor) and mass_scale make the true structure differ from the configured one."""
         self.structure = structure
-        self.mass = structure.mass
+        self.mass = structure.mass * mass_scale
         self.inertia = structure.inertia
         self.inertia_inv = np.linalg.inv(structure.inertia)
         self.A = structure.A
         self.max_thrust = structure.max_thrust
         self.rotor_tau_s = rotor_tau_s
+        self.thrust_gain = np.ones(len(self.max_thrust)) if thrust_gain is None else np.asarray(thrust_gain, float)
         self.state = BodyState(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3))
         self.thrust = np.zeros(len(self.max_thrust))  # N, actual
         self.accel = np.zeros(3)  # m/s^2, world, of the last step
@@ -72,7 +80,7 @@ class StructurePhysics:
 
     def step(self, command_n: np.ndarray, dt: float) -> None:
         """Advance dt seconds with the rotors commanded to command_n (N each)."""
-        target = np.clip(command_n, 0.0, self.max_thrust)
+        target = np.clip(command_n * self.thrust_gain, 0.0, self.max_thrust)
         # the rotors' first-order lag, exact over the step; thrust held over the RK4 stages
         self.thrust = target + (self.thrust - target) * np.exp(-dt / self.rotor_tau_s)
         wrench = self.A @ self.thrust

@@ -2,9 +2,10 @@
 
 Plug a :class:`SimWorld` into :class:`hmodquad.loopback.LoopbackTransport`
 (``world=``) and the commander's ``mocap=``: each module then reads its own
-gyro and accelerometer (in its own frame) from the physics, its rotor forces
-drive the physics, and the commander relays motion-capture poses taken at
-120 Hz with a latency, exactly as it would from a real system.
+gyro and accelerometer (in its own frame, with noise and bias) from the
+physics, its rotor forces drive the physics, and the commander relays
+motion-capture frames taken at 120 Hz, delivered late and sometimes lost,
+exactly as it would from a real system.
 
 Until a module first commands thrust the structure is held still at its start
 pose (on a stand, as it were: the modules are configured and synchronised
@@ -14,6 +15,7 @@ first); it is released hovering, rotors at their hover thrusts.
 from __future__ import annotations
 
 import bisect
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -25,9 +27,46 @@ from .physics import GRAVITY, StructurePhysics, quat_to_matrix
 PHYSICS_DT_S = 0.001  # 1 kHz, two RK4 steps per 500 Hz control step
 
 
+@dataclass(frozen=True)
+class Imperfections:
+    """What makes the simulated world unlike the model. Defaults are the simulator's defaults."""
+
+    gyro_noise_rad_s: float = 0.005  # white, per 500 Hz sample (0.3 deg/s): a MEMS gyro like the BMI088
+    gyro_bias_rad_s: float = 0.005  # constant per module and axis, uniform +-
+    accel_noise_m_s2: float = 0.05  # white, per sample
+    accel_bias_m_s2: float = 0.05  # constant per module and axis, uniform +-
+    mocap_noise_m: float = 0.0005  # per axis, per frame (a well-calibrated optical system)
+    mocap_noise_rad: float = 0.002  # per axis, per frame (0.1 deg)
+    mocap_latency_us: int = 10_000  # from the frame being taken to the host having it
+    mocap_dropout: float = 0.005  # probability a frame is lost
+    radio_latency_us: int = 1000  # each way, minimum
+    radio_jitter_us: int = 3000  # each way, uniform [0, jitter]
+    radio_loss: float = 0.01  # each packet, each way
+    clock_drift_ppm: float = 100.0  # each module's crystal, uniform +-
+    rotor_thrust_error: float = 0.0  # each rotor's true thrust coefficient, relative, uniform +-
+    mass_error: float = 0.0  # the true mass, relative
+
+    @classmethod
+    def ideal(cls) -> Imperfections:
+        """Every imperfection off: exact sensors, instant lossless radio, perfect clocks."""
+        return cls(**{f.name: 0 for f in fields(cls)})
+
+
 def _rot_z(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _small_rotation_quat(v: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(v))
+    if angle < 1e-12:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    return np.concatenate(([np.cos(angle / 2)], np.sin(angle / 2) * v / angle))
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, v1, w2, v2 = a[0], a[1:], b[0], b[1:]
+    return np.concatenate(([w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)))
 
 
 class SimWorld:
@@ -37,23 +76,29 @@ class SimWorld:
         start_pos: np.ndarray,
         start_quat: np.ndarray,
         *,
+        imperfections: Imperfections | None = None,
         mocap_rate_hz: float = 120.0,
-        mocap_latency_us: int = 10_000,
-        mocap_noise_m: float = 0.0,
         seed: int = 0,
     ) -> None:
-        self.physics = StructurePhysics(structure)
+        imp = Imperfections.ideal() if imperfections is None else imperfections
+        self.imperfections = imp
+        self._rng = np.random.default_rng(seed)
+        n_rotors = len(structure.max_thrust)
+        gain = 1.0 + self._rng.uniform(-1, 1, n_rotors) * imp.rotor_thrust_error
+        self.physics = StructurePhysics(structure, thrust_gain=gain, mass_scale=1.0 + imp.mass_error)
         self.physics.hover_at(start_pos, start_quat)
         self.held = True
+        n = len(structure.spec.modules)
         self.R_SM = [_rot_z(m.yaw) for m in structure.spec.modules]
+        self.gyro_bias = self._rng.uniform(-1, 1, (n, 3)) * imp.gyro_bias_rad_s
+        self.accel_bias = self._rng.uniform(-1, 1, (n, 3)) * imp.accel_bias_m_s2
         self.max_thrust = structure.max_thrust
         self.mocap_period_us = int(1e6 / mocap_rate_hz)
-        self.mocap_latency_us = mocap_latency_us
-        self.mocap_noise_m = mocap_noise_m
         self.mocap_on = True
-        self._rng = np.random.default_rng(seed)
+        self._frame: tuple[int, Pose | None] = (-1, None)
         self._times: list[int] = [0]
         self._poses: list[tuple[np.ndarray, np.ndarray]] = [(self.physics.state.pos.copy(), self.physics.state.quat.copy())]
+        self.commands = np.zeros(n_rotors)  # N, the last step's commanded thrusts
 
     # ---- what the modules sense ----
 
@@ -64,17 +109,24 @@ class SimWorld:
         else:
             f_S = self.physics.specific_force_S()
         R = self.R_SM[module]
-        return R.T @ s.omega, R.T @ f_S
+        imp = self.imperfections
+        gyro = R.T @ s.omega + self.gyro_bias[module]
+        accel = R.T @ f_S + self.accel_bias[module]
+        if imp.gyro_noise_rad_s:
+            gyro = gyro + self._rng.normal(0.0, imp.gyro_noise_rad_s, 3)
+        if imp.accel_noise_m_s2:
+            accel = accel + self._rng.normal(0.0, imp.accel_noise_m_s2, 3)
+        return gyro, accel
 
     def apply(self, forces: np.ndarray, now_us: int, dt_us: int) -> None:
         """The modules' normalised rotor forces (n x 4) for the next dt_us."""
-        command = np.asarray(forces).ravel() * self.max_thrust
-        if self.held and np.any(command > 0):
+        self.commands = np.asarray(forces).ravel() * self.max_thrust
+        if self.held and np.any(self.commands > 0):
             self.held = False
         if not self.held:
             steps = max(1, round(dt_us * 1e-6 / PHYSICS_DT_S))
             for _ in range(steps):
-                self.physics.step(command, dt_us * 1e-6 / steps)
+                self.physics.step(self.commands, dt_us * 1e-6 / steps)
         self._times.append(now_us + dt_us)
         self._poses.append((self.physics.state.pos.copy(), self.physics.state.quat.copy()))
         if len(self._times) > 4096:
@@ -87,13 +139,23 @@ class SimWorld:
         return self._poses[k]
 
     def mocap(self, now_us: int) -> Pose | None:
-        """The newest frame: taken on the 120 Hz grid, delivered mocap_latency_us later."""
+        """The newest frame: taken on the 120 Hz grid, delivered mocap_latency_us later, maybe lost."""
         if not self.mocap_on:
             return None
-        taken = (now_us - self.mocap_latency_us) // self.mocap_period_us * self.mocap_period_us
-        if taken < 0:
+        imp = self.imperfections
+        frame = (now_us - imp.mocap_latency_us) // self.mocap_period_us
+        if frame < 0:
             return None
-        pos, quat = self.pose_at(taken)
-        if self.mocap_noise_m > 0:
-            pos = pos + self._rng.normal(0.0, self.mocap_noise_m, 3)
-        return Pose(int(taken), pos, quat)
+        if frame != self._frame[0]:  # each frame is drawn once: its noise, and whether it is lost
+            taken = int(frame * self.mocap_period_us)
+            pos, quat = self.pose_at(taken)
+            if imp.mocap_dropout and self._rng.random() < imp.mocap_dropout:
+                pose = None
+            else:
+                if imp.mocap_noise_m:
+                    pos = pos + self._rng.normal(0.0, imp.mocap_noise_m, 3)
+                if imp.mocap_noise_rad:
+                    quat = _qmul(_small_rotation_quat(self._rng.normal(0.0, imp.mocap_noise_rad, 3)), quat)
+                pose = Pose(taken, pos, quat)
+            self._frame = (frame, pose)
+        return self._frame[1]

@@ -9,11 +9,17 @@
 #define HMQ_EST_FUTURE_US 5000u    /* a pose this far ahead of us means a clock problem */
 
 void hmq_est_gains_default(struct hmq_est_gains *g) {
-  const float w = 2.0f * HMQ_PI * 3.0f, zeta = 0.7f;
-  g->pos_l1 = 2.0f * zeta * w;
-  g->pos_l2 = w * w;
+  const float w = 2.0f * HMQ_PI * 2.0f; /* a triple pole */
+  g->pos_l1 = 3.0f * w;
+  g->pos_l2 = 3.0f * w * w;
+  g->pos_l3 = w * w * w;
   g->att = 10.0f;
+  g->gyro_bias = 2.0f;
   g->use_accel = true;
+}
+
+static struct hmq_vec clamp_vec(struct hmq_vec v, float limit) {
+  return hmq_mkvec(hmq_clampf(v.x, -limit, limit), hmq_clampf(v.y, -limit, limit), hmq_clampf(v.z, -limit, limit));
 }
 
 void hmq_est_init(struct hmq_estimator *e, float module_yaw, const struct hmq_est_gains *g) {
@@ -47,7 +53,7 @@ static struct hmq_quat integrate(struct hmq_quat q, struct hmq_vec w, float dt) 
 }
 
 void hmq_est_predict(struct hmq_estimator *e, uint64_t t_us, struct hmq_vec gyro, struct hmq_vec accel) {
-  e->omega = hmq_mvmul(e->R_SM, gyro);
+  e->omega = hmq_vsub(hmq_mvmul(e->R_SM, gyro), e->gyro_bias);
   if (!e->initialized) {
     e->t_us = t_us;
     return;
@@ -60,6 +66,7 @@ void hmq_est_predict(struct hmq_estimator *e, uint64_t t_us, struct hmq_vec gyro
   if (e->gains.use_accel) {
     struct hmq_mat33 R = hmq_quat2rotmat(e->q);
     a = hmq_vsub(hmq_mvmul(R, hmq_mvmul(e->R_SM, accel)), hmq_mkvec(0.0f, 0.0f, HMQ_GRAVITY));
+    a = hmq_vsub(a, e->accel_bias);
   }
   e->pos = hmq_vadd(e->pos, hmq_vadd(hmq_vscl(dt, e->vel), hmq_vscl(0.5f * dt * dt, a)));
   e->vel = hmq_vadd(e->vel, hmq_vscl(dt, a));
@@ -145,6 +152,11 @@ int hmq_est_mocap(struct hmq_estimator *e, uint64_t t_meas_us, struct hmq_vec po
   e->pos = hmq_vadd(e->pos, dp);
   e->vel = hmq_vadd(e->vel, dv);
   e->q = hmq_qnormalize(hmq_qqmul(dq, e->q));
+  if (e->gains.use_accel) /* predictions running low: the bias estimate is too high */
+    e->accel_bias = clamp_vec(hmq_vsub(e->accel_bias, hmq_vscl(e->gains.pos_l3 * dt, innov)), HMQ_EST_MAX_ACCEL_BIAS);
+  /* the attitude error in S: the gyro over-reads by what the predictions over-rotated */
+  struct hmq_vec err_S = hmq_mtvmul(hmq_quat2rotmat(e->q), rot_err);
+  e->gyro_bias = clamp_vec(hmq_vsub(e->gyro_bias, hmq_vscl(e->gains.gyro_bias * dt, err_S)), HMQ_EST_MAX_GYRO_BIAS);
   /* the history after t_meas was predicted without this correction */
   for (int k = 0; k < e->hist_count; k++) {
     struct hmq_est_entry *h = &e->hist[k];

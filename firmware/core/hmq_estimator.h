@@ -13,9 +13,13 @@
  *     pose minus the prediction *at t_meas*, and the correction is applied to
  *     the present state and to the history after t_meas (so the next pose is
  *     not corrected twice). This compensates the mocap's latency.
- *   The correction is a second-order complementary filter on position
- *   (gains L1 = 2 zeta w, L2 = w^2 with w = 2 pi 3 Hz, zeta = 0.7, scaled by
- *   the time between poses) and a first-order one on attitude (10 1/s).
+ *   The correction is a third-order complementary filter on position,
+ *   velocity and the accelerometer's bias (in the world frame; gains
+ *   L1 = 3 w, L2 = 3 w^2, L3 = w^3, a triple pole at w = 2 pi 2 Hz, scaled by
+ *   the time between poses) and, on attitude, a proportional correction
+ *   (10 1/s) with an integral one that estimates the gyro's bias (2 1/s^2),
+ *   as Mahony's filter does. Without the bias states a 0.05 m/s^2 accelerometer
+ *   bias alone left a few millimetres of steady position error.
  *
  * The accelerometer sits on the module, not at the COM: rotational terms
  * (w x (w x r), dw/dt x r) are small at the rates a structure flies and the
@@ -32,11 +36,16 @@
 #define HMQ_EST_HISTORY 64 /* control steps kept: 128 ms at 500 Hz, the longest mocap latency we compensate */
 
 struct hmq_est_gains {
-  float pos_l1;   /* 1/s */
-  float pos_l2;   /* 1/s^2 */
-  float att;      /* 1/s */
-  bool use_accel; /* integrate the accelerometer (else constant velocity between poses) */
+  float pos_l1;    /* 1/s */
+  float pos_l2;    /* 1/s^2 */
+  float pos_l3;    /* 1/s^3: accelerometer bias */
+  float att;       /* 1/s */
+  float gyro_bias; /* 1/s^2 */
+  bool use_accel;  /* integrate the accelerometer (else constant velocity between poses) */
 };
+
+#define HMQ_EST_MAX_ACCEL_BIAS 1.0f /* m/s^2: the estimates are clamped to what a MEMS part can be off */
+#define HMQ_EST_MAX_GYRO_BIAS 0.2f  /* rad/s */
 
 struct hmq_est_entry {
   uint64_t t_us;
@@ -51,7 +60,9 @@ struct hmq_estimator {
   uint64_t t_us;           /* structure time of the state */
   struct hmq_vec pos, vel; /* world */
   struct hmq_quat q;       /* ^W q_S */
-  struct hmq_vec omega;    /* rad/s, S */
+  struct hmq_vec omega;    /* rad/s, S, bias removed */
+  struct hmq_vec accel_bias; /* m/s^2, world: subtracted from the rotated specific force */
+  struct hmq_vec gyro_bias;  /* rad/s, S */
   struct hmq_est_entry hist[HMQ_EST_HISTORY];
   uint8_t hist_head, hist_count;
   uint64_t last_mocap_us;  /* structure time of the newest pose used */

@@ -25,6 +25,7 @@ void hmq_module_init(struct hmq_module *m) {
   hmq_est_gains_default(&m->est_gains);
   hmq_clock_init(&m->clock);
   hmq_est_init(&m->est, 0.0f, &m->est_gains);
+  m->att_ref = hmq_mkquat(1.0f, 0.0f, 0.0f, 0.0f);
   m->mode = HMQ_MODE_IDLE;
 }
 
@@ -425,7 +426,8 @@ int hmq_module_receive(struct hmq_module *m, const uint8_t *pkt, size_t len, uin
 static void control(struct hmq_module *m, const struct hmq_reference *ref, float forces[HMQ_ROTORS_PER_MODULE]) {
   struct hmq_state x = {m->est.pos, m->est.vel, m->est.q, m->est.omega};
   uint8_t sat = 0;
-  int err = hmq_control_module(active_config(m), &m->gains, &x, ref, m->index, NULL, forces, &sat);
+  struct hmq_control_out out;
+  int err = hmq_control_module(active_config(m), &m->gains, &x, ref, m->index, &out, forces, &sat);
   if (err) {
     /* an estimate the controller refuses: nothing sensible to fly on */
     m->last_error = (int8_t)err;
@@ -434,6 +436,7 @@ static void control(struct hmq_module *m, const struct hmq_reference *ref, float
     return;
   }
   if (sat) m->saturated_steps++;
+  m->att_ref = hmq_rotmat2quat(out.R_des);
 }
 
 /* hold the estimate itself as the reference: zero position and velocity error, so
@@ -585,4 +588,6 @@ void hmq_module_get_status(const struct hmq_module *m, struct hmq_module_status 
   s->vel = m->est.vel;
   s->quat = m->est.q;
   memcpy(s->forces, m->forces, sizeof(s->forces));
+  s->ref = m->ref;
+  s->att_ref = m->att_ref;
 }

@@ -111,6 +111,7 @@ struct hmq_module {
   /* the last step's outputs, for telemetry and logs */
   float forces[HMQ_ROTORS_PER_MODULE];
   struct hmq_reference ref;
+  struct hmq_quat att_ref;         /* ^W q_F desired at the last controlled step */
   /* outgoing packets */
   uint8_t tx[HMQ_TX_QUEUE][HMQ_PROTO_MTU];
   uint8_t tx_len[HMQ_TX_QUEUE];
@@ -131,6 +132,8 @@ struct hmq_module_status {
   struct hmq_vec pos, vel;         /* estimate */
   struct hmq_quat quat;
   float forces[HMQ_ROTORS_PER_MODULE];
+  struct hmq_reference ref;        /* the last step's reference */
+  struct hmq_quat att_ref;         /* ^W q_F desired at the last controlled step */
 };
 
 void hmq_limits_default(struct hmq_limits *l);

@@ -1,0 +1,147 @@
+"""One simulated flight: a structure, a trajectory, the compiled modules, the commander.
+
+The run is what a real session would be: the commander configures every
+module, uploads the trajectory, synchronises the clocks, arms and starts them
+at one structure time while relaying motion capture, over simulated radio
+links; the structure starts at rest, hovering at the trajectory's start pose.
+The log has one row per control step (500 Hz) from the start time on.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hmodquad.commander import Commander
+from hmodquad.control import Controller, State
+from hmodquad.loopback import Link, LoopbackTransport
+from hmodquad.runtime import RuntimeStatus
+from hmodquad.structure import Structure, StructureSpec, build
+from hmodquad.trajectory import Trajectory
+
+from .physics import matrix_to_quat, quat_to_matrix
+from .world import Imperfections, SimWorld
+
+METRICS_AFTER_S = 1.0  # metrics ignore the first second (the start's transient)
+START_DELAY_S = 0.3
+
+
+@dataclass
+class SimResult:
+    structure: Structure
+    trajectory: Trajectory
+    columns: dict[str, np.ndarray]
+    metrics: dict[str, float]
+    modes: list[str] = field(default_factory=list)
+
+
+class _Recorder:
+    """A world that also logs every control step once the program has started."""
+
+    def __init__(self, world: SimWorld, trajectory: Trajectory) -> None:
+        self.world = world
+        self.trajectory = trajectory
+        self.start_us: int | None = None
+        self.module_status: Callable[[], RuntimeStatus] | None = None
+        self.rows: list[np.ndarray] = []
+
+    def sensors(self, module: int, now_us: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.world.sensors(module, now_us)
+
+    def apply(self, forces: np.ndarray, now_us: int, dt_us: int) -> None:
+        self.world.apply(forces, now_us, dt_us)
+        if self.start_us is None or now_us < self.start_us or self.module_status is None:
+            return
+        status = self.module_status()
+        if not self.rows and status.mode != "flying":
+            return  # the log starts with the first controlled step
+        t = (now_us - self.start_us) / 1e6
+        s = self.world.physics.state
+        ref = self.trajectory.evaluate(t)
+        self.rows.append(np.concatenate(([t], s.pos, s.quat, ref.pos, status.att_ref, self.world.commands)))
+
+
+def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """Rotation angle between stacks of rotation matrices."""
+    tr = np.einsum("nij,nij->n", Ra, Rb)  # trace(Ra^T Rb)
+    return np.degrees(np.arccos(np.clip((tr - 1) / 2, -1.0, 1.0)))
+
+
+def run(
+    spec: StructureSpec,
+    trajectory: Trajectory,
+    duration_s: float,
+    *,
+    imperfections: Imperfections | None = None,
+    seed: int = 0,
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
+    """Fly `trajectory` for duration_s seconds; imperfections default to Imperfections() (None: ideal)."""
+    imp = Imperfections() if imperfections is None else imperfections
+    structure = build(spec)
+    trajectory.validate(structure.dof)
+    wall0 = time.perf_counter()
+    r0 = trajectory.evaluate(0.0)
+    _, out0 = Controller(structure).thrusts(State.at_rest(r0.pos), r0)
+    world = SimWorld(structure, r0.pos, matrix_to_quat(out0.R_des @ structure.R_SF.T), imperfections=imp, seed=seed)
+    recorder = _Recorder(world, trajectory)
+    rng = random.Random(seed)
+    links = [
+        Link(
+            latency_us=imp.radio_latency_us,
+            jitter_us=imp.radio_jitter_us,
+            loss=imp.radio_loss,
+            drift_ppm=rng.uniform(-1, 1) * imp.clock_drift_ppm,
+            boot_offset_us=rng.randint(0, 10**9),
+        )
+        for _ in spec.modules
+    ]
+    transport = LoopbackTransport(links, seed=seed, world=recorder)
+    commander = Commander(transport, spec, mocap=world.mocap)
+    commander.configure()
+    commander.upload_program([(0.0, trajectory)])
+    commander.sync(2.0)
+    commander.arm()
+    module0 = transport.modules[0]
+    recorder.module_status = module0.status
+    recorder.start_us = commander.start(START_DELAY_S)
+    end_us = recorder.start_us + int(duration_s * 1e6)
+    while transport.now_us() < end_us:
+        commander.pump(min(0.1, (end_us - transport.now_us()) / 1e6))
+        if progress is not None:
+            progress(min(1.0, max(0.0, (transport.now_us() - recorder.start_us) / (end_us - recorder.start_us))))
+    simulated_s = transport.now_us() / 1e6
+    wall_s = time.perf_counter() - wall0
+    commander.refresh_status()
+
+    data = np.array(recorder.rows)
+    n_rotors = len(structure.max_thrust)
+    names = ["t", "x", "y", "z", "qw", "qx", "qy", "qz", "x_ref", "y_ref", "z_ref", "qw_ref", "qx_ref", "qy_ref", "qz_ref"]
+    names += [f"u{k // 4 + 1}_{k % 4 + 1}" for k in range(n_rotors)]  # module i, rotor M1..M4, N
+    columns = {name: data[:, k] for k, name in enumerate(names)}
+    return SimResult(structure, trajectory, columns, metrics(columns, structure, simulated_s, wall_s), commander.modes())
+
+
+def metrics(columns: dict[str, np.ndarray], structure: Structure, simulated_s: float, wall_s: float) -> dict[str, float]:
+    m = columns["t"] >= METRICS_AFTER_S
+    pos = np.column_stack([columns[k][m] for k in ("x", "y", "z")])
+    ref = np.column_stack([columns[k][m] for k in ("x_ref", "y_ref", "z_ref")])
+    err = np.linalg.norm(pos - ref, axis=1)
+    R_S = np.array([quat_to_matrix(q) for q in np.column_stack([columns[k][m] for k in ("qw", "qx", "qy", "qz")])])
+    R_ref = np.array([quat_to_matrix(q) for q in np.column_stack([columns[k][m] for k in ("qw_ref", "qx_ref", "qy_ref", "qz_ref")])])
+    att = _angle_deg(R_S @ structure.R_SF, R_ref)
+    thrust = np.column_stack([v[m] for k, v in columns.items() if k.startswith("u")])
+    clipped = (thrust <= 1e-9) | (thrust >= structure.max_thrust * (1 - 1e-6))
+    return {
+        "pos_rmse_m": float(np.sqrt(np.mean(err**2))),
+        "pos_max_m": float(err.max()),
+        "att_rmse_deg": float(np.sqrt(np.mean(att**2))),
+        "saturation_fraction": float(np.mean(clipped)),
+        "realtime_factor": float(simulated_s / wall_s),
+        "simulated_s": float(simulated_s),
+        "wall_s": float(wall_s),
+    }
