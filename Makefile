@@ -92,7 +92,7 @@ fuzz: setup $(FUZZ_BIN)
 
 demo: setup
 	@for p in helix4 rect5 rect6; do $(VENV)/bin/hmodquad design $$p || exit 1; echo; done
-	@$(VPY) -m hmodquad.demo
+	@$(VPY) -m hmodquad.demo build/demo
 
 clean:
 	rm -rf $(BUILD)

@@ -46,6 +46,7 @@ class _Recorder:
         self.world = world
         self.trajectory = trajectory
         self.start_us: int | None = None
+        self.end_us = 2**62
         self.module_status: Callable[[], RuntimeStatus] | None = None
         self.rows: list[np.ndarray] = []
 
@@ -54,7 +55,7 @@ class _Recorder:
 
     def apply(self, forces: np.ndarray, now_us: int, dt_us: int) -> None:
         self.world.apply(forces, now_us, dt_us)
-        if self.start_us is None or now_us < self.start_us or self.module_status is None:
+        if self.start_us is None or now_us < self.start_us or now_us >= self.end_us or self.module_status is None:
             return
         status = self.module_status()
         if not self.rows and status.mode != "flying":
@@ -109,7 +110,7 @@ def run(
     module0 = transport.modules[0]
     recorder.module_status = module0.status
     recorder.start_us = commander.start(START_DELAY_S)
-    end_us = recorder.start_us + int(duration_s * 1e6)
+    end_us = recorder.end_us = recorder.start_us + int(duration_s * 1e6)
     while transport.now_us() < end_us:
         commander.pump(min(0.1, (end_us - transport.now_us()) / 1e6))
         if progress is not None:

@@ -62,12 +62,14 @@ def test_bench_prints_every_case_as_json() -> None:
             assert c["control_structure_ns"] > 0 and c["control_module_ns"] > 0 and c["configure_us"] > 0
 
 
-def test_demo_takes_every_preset_through_flight_and_landing(capsys: pytest.CaptureFixture[str]) -> None:
+def test_demo_flies_the_three_experiments_and_prints_the_table(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     from hmodquad import demo
 
-    assert demo.main() == 0
+    monkeypatch.setattr(demo, "EXPERIMENTS", (("helix4", 0.0, 2.0), ("rect5", -5.0, 2.0), ("rect6", 0.0, 2.0)))
+    assert demo.main(str(tmp_path)) == 0
     out = capsys.readouterr().out
-    for name, n in (("helix4", 1), ("rect5", 2), ("rect6", 4)):
-        section = out.split(f"{name}:")[1].split("\n\n")[0]
-        assert f"modes {['flying'] * n}" in section
-        assert f"modes {['synced'] * n}" in section
+    for title, folder in (("helix4", "helix4"), ("rect5 pitch -5 deg", "rect5_pitch-5"), ("rect6", "rect6")):
+        assert any(line.startswith(title) and "mm" in line for line in out.splitlines())
+        assert (tmp_path / folder / "attitude.png").exists() and (tmp_path / folder / "log.csv").exists()
