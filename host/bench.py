@@ -56,6 +56,18 @@ def clock_case(n_modules: int, broadcast: bool, sync_s: float, seeds: int) -> di
     }
 
 
+def simulator_figures(seconds: float) -> dict[str, Any]:
+    """Real-time factor of each experiment with the default imperfections (the whole session, sync included)."""
+    from .presets import preset_structure, preset_trajectory
+    from .sim.runner import run
+
+    cases = []
+    for name, pitch in (("helix4", 0.0), ("rect5", -5.0), ("rect6", 0.0)):
+        r = run(preset_structure(name), preset_trajectory(name, pitch), seconds)
+        cases.append({"experiment": name, "pitch_deg": pitch, "flight_s": seconds, **{k: round(v, 4) for k, v in r.metrics.items()}})
+    return {"target_realtime_factor": 200, "cases": cases}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hmodquad.bench", description=__doc__)
     p.add_argument("--core", help="path of the C benchmark binary (build/bench/hmq_bench)")
@@ -76,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         ],
         "wall_s": round(time.perf_counter() - t0, 1),
     }
+    out["simulator"] = simulator_figures(4.0 if args.quick else 10.0)
     json.dump(out, sys.stdout, indent=1)
     sys.stdout.write("\n")
     return 0

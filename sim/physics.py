@@ -35,10 +35,15 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for 3-vectors; numpy's cross costs ten times more on one pair."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _quat_rate(q: np.ndarray, w_body: np.ndarray) -> np.ndarray:
     """dq/dt = q (x) (0, w) / 2."""
     qw, qv = q[0], q[1:]
-    return 0.5 * np.concatenate(([-qv @ w_body], qw * w_body + np.cross(qv, w_body)))
+    return 0.5 * np.concatenate(([-qv @ w_body], qw * w_body + _cross(qv, w_body)))
 
 
 @dataclass
@@ -75,7 +80,7 @@ class StructurePhysics:
     def _derivative(self, x: np.ndarray, wrench: np.ndarray) -> np.ndarray:
         v, q, w = x[3:6], x[6:10], x[10:13]
         acc = quat_to_matrix(q) @ wrench[:3] / self.mass - np.array([0.0, 0.0, GRAVITY])
-        dw = self.inertia_inv @ (wrench[3:] - np.cross(w, self.inertia @ w))
+        dw = self.inertia_inv @ (wrench[3:] - _cross(w, self.inertia @ w))
         return np.concatenate([v, acc, _quat_rate(q, w), dw])
 
     def step(self, command_n: np.ndarray, dt: float) -> None:

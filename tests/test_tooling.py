@@ -50,6 +50,8 @@ def test_bench_prints_every_case_as_json() -> None:
     clock = report["clock_sync"]["cases"]
     assert {(c["beacons"], c["sync_s"]) for c in clock} == {(b, s) for b in ("broadcast", "unicast") for s in (2.0, 4.0)}
     assert all(c["inter_module_skew_us"]["p99"] >= 0 and c["host_offset_us"]["max"] >= 0 for c in clock)
+    assert {c["experiment"] for c in report["simulator"]["cases"]} == {"helix4", "rect5", "rect6"}
+    assert all(c["realtime_factor"] > 0 for c in report["simulator"]["cases"])
     core = report["core"]
     assert set(core["packet_ns"]) == {"sync_beacon", "mocap", "status_request", "unknown_type"}
     assert core["module_step_ns"] > 0, "the benchmarked module reached flying"
