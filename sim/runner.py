@@ -36,7 +36,8 @@ class SimResult:
     trajectory: Trajectory
     columns: dict[str, np.ndarray]
     metrics: dict[str, float]
-    modes: list[str] = field(default_factory=list)
+    modes: list[str] = field(default_factory=list)  # as the commander last heard them
+    modules: list[RuntimeStatus] = field(default_factory=list)  # each module's own status at the end
 
 
 class _Recorder:
@@ -80,8 +81,13 @@ def run(
     imperfections: Imperfections | None = None,
     seed: int = 0,
     progress: Callable[[float], None] | None = None,
+    during: Callable[[float, SimWorld], None] | None = None,
 ) -> SimResult:
-    """Fly `trajectory` for duration_s seconds; imperfections default to Imperfections() (None: ideal)."""
+    """Fly `trajectory` for duration_s seconds with the default imperfections unless told otherwise.
+
+    progress gets the fraction flown; during(t, world) is called every 0.1 s of flight (t from the
+    start, s) and may change the world, e.g. switch the motion capture off.
+    """
     imp = Imperfections() if imperfections is None else imperfections
     structure = build(spec)
     trajectory.validate(structure.dof)
@@ -113,6 +119,8 @@ def run(
     end_us = recorder.end_us = recorder.start_us + int(duration_s * 1e6)
     while transport.now_us() < end_us:
         commander.pump(min(0.1, (end_us - transport.now_us()) / 1e6))
+        if during is not None:
+            during((transport.now_us() - recorder.start_us) / 1e6, world)
         if progress is not None:
             progress(min(1.0, max(0.0, (transport.now_us() - recorder.start_us) / (end_us - recorder.start_us))))
     simulated_s = transport.now_us() / 1e6
@@ -124,7 +132,9 @@ def run(
     names = ["t", "x", "y", "z", "qw", "qx", "qy", "qz", "x_ref", "y_ref", "z_ref", "qw_ref", "qx_ref", "qy_ref", "qz_ref"]
     names += [f"u{k // 4 + 1}_{k % 4 + 1}" for k in range(n_rotors)]  # module i, rotor M1..M4, N
     columns = {name: data[:, k] for k, name in enumerate(names)}
-    return SimResult(structure, trajectory, columns, metrics(columns, structure, simulated_s, wall_s), commander.modes())
+    result = SimResult(structure, trajectory, columns, metrics(columns, structure, simulated_s, wall_s), commander.modes())
+    result.modules = [m.status() for m in transport.modules]
+    return result
 
 
 def metrics(columns: dict[str, np.ndarray], structure: Structure, simulated_s: float, wall_s: float) -> dict[str, float]:

@@ -120,13 +120,26 @@ static double time_configure(const struct hmq_structure_spec *spec, int iters) {
   return samples[BATCHES / 2] / 1e3;
 }
 
-static size_t beacon(uint8_t *p, uint16_t seq, uint64_t host_us, uint8_t type) {
+static size_t beacon(uint8_t *p, uint16_t seq, uint64_t host_us) {
   p[0] = HMQ_PROTO_VERSION;
-  p[1] = type;
+  p[1] = HMQ_MSG_SYNC_BEACON;
   hmq_put_u16(p + 2, seq);
   hmq_put_u64(p + 4, host_us);
   p[12] = HMQ_BEACON_BROADCAST;
   return 13;
+}
+
+/* 2 s of 100 Hz beacons (a full filter window) and a zero round trip: structure time = host time */
+static void synchronise(struct hmq_module *m, uint64_t *local, uint64_t *host) {
+  uint8_t p[HMQ_PROTO_MTU];
+  for (int k = 0; k < 200; k++) {
+    *host += 10000;
+    *local += 10000;
+    hmq_module_receive(m, p, beacon(p, (uint16_t)k, *host), *local);
+  }
+  uint8_t rtt[8] = {HMQ_PROTO_VERSION, HMQ_MSG_SYNC_RTT, 0, 0};
+  hmq_put_u32(rtt + 4, 0);
+  hmq_module_receive(m, rtt, sizeof(rtt), *local);
 }
 
 static void bench_packets(void) {
@@ -134,14 +147,7 @@ static void bench_packets(void) {
   hmq_module_init(&m);
   uint8_t p[HMQ_PROTO_MTU], out[HMQ_PROTO_MTU];
   uint64_t local = 5000000, host = 0;
-  for (int k = 0; k < 200; k++) {
-    host += 10000;
-    local += 10000;
-    hmq_module_receive(&m, p, beacon(p, (uint16_t)k, host, HMQ_MSG_SYNC_BEACON), local);
-  }
-  uint8_t rtt[8] = {HMQ_PROTO_VERSION, HMQ_MSG_SYNC_RTT, 0, 0};
-  hmq_put_u32(rtt + 4, 2000);
-  hmq_module_receive(&m, rtt, sizeof(rtt), local);
+  synchronise(&m, &local, &host);
 
   const int iters = 20000;
   double b[BATCHES], mo[BATCHES], st[BATCHES], bad[BATCHES];
@@ -150,7 +156,7 @@ static void bench_packets(void) {
     for (int k = 0; k < iters; k++) {
       host += 10000;
       local += 10000;
-      hmq_module_receive(&m, p, beacon(p, (uint16_t)k, host, HMQ_MSG_SYNC_BEACON), local);
+      hmq_module_receive(&m, p, beacon(p, (uint16_t)k, host), local);
     }
     b[r] = (now_ns() - t0) / iters;
     uint8_t mocap[16] = {HMQ_PROTO_VERSION, HMQ_MSG_MOCAP};
@@ -264,14 +270,7 @@ static double bench_module_step(void) {
   upload(&m, HMQ_UPLOAD_CONFIG, blob, encode_config(&spec, 0, blob), local);
   upload(&m, HMQ_UPLOAD_PROGRAM, blob, encode_hover_program(blob), local);
   uint8_t p[HMQ_PROTO_MTU], out[HMQ_PROTO_MTU];
-  for (int k = 0; k < 200; k++) {
-    host += 10000;
-    local += 10000;
-    hmq_module_receive(&m, p, beacon(p, (uint16_t)k, host, HMQ_MSG_SYNC_BEACON), local);
-  }
-  uint8_t rtt[8] = {HMQ_PROTO_VERSION, HMQ_MSG_SYNC_RTT, 0, 0};
-  hmq_put_u32(rtt + 4, 0);
-  hmq_module_receive(&m, rtt, sizeof(rtt), local);
+  synchronise(&m, &local, &host);
   uint8_t mocap[16] = {HMQ_PROTO_VERSION, HMQ_MSG_MOCAP};
   hmq_put_u16(mocap + 10, 1000); /* z = 1 m */
   hmq_put_u32(mocap + 12, hmq_quat_pack(hmq_mkquat(1.0f, 0.0f, 0.0f, 0.0f)));
@@ -288,7 +287,7 @@ static double bench_module_step(void) {
         hmq_put_u32(mocap + 2, (uint32_t)(host - 10000));
         hmq_module_receive(&m, mocap, sizeof(mocap), local);
       }
-      if (k % 50 == 0) hmq_module_receive(&m, p, beacon(p, (uint16_t)k, host, HMQ_MSG_SYNC_BEACON), local);
+      if (k % 50 == 0) hmq_module_receive(&m, p, beacon(p, (uint16_t)k, host), local);
       hmq_module_step(&m, local, gyro, acc, forces);
       while (hmq_module_pop_tx(&m, out) > 0) {
       }
