@@ -9,6 +9,9 @@ CORE_DIR  := firmware/core
 CORE_SRC  := $(wildcard $(CORE_DIR)/*.c)
 CORE_HDR  := $(wildcard $(CORE_DIR)/*.h)
 LIB       := $(BUILD)/lib/libhmodquad.so
+SIM_SRC   := $(wildcard sim/csrc/*.c)
+SIM_HDR   := $(wildcard sim/csrc/*.h)
+SIM_LIB   := $(BUILD)/lib/libhmodquad_sim.so
 BENCH_BIN := $(BUILD)/bench/hmq_bench
 
 CC        ?= cc
@@ -26,7 +29,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: setup lib test pytest firmware-check arm-toolchain bench demo clean fuzz clang
 
-setup: $(VENV)/.installed $(LIB)
+setup: $(VENV)/.installed $(LIB) $(SIM_LIB)
 
 $(VENV)/.installed: pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "hmodquad needs Python >= 3.11, found " + sys.version.split()[0])'
@@ -40,6 +43,11 @@ lib: $(LIB)
 $(LIB): $(CORE_SRC) $(CORE_HDR) Makefile
 	@mkdir -p $(dir $@)
 	$(CC) $(HOST_CFLAGS) -shared -o $@ $(CORE_SRC) -lm
+
+# the simulator's inner loop: host-only C, with the core's module runtime linked in
+$(SIM_LIB): $(SIM_SRC) $(SIM_HDR) $(CORE_SRC) $(CORE_HDR) Makefile
+	@mkdir -p $(dir $@)
+	$(CC) $(HOST_CFLAGS) -I$(CORE_DIR) -shared -o $@ $(SIM_SRC) $(CORE_SRC) -lm
 
 test: setup arm-toolchain
 	$(VPY) -m pytest

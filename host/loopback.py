@@ -76,8 +76,12 @@ class LoopbackTransport:
         self.modules = [ModuleRuntime() for _ in links]
         self._rng = random.Random(seed)
         self._broadcast = broadcast
-        self._sensors = world.sensors if world is not None else sensors
         self._world = world
+        self._sensors = sensors
+        if world is not None and hasattr(world, "attach"):
+            world.attach(self.modules, links)  # it steps them itself
+        elif world is not None:
+            self._sensors = world.sensors
         self._now = 0
         self._next_step = 0
         self._events: list[_Event] = []
@@ -154,6 +158,17 @@ class LoopbackTransport:
         if self._world is not None:
             self._world.apply(self.forces, self._now, CONTROL_PERIOD_US)
 
+    def _run_batch(self, until_us: int) -> None:
+        """A world that steps the modules itself (in C): all the steps up to the next event at once."""
+        world = self._world
+        world.run_until(until_us)  # type: ignore[union-attr]
+        self._next_step = world.next_step_us  # type: ignore[union-attr]
+        self._now = self.last_step_us = self._next_step - CONTROL_PERIOD_US
+        self.forces = world.last_forces()  # type: ignore[union-attr]
+        for i, m in enumerate(self.modules):
+            for packet in m.pop_tx():
+                self._schedule(True, i, packet)
+
     def _advance(self, until_us: int, stop_at_host_packet: bool = False) -> None:
         """Run deliveries and control steps in time order up to until_us (or the first packet for the host)."""
         while True:
@@ -168,6 +183,9 @@ class LoopbackTransport:
                 else:
                     self.modules[e.module].receive(e.packet, self.local_us(e.module, e.at_us))
             elif self._next_step <= until_us:
+                if hasattr(self._world, "run_until"):
+                    self._run_batch(until_us if next_event is None else min(until_us, next_event - 1))
+                    continue
                 self._now = self._next_step
                 self.last_step_us = self._now
                 self._step_modules()

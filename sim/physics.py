@@ -25,6 +25,7 @@ ROTOR_TAU_S = 0.03  # s: a 2-inch propeller on a 1108-size motor spins up in a f
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(w, x, y, z) -> 3 x 3; a (4, n) array gives (3, 3, n)."""
     w, x, y, z = q
     return np.array(
         [

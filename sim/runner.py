@@ -18,16 +18,19 @@ import numpy as np
 
 from hmodquad.commander import Commander
 from hmodquad.control import Controller, State
-from hmodquad.loopback import Link, LoopbackTransport
+from hmodquad.loopback import CONTROL_PERIOD_US, Link, LoopbackTransport
+from hmodquad.protocol import MODES
 from hmodquad.runtime import RuntimeStatus
 from hmodquad.structure import Structure, StructureSpec, build
 from hmodquad.trajectory import Trajectory
 
 from .physics import matrix_to_quat, quat_to_matrix
-from .world import Imperfections, SimWorld
+from .cworld import CWorld
+from .world import Imperfections
 
 METRICS_AFTER_S = 1.0  # metrics ignore the first second (the start's transient)
 START_DELAY_S = 0.3
+FLYING = MODES.index("flying")
 
 
 @dataclass
@@ -38,33 +41,6 @@ class SimResult:
     metrics: dict[str, float]
     modes: list[str] = field(default_factory=list)  # as the commander last heard them
     modules: list[RuntimeStatus] = field(default_factory=list)  # each module's own status at the end
-
-
-class _Recorder:
-    """A world that also logs every control step once the program has started."""
-
-    def __init__(self, world: SimWorld, trajectory: Trajectory) -> None:
-        self.world = world
-        self.trajectory = trajectory
-        self.start_us: int | None = None
-        self.end_us = 2**62
-        self.module_status: Callable[[], RuntimeStatus] | None = None
-        self.rows: list[np.ndarray] = []
-
-    def sensors(self, module: int, now_us: int) -> tuple[np.ndarray, np.ndarray]:
-        return self.world.sensors(module, now_us)
-
-    def apply(self, forces: np.ndarray, now_us: int, dt_us: int) -> None:
-        self.world.apply(forces, now_us, dt_us)
-        if self.start_us is None or now_us < self.start_us or now_us >= self.end_us or self.module_status is None:
-            return
-        status = self.module_status()
-        if not self.rows and status.mode != "flying":
-            return  # the log starts with the first controlled step
-        t = (now_us - self.start_us) / 1e6
-        s = self.world.physics.state
-        ref = self.trajectory.evaluate(t)
-        self.rows.append(np.concatenate(([t], s.pos, s.quat, ref.pos, status.att_ref, self.world.commands)))
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -81,7 +57,7 @@ def run(
     imperfections: Imperfections | None = None,
     seed: int = 0,
     progress: Callable[[float], None] | None = None,
-    during: Callable[[float, SimWorld], None] | None = None,
+    during: Callable[[float, CWorld], None] | None = None,
 ) -> SimResult:
     """Fly `trajectory` for duration_s seconds with the default imperfections unless told otherwise.
 
@@ -94,8 +70,7 @@ def run(
     wall0 = time.perf_counter()
     r0 = trajectory.evaluate(0.0)
     _, out0 = Controller(structure).thrusts(State.at_rest(r0.pos), r0)
-    world = SimWorld(structure, r0.pos, matrix_to_quat(out0.R_des @ structure.R_SF.T), imperfections=imp, seed=seed)
-    recorder = _Recorder(world, trajectory)
+    world = CWorld(structure, r0.pos, matrix_to_quat(out0.R_des @ structure.R_SF.T), imperfections=imp, seed=seed)
     rng = random.Random(seed)
     links = [
         Link(
@@ -107,27 +82,39 @@ def run(
         )
         for _ in spec.modules
     ]
-    transport = LoopbackTransport(links, seed=seed, world=recorder)
+    transport = LoopbackTransport(links, seed=seed, world=world)
     commander = Commander(transport, spec, mocap=world.mocap)
     commander.configure()
     commander.upload_program([(0.0, trajectory)])
     commander.sync(2.0)
     commander.arm()
-    module0 = transport.modules[0]
-    recorder.module_status = module0.status
-    recorder.start_us = commander.start(START_DELAY_S)
-    end_us = recorder.end_us = recorder.start_us + int(duration_s * 1e6)
+    start_us = commander.start(START_DELAY_S)
+    end_us = start_us + int(duration_s * 1e6)
+    world.drain_log()  # the setup is not part of the log
+    rows: list[np.ndarray] = []
+
+    def collect() -> None:
+        for t_us, pos, quat, command, att_ref, mode0 in world.drain_log():
+            t_step = t_us - CONTROL_PERIOD_US  # the log stamps the end of each step
+            if t_step < start_us or t_step >= end_us or (not rows and mode0 != FLYING):
+                continue  # the log starts with the first controlled step
+            rows.append(np.concatenate(([(t_step - start_us) / 1e6], pos, quat, att_ref, command)))
+
     while transport.now_us() < end_us:
         commander.pump(min(0.1, (end_us - transport.now_us()) / 1e6))
+        collect()
+        t_flown = (transport.now_us() - start_us) / 1e6
         if during is not None:
-            during((transport.now_us() - recorder.start_us) / 1e6, world)
+            during(t_flown, world)
         if progress is not None:
-            progress(min(1.0, max(0.0, (transport.now_us() - recorder.start_us) / (end_us - recorder.start_us))))
+            progress(min(1.0, max(0.0, t_flown / duration_s)))
     simulated_s = transport.now_us() / 1e6
     wall_s = time.perf_counter() - wall0
     commander.refresh_status()
 
-    data = np.array(recorder.rows)
+    logged = np.array(rows)
+    reference = trajectory.sample(logged[:, 0])["pos"]  # the same C function the modules evaluate
+    data = np.column_stack([logged[:, :8], reference, logged[:, 8:]])
     n_rotors = len(structure.max_thrust)
     names = ["t", "x", "y", "z", "qw", "qx", "qy", "qz", "x_ref", "y_ref", "z_ref", "qw_ref", "qx_ref", "qy_ref", "qz_ref"]
     names += [f"u{k // 4 + 1}_{k % 4 + 1}" for k in range(n_rotors)]  # module i, rotor M1..M4, N
@@ -142,8 +129,9 @@ def metrics(columns: dict[str, np.ndarray], structure: Structure, simulated_s: f
     pos = np.column_stack([columns[k][m] for k in ("x", "y", "z")])
     ref = np.column_stack([columns[k][m] for k in ("x_ref", "y_ref", "z_ref")])
     err = np.linalg.norm(pos - ref, axis=1)
-    R_S = np.array([quat_to_matrix(q) for q in np.column_stack([columns[k][m] for k in ("qw", "qx", "qy", "qz")])])
-    R_ref = np.array([quat_to_matrix(q) for q in np.column_stack([columns[k][m] for k in ("qw_ref", "qx_ref", "qy_ref", "qz_ref")])])
+    R_S = quat_to_matrix(np.column_stack([columns[k][m] for k in ("qw", "qx", "qy", "qz")]).T)
+    R_ref = quat_to_matrix(np.column_stack([columns[k][m] for k in ("qw_ref", "qx_ref", "qy_ref", "qz_ref")]).T)
+    R_S, R_ref = np.moveaxis(R_S, -1, 0), np.moveaxis(R_ref, -1, 0)  # (n, 3, 3)
     att = _angle_deg(R_S @ structure.R_SF, R_ref)
     thrust = np.column_stack([v[m] for k, v in columns.items() if k.startswith("u")])
     clipped = (thrust <= 1e-9) | (thrust >= structure.max_thrust * (1 - 1e-6))

@@ -15,6 +15,7 @@ first); it is released hovering, rotors at their hover thrusts.
 from __future__ import annotations
 
 import bisect
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -22,7 +23,7 @@ import numpy as np
 from hmodquad.commander import Pose
 from hmodquad.structure import Structure
 
-from .physics import GRAVITY, StructurePhysics, quat_to_matrix
+from .physics import GRAVITY, StructurePhysics, _cross, quat_to_matrix
 
 PHYSICS_DT_S = 0.001  # 1 kHz, two RK4 steps per 500 Hz control step
 
@@ -66,7 +67,7 @@ def _small_rotation_quat(v: np.ndarray) -> np.ndarray:
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w1, v1, w2, v2 = a[0], a[1:], b[0], b[1:]
-    return np.concatenate(([w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)))
+    return np.concatenate(([w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + _cross(v1, v2)))
 
 
 class SimWorld:
@@ -93,9 +94,7 @@ class SimWorld:
         self.gyro_bias = self._rng.uniform(-1, 1, (n, 3)) * imp.gyro_bias_rad_s
         self.accel_bias = self._rng.uniform(-1, 1, (n, 3)) * imp.accel_bias_m_s2
         self.max_thrust = structure.max_thrust
-        self.mocap_period_us = int(1e6 / mocap_rate_hz)
-        self.mocap_on = True
-        self._frame: tuple[int, Pose | None] = (-1, None)
+        self._mocap = MocapFrames(imp, self._rng, self.pose_at, mocap_rate_hz)
         self._times: list[int] = [0]
         self._poses: list[tuple[np.ndarray, np.ndarray]] = [(self.physics.state.pos.copy(), self.physics.state.quat.copy())]
         self.commands = np.zeros(n_rotors)  # N, the last step's commanded thrusts
@@ -138,24 +137,53 @@ class SimWorld:
         k = max(0, bisect.bisect_right(self._times, t_us) - 1)
         return self._poses[k]
 
+    @property
+    def mocap_on(self) -> bool:
+        return self._mocap.on
+
+    @mocap_on.setter
+    def mocap_on(self, on: bool) -> None:
+        self._mocap.on = on
+
     def mocap(self, now_us: int) -> Pose | None:
-        """The newest frame: taken on the 120 Hz grid, delivered mocap_latency_us later, maybe lost."""
-        if not self.mocap_on:
+        return self._mocap(now_us)
+
+
+class MocapFrames:
+    """A motion-capture system: frames on a 120 Hz grid, delivered late, noisy, sometimes lost."""
+
+    def __init__(
+        self,
+        imperfections: Imperfections,
+        rng: np.random.Generator,
+        pose_at: Callable[[int], tuple[np.ndarray, np.ndarray]],
+        rate_hz: float = 120.0,
+    ) -> None:
+        self.imp = imperfections
+        self.rng = rng
+        self.pose_at = pose_at
+        self.period_us = int(1e6 / rate_hz)
+        self.on = True
+        self._frame: tuple[int, Pose | None] = (-1, None)
+
+    def __call__(self, now_us: int) -> Pose | None:
+        """The newest frame the host has at now_us, or None (off, lost, or none yet)."""
+        if not self.on:
             return None
-        imp = self.imperfections
-        frame = (now_us - imp.mocap_latency_us) // self.mocap_period_us
+        imp = self.imp
+        frame = (now_us - imp.mocap_latency_us) // self.period_us
         if frame < 0:
             return None
         if frame != self._frame[0]:  # each frame is drawn once: its noise, and whether it is lost
-            taken = int(frame * self.mocap_period_us)
+            taken = int(frame * self.period_us)
             pos, quat = self.pose_at(taken)
-            if imp.mocap_dropout and self._rng.random() < imp.mocap_dropout:
+            if imp.mocap_dropout and self.rng.random() < imp.mocap_dropout:
                 pose = None
             else:
                 if imp.mocap_noise_m:
-                    pos = pos + self._rng.normal(0.0, imp.mocap_noise_m, 3)
+                    pos = pos + self.rng.normal(0.0, imp.mocap_noise_m, 3)
                 if imp.mocap_noise_rad:
-                    quat = _qmul(_small_rotation_quat(self._rng.normal(0.0, imp.mocap_noise_rad, 3)), quat)
+                    quat = _qmul(_small_rotation_quat(self.rng.normal(0.0, imp.mocap_noise_rad, 3)), quat)
                 pose = Pose(taken, pos, quat)
             self._frame = (frame, pose)
         return self._frame[1]

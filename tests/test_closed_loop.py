@@ -85,3 +85,31 @@ def test_a_mocap_dropout_in_flight_holds_attitude_then_descends() -> None:
     assert abs(z[hold][-1] - z[hold][0]) < 0.1
     # descending blind: going down
     assert z[descent][-1] < z[descent][0] - 0.2
+
+
+def test_the_c_world_flies_like_the_numpy_reference_world() -> None:
+    """The same ideal session with sim/world.py (numpy, stepped by Python) and sim/csrc (C, batched)."""
+    from hmodquad.commander import Commander
+    from hmodquad.loopback import Link, LoopbackTransport
+    from hmodquad.sim.cworld import CWorld
+
+    spec = preset_structure("rect5")
+    s = build(spec)
+    traj = preset_trajectory("rect5", -5.0)
+    start = traj.evaluate(0.0).pos
+    quat = np.array([np.cos(np.radians(-2.5)), 0.0, np.sin(np.radians(-2.5)), 0.0])
+    finals = []
+    for world in (SimWorld(s, start, quat), CWorld(s, start, quat)):
+        links = [Link(latency_us=1000, jitter_us=2000, drift_ppm=d, boot_offset_us=o) for d, o in ((40, 123), (-70, 98765))]
+        transport = LoopbackTransport(links, seed=7, world=world)
+        c = Commander(transport, spec, mocap=world.mocap)
+        c.configure()
+        c.upload_program([(0.0, traj)])
+        c.sync(1.0)
+        c.arm()
+        c.start(0.2)
+        c.pump(3.0)
+        finals.append(np.array(world.pose_at(transport.now_us())[0]))
+        assert not world.held
+    assert np.linalg.norm(finals[0] - start) > 0.05, "it flew somewhere"
+    np.testing.assert_allclose(finals[0], finals[1], atol=1e-5)

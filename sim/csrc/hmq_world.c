@@ -1,0 +1,195 @@
+#include "hmq_world.h"
+
+#include <math.h>
+#include <string.h>
+
+#define CONTROL_US 2000
+#define PHYSICS_SUBSTEPS 2
+#define GRAVITY 9.81
+
+/* ---- noise: xoshiro256** and Box-Muller ---- */
+
+static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
+
+static uint64_t next_u64(uint64_t s[4]) {
+  uint64_t result = rotl(s[1] * 5, 7) * 9, t = s[1] << 17;
+  s[2] ^= s[0];
+  s[3] ^= s[1];
+  s[1] ^= s[2];
+  s[0] ^= s[3];
+  s[2] ^= t;
+  s[3] = rotl(s[3], 45);
+  return result;
+}
+
+static double uniform01(uint64_t s[4]) { return (double)(next_u64(s) >> 11) * 0x1.0p-53; }
+
+static double gaussian(uint64_t s[4]) {
+  double u1 = uniform01(s), u2 = uniform01(s);
+  return sqrt(-2.0 * log(u1 > 1e-300 ? u1 : 1e-300)) * cos(2.0 * M_PI * u2);
+}
+
+void hmq_world_init(struct hmq_world *w, uint64_t seed) {
+  memset(w, 0, sizeof(*w));
+  uint64_t z = seed + 0x9E3779B97F4A7C15ull;
+  for (int i = 0; i < 4; i++) { /* splitmix64 seeding */
+    z += 0x9E3779B97F4A7C15ull;
+    uint64_t x = z;
+    x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
+    x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
+    w->rng[i] = x ^ (x >> 31);
+  }
+  w->quat[0] = 1.0;
+  w->held = true;
+  w->rotor_tau_s = 0.03;
+}
+
+/* ---- rigid body ---- */
+
+static void rotation(const double q[4], double R[3][3]) {
+  double a = q[0], b = q[1], c = q[2], d = q[3];
+  R[0][0] = 1 - 2 * (c * c + d * d), R[0][1] = 2 * (b * c - a * d), R[0][2] = 2 * (b * d + a * c);
+  R[1][0] = 2 * (b * c + a * d), R[1][1] = 1 - 2 * (b * b + d * d), R[1][2] = 2 * (c * d - a * b);
+  R[2][0] = 2 * (b * d - a * c), R[2][1] = 2 * (c * d + a * b), R[2][2] = 1 - 2 * (b * b + c * c);
+}
+
+static void mv(const double M[3][3], const double v[3], double out[3]) {
+  for (int i = 0; i < 3; i++) out[i] = M[i][0] * v[0] + M[i][1] * v[1] + M[i][2] * v[2];
+}
+
+static void mtv(const double M[3][3], const double v[3], double out[3]) {
+  for (int i = 0; i < 3; i++) out[i] = M[0][i] * v[0] + M[1][i] * v[1] + M[2][i] * v[2];
+}
+
+static void cross(const double a[3], const double b[3], double out[3]) {
+  out[0] = a[1] * b[2] - a[2] * b[1];
+  out[1] = a[2] * b[0] - a[0] * b[2];
+  out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* x = [pos vel quat omega], eqs. (newton) and (euler) with the wrench held over the step */
+static void derivative(const struct hmq_world *w, const double x[13], const double wrench[6], double dx[13]) {
+  double R[3][3], f[3], Iw[3], wxIw[3];
+  rotation(x + 6, R);
+  mv(R, wrench, f);
+  for (int i = 0; i < 3; i++) {
+    dx[i] = x[3 + i];
+    dx[3 + i] = f[i] / w->mass;
+  }
+  dx[5] -= GRAVITY;
+  const double *q = x + 6, *om = x + 10;
+  dx[6] = 0.5 * (-q[1] * om[0] - q[2] * om[1] - q[3] * om[2]);
+  dx[7] = 0.5 * (q[0] * om[0] + q[2] * om[2] - q[3] * om[1]);
+  dx[8] = 0.5 * (q[0] * om[1] + q[3] * om[0] - q[1] * om[2]);
+  dx[9] = 0.5 * (q[0] * om[2] + q[1] * om[1] - q[2] * om[0]);
+  mv(w->inertia, om, Iw);
+  cross(om, Iw, wxIw);
+  double tau[3] = {wrench[3] - wxIw[0], wrench[4] - wxIw[1], wrench[5] - wxIw[2]};
+  mv(w->inertia_inv, tau, dx + 10);
+}
+
+static void physics_step(struct hmq_world *w, const double command[HMQ_MAX_ROTORS], double dt) {
+  double decay = exp(-dt / w->rotor_tau_s), wrench[6] = {0};
+  for (int c = 0; c < w->n_rotors; c++) {
+    double target = command[c] * w->thrust_gain[c];
+    target = target < 0.0 ? 0.0 : (target > w->max_thrust[c] ? w->max_thrust[c] : target);
+    w->thrust[c] = target + (w->thrust[c] - target) * decay;
+    for (int r = 0; r < 6; r++) wrench[r] += w->A[r][c] * w->thrust[c];
+  }
+  double x[13], k[4][13], tmp[13];
+  memcpy(x, w->pos, sizeof(w->pos));
+  memcpy(x + 3, w->vel, sizeof(w->vel));
+  memcpy(x + 6, w->quat, sizeof(w->quat));
+  memcpy(x + 10, w->omega, sizeof(w->omega));
+  static const double stage[4] = {0.0, 0.5, 0.5, 1.0};
+  for (int s = 0; s < 4; s++) {
+    for (int i = 0; i < 13; i++) tmp[i] = s == 0 ? x[i] : x[i] + stage[s] * dt * k[s - 1][i];
+    derivative(w, tmp, wrench, k[s]);
+  }
+  for (int i = 0; i < 13; i++) x[i] += dt / 6.0 * (k[0][i] + 2 * k[1][i] + 2 * k[2][i] + k[3][i]);
+  double n = sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9]);
+  for (int i = 6; i < 10; i++) x[i] /= n;
+  memcpy(w->pos, x, sizeof(w->pos));
+  memcpy(w->vel, x + 3, sizeof(w->vel));
+  memcpy(w->quat, x + 6, sizeof(w->quat));
+  memcpy(w->omega, x + 10, sizeof(w->omega));
+}
+
+/* ---- sensors: the module's own frame ---- */
+
+static void sense(struct hmq_world *w, int i, struct hmq_vec *gyro, struct hmq_vec *accel) {
+  double f_S[3], R[3][3], g[3], a[3];
+  rotation(w->quat, R);
+  if (w->held) {
+    const double up[3] = {0.0, 0.0, GRAVITY}; /* the stand holds it */
+    mtv(R, up, f_S);
+  } else {
+    for (int r = 0; r < 3; r++) {
+      f_S[r] = 0.0;
+      for (int c = 0; c < w->n_rotors; c++) f_S[r] += w->A[r][c] * w->thrust[c];
+      f_S[r] /= w->mass;
+    }
+  }
+  mtv(w->R_SM[i], w->omega, g);
+  mtv(w->R_SM[i], f_S, a);
+  for (int k = 0; k < 3; k++) {
+    g[k] += w->gyro_bias[i][k] + (w->gyro_noise > 0.0 ? w->gyro_noise * gaussian(w->rng) : 0.0);
+    a[k] += w->accel_bias[i][k] + (w->accel_noise > 0.0 ? w->accel_noise * gaussian(w->rng) : 0.0);
+  }
+  *gyro = hmq_mkvec((float)g[0], (float)g[1], (float)g[2]);
+  *accel = hmq_mkvec((float)a[0], (float)a[1], (float)a[2]);
+}
+
+static uint64_t local_us(const struct hmq_world *w, int i, uint64_t host_us) {
+  return (uint64_t)(w->boot_us[i] + (1.0 + w->drift[i]) * (double)host_us);
+}
+
+int hmq_world_run(struct hmq_world *w, struct hmq_module *const *modules, uint64_t until_us) {
+  int steps = 0;
+  while (w->next_step_us <= until_us) {
+    w->now_us = w->next_step_us;
+    double command[HMQ_MAX_ROTORS];
+    bool any_tx = false, any_thrust = false;
+    for (int i = 0; i < w->n_modules; i++) {
+      struct hmq_vec gyro, accel;
+      float forces[HMQ_ROTORS_PER_MODULE];
+      sense(w, i, &gyro, &accel);
+      hmq_module_step(modules[i], local_us(w, i, w->now_us), gyro, accel, forces);
+      for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
+        int c = HMQ_ROTORS_PER_MODULE * i + j;
+        command[c] = (double)forces[j] * w->max_thrust[c];
+        any_thrust |= command[c] > 0.0;
+      }
+      any_tx |= modules[i]->tx_count > 0;
+    }
+    if (w->held && any_thrust) w->held = false;
+    if (!w->held)
+      for (int s = 0; s < PHYSICS_SUBSTEPS; s++) physics_step(w, command, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS);
+    w->next_step_us += CONTROL_US;
+    struct hmq_world_step *h = &w->hist[w->hist_head];
+    h->t_us = w->next_step_us;
+    memcpy(h->pos, w->pos, sizeof(h->pos));
+    memcpy(h->quat, w->quat, sizeof(h->quat));
+    for (int c = 0; c < w->n_rotors; c++) h->command[c] = (float)command[c];
+    const struct hmq_quat *q = &modules[0]->att_ref;
+    h->att_ref[0] = q->w, h->att_ref[1] = q->x, h->att_ref[2] = q->y, h->att_ref[3] = q->z;
+    h->mode0 = modules[0]->mode;
+    w->hist_head = (w->hist_head + 1) % HMQ_WORLD_HISTORY;
+    if (w->hist_count < HMQ_WORLD_HISTORY) w->hist_count++;
+    w->total_steps++;
+    steps++;
+    if (any_tx) break;
+  }
+  return steps;
+}
+
+unsigned long hmq_world_sizeof(void) { return (unsigned long)sizeof(struct hmq_world); }
+
+const struct hmq_world_step *hmq_world_at(const struct hmq_world *w, uint64_t t_us) {
+  /* newest first: motion capture asks for the recent past */
+  for (uint32_t k = 0; k < w->hist_count; k++) {
+    const struct hmq_world_step *h = &w->hist[(w->hist_head + HMQ_WORLD_HISTORY - 1 - k) % HMQ_WORLD_HISTORY];
+    if (h->t_us <= t_us) return h;
+  }
+  return NULL;
+}

@@ -1,0 +1,68 @@
+/*
+ * hmq_world.h: the simulator's inner loop in C. A structure's rigid-body
+ * physics (double precision, RK4 at 1 kHz, rotor lag and limits), every
+ * module's sensors (noise, bias) and every module's compiled runtime stepped
+ * at 500 Hz on its own clock, in one call for many steps.
+ *
+ * This is the same model as sim/physics.py and sim/world.py (the numpy
+ * reference the tests compare it with); Python keeps the radio, the
+ * motion-capture relay and the commander, and calls hmq_world_run() between
+ * their events. Host code only: it never goes on a board.
+ */
+#ifndef HMQ_WORLD_H
+#define HMQ_WORLD_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "hmq_module.h"
+
+#define HMQ_WORLD_HISTORY 16384 /* control steps kept: 32 s */
+
+struct hmq_world_step {
+  uint64_t t_us;                    /* host time at the end of the step */
+  double pos[3], quat[4];           /* S in the world */
+  float command[HMQ_MAX_ROTORS];    /* N, commanded this step */
+  float att_ref[4];                 /* module 1's desired ^W q_F */
+  uint8_t mode0;                    /* module 1's mode */
+};
+
+struct hmq_world {
+  int n_modules, n_rotors;
+  double A[6][HMQ_MAX_ROTORS];
+  double mass, inertia[3][3], inertia_inv[3][3];
+  double max_thrust[HMQ_MAX_ROTORS], thrust_gain[HMQ_MAX_ROTORS];
+  double R_SM[HMQ_MAX_MODULES][3][3];
+  double rotor_tau_s;
+  double gyro_noise, accel_noise;   /* per sample, std */
+  double gyro_bias[HMQ_MAX_MODULES][3], accel_bias[HMQ_MAX_MODULES][3];
+  double boot_us[HMQ_MAX_MODULES], drift[HMQ_MAX_MODULES]; /* local = boot + (1 + drift) host */
+  uint64_t rng[4];
+  /* state */
+  bool held;
+  double pos[3], vel[3], quat[4], omega[3];
+  double thrust[HMQ_MAX_ROTORS];
+  uint64_t now_us, next_step_us;
+  /* the log of the steps taken */
+  struct hmq_world_step hist[HMQ_WORLD_HISTORY];
+  uint32_t hist_head, hist_count;
+  uint64_t total_steps;             /* steps ever taken: the log's sequence number */
+};
+
+/* sizeof(struct hmq_world), for the ctypes mirror's check */
+unsigned long hmq_world_sizeof(void);
+
+/* zero everything and seed the noise; the caller then fills the geometry, parameters and state */
+void hmq_world_init(struct hmq_world *w, uint64_t seed);
+
+/*
+ * Run control steps (each: sensors, every module's step, 2 physics steps)
+ * while the next one is due at or before until_us. Stops early, after a step,
+ * when a module has a packet to send. Returns the number of steps taken.
+ */
+int hmq_world_run(struct hmq_world *w, struct hmq_module *const *modules, uint64_t until_us);
+
+/* the logged step at or before t_us (for the motion capture); NULL when none */
+const struct hmq_world_step *hmq_world_at(const struct hmq_world *w, uint64_t t_us);
+
+#endif /* HMQ_WORLD_H */

@@ -1,0 +1,205 @@
+"""The simulator's inner loop in C (``sim/csrc/hmq_world.h``): physics, sensors and every module's step.
+
+Same model as :class:`hmodquad.sim.world.SimWorld` (the numpy reference the
+tests hold it to), but the loopback hands it whole stretches of control steps
+between radio events instead of calling Python at every step.
+"""
+
+from __future__ import annotations
+
+import ctypes as C
+import functools
+from pathlib import Path
+
+import numpy as np
+
+from hmodquad import _native as N
+from hmodquad.commander import Pose
+from hmodquad.loopback import Link
+from hmodquad.runtime import ModuleRuntime
+from hmodquad.structure import Structure
+
+from .world import Imperfections, MocapFrames
+
+MAX_M, MAX_R, HISTORY = N.MAX_MODULES, N.MAX_ROTORS, 16384
+
+
+class _Step(C.Structure):
+    _fields_ = [
+        ("t_us", C.c_uint64),
+        ("pos", C.c_double * 3),
+        ("quat", C.c_double * 4),
+        ("command", C.c_float * MAX_R),
+        ("att_ref", C.c_float * 4),
+        ("mode0", C.c_uint8),
+    ]
+
+
+_M3 = (C.c_double * 3) * 3
+
+
+class _World(C.Structure):
+    _fields_ = [
+        ("n_modules", C.c_int),
+        ("n_rotors", C.c_int),
+        ("A", (C.c_double * MAX_R) * 6),
+        ("mass", C.c_double),
+        ("inertia", _M3),
+        ("inertia_inv", _M3),
+        ("max_thrust", C.c_double * MAX_R),
+        ("thrust_gain", C.c_double * MAX_R),
+        ("R_SM", _M3 * MAX_M),
+        ("rotor_tau_s", C.c_double),
+        ("gyro_noise", C.c_double),
+        ("accel_noise", C.c_double),
+        ("gyro_bias", (C.c_double * 3) * MAX_M),
+        ("accel_bias", (C.c_double * 3) * MAX_M),
+        ("boot_us", C.c_double * MAX_M),
+        ("drift", C.c_double * MAX_M),
+        ("rng", C.c_uint64 * 4),
+        ("held", C.c_bool),
+        ("pos", C.c_double * 3),
+        ("vel", C.c_double * 3),
+        ("quat", C.c_double * 4),
+        ("omega", C.c_double * 3),
+        ("thrust", C.c_double * MAX_R),
+        ("now_us", C.c_uint64),
+        ("next_step_us", C.c_uint64),
+        ("hist", _Step * HISTORY),
+        ("hist_head", C.c_uint32),
+        ("hist_count", C.c_uint32),
+        ("total_steps", C.c_uint64),
+    ]
+
+
+@functools.cache
+def _lib() -> C.CDLL:
+    path = Path(N.library_path()).with_name("libhmodquad_sim.so")
+    if not path.exists():
+        raise RuntimeError(f"the simulator's C loop is not built: {path} is missing (run `make setup`)")
+    dll = C.CDLL(str(path))
+    dll.hmq_world_init.argtypes = [C.POINTER(_World), C.c_uint64]
+    dll.hmq_world_run.argtypes = [C.POINTER(_World), C.POINTER(C.c_void_p), C.c_uint64]
+    dll.hmq_world_run.restype = C.c_int
+    dll.hmq_world_at.argtypes = [C.POINTER(_World), C.c_uint64]
+    dll.hmq_world_at.restype = C.POINTER(_Step)
+    dll.hmq_world_sizeof.restype = C.c_ulong
+    if dll.hmq_world_sizeof() != C.sizeof(_World):
+        raise RuntimeError(f"{path}: struct hmq_world is {dll.hmq_world_sizeof()} bytes, the mirror {C.sizeof(_World)}")
+    return dll
+
+
+def _set(array: C.Array, values: np.ndarray) -> None:  # type: ignore[type-arg]
+    for i, v in enumerate(np.ravel(values)):
+        array[i] = float(v)
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class CWorld:
+    """Physics, sensors and module stepping in C; the loopback calls run_until() between events."""
+
+    def __init__(
+        self,
+        structure: Structure,
+        start_pos: np.ndarray,
+        start_quat: np.ndarray,
+        *,
+        imperfections: Imperfections | None = None,
+        seed: int = 0,
+    ) -> None:
+        imp = Imperfections.ideal() if imperfections is None else imperfections
+        self.imperfections = imp
+        rng = np.random.default_rng(seed)
+        n, nr = len(structure.spec.modules), len(structure.max_thrust)
+        w = self._w = _World()
+        self._lib = _lib()
+        self._lib.hmq_world_init(C.byref(w), seed)
+        w.n_modules, w.n_rotors = n, nr
+        for r in range(6):
+            _set(w.A[r], structure.A[r])
+        w.mass = structure.mass * (1.0 + imp.mass_error)
+        for r in range(3):
+            _set(w.inertia[r], structure.inertia[r])
+            _set(w.inertia_inv[r], np.linalg.inv(structure.inertia)[r])
+        _set(w.max_thrust, structure.max_thrust)
+        _set(w.thrust_gain, 1.0 + rng.uniform(-1, 1, nr) * imp.rotor_thrust_error)
+        for i, m in enumerate(structure.spec.modules):
+            for r in range(3):
+                _set(w.R_SM[i][r], _rot_z(m.yaw)[r])
+            _set(w.gyro_bias[i], rng.uniform(-1, 1, 3) * imp.gyro_bias_rad_s)
+            _set(w.accel_bias[i], rng.uniform(-1, 1, 3) * imp.accel_bias_m_s2)
+        w.gyro_noise, w.accel_noise = imp.gyro_noise_rad_s, imp.accel_noise_m_s2
+        _set(w.pos, start_pos)
+        _set(w.quat, start_quat)
+        _set(w.thrust, np.clip(structure.hover.thrusts, 0.0, structure.max_thrust))
+        self.max_thrust = structure.max_thrust
+        self._modules: C.Array | None = None  # type: ignore[type-arg]
+        self._mocap = MocapFrames(imp, rng, self.pose_at)
+        self._read = 0  # log entries already handed out
+
+    # ---- for the loopback ----
+
+    def attach(self, modules: list[ModuleRuntime], links: list[Link]) -> None:
+        """The modules it steps and their clocks (the loopback calls this)."""
+        if len(modules) != self._w.n_modules:
+            raise ValueError(f"{len(modules)} modules for a structure of {self._w.n_modules}")
+        for i, link in enumerate(links):
+            self._w.boot_us[i] = float(link.boot_offset_us)
+            self._w.drift[i] = link.drift_ppm * 1e-6
+        self._modules = (C.c_void_p * len(modules))(*[m._ptr.value for m in modules])
+
+    @property
+    def next_step_us(self) -> int:
+        return int(self._w.next_step_us)
+
+    def run_until(self, until_us: int) -> int:
+        if self._modules is None:
+            raise RuntimeError("CWorld.run_until before attach()")
+        return int(self._lib.hmq_world_run(C.byref(self._w), self._modules, until_us))
+
+    def last_forces(self) -> np.ndarray:
+        if self._w.hist_count == 0:
+            return np.zeros((self._w.n_modules, 4))
+        h = self._w.hist[(self._w.hist_head - 1) % HISTORY]
+        return (np.array(h.command[: self._w.n_rotors]) / self.max_thrust).reshape(-1, 4)
+
+    # ---- for the motion capture and the log ----
+
+    @property
+    def held(self) -> bool:
+        return bool(self._w.held)
+
+    @property
+    def mocap_on(self) -> bool:
+        return self._mocap.on
+
+    @mocap_on.setter
+    def mocap_on(self, on: bool) -> None:
+        self._mocap.on = on
+
+    def pose_at(self, t_us: int) -> tuple[np.ndarray, np.ndarray]:
+        h = self._lib.hmq_world_at(C.byref(self._w), max(0, t_us))
+        if not h:
+            return np.array(self._w.pos[:]), np.array(self._w.quat[:])
+        return np.array(h.contents.pos[:]), np.array(h.contents.quat[:])
+
+    def mocap(self, now_us: int) -> Pose | None:
+        return self._mocap(now_us)
+
+    def drain_log(self) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]]:
+        """The steps logged since the last call: (t_us, pos, quat, commands N, module 1's att_ref, its mode)."""
+        w = self._w
+        new = int(w.total_steps) - self._read
+        if new > HISTORY:
+            raise RuntimeError("the simulation log overflowed between two drains")
+        out = []
+        for k in range(new, 0, -1):
+            h = w.hist[(w.hist_head - k) % HISTORY]
+            out.append((int(h.t_us), np.array(h.pos[:]), np.array(h.quat[:]), np.array(h.command[: w.n_rotors]),
+                        np.array(h.att_ref[:]), int(h.mode0)))
+        self._read = int(w.total_steps)
+        return out
