@@ -39,11 +39,18 @@ class Message:
     FORMAT: ClassVar[str]  # struct format of the payload after the header, without '<'
 
     def encode(self) -> bytes:
+        cls = type(self)
+        names = _FIELD_NAMES.get(cls)
+        if names is None:  # dataclasses.fields() is slow for a 120 Hz stream: once per class
+            names = _FIELD_NAMES[cls] = tuple(f.name for f in fields(self))
         try:
-            payload = struct.pack("<" + self.FORMAT, *(getattr(self, f.name) for f in fields(self)))
+            payload = struct.pack("<" + self.FORMAT, *(getattr(self, n) for n in names))
         except struct.error as e:
-            raise ProtocolError(f"{type(self).__name__}: {e}") from None
+            raise ProtocolError(f"{cls.__name__}: {e}") from None
         return bytes((VERSION, self.TYPE)) + payload
+
+
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
 
 
 # ---- host -> module ----
@@ -130,7 +137,7 @@ class Mocap(Message):
     def from_pose(cls, t_us: int, pos_m: Sequence[float], quat_wxyz: Sequence[float]) -> Mocap:
         if any(not math.isfinite(v) or abs(v) > MOCAP_RANGE_M for v in pos_m):
             raise ProtocolError(f"mocap position {list(pos_m)} m outside +-{MOCAP_RANGE_M} m or not finite")
-        mm = [int(_round_half_away(float(np.float32(v) * np.float32(1000.0)))) for v in pos_m]
+        mm = [int(_round_half_away(float(v))) for v in np.asarray(pos_m, dtype=np.float32) * np.float32(1000.0)]
         return cls(t_us & 0xFFFFFFFF, mm[0], mm[1], mm[2], quat_pack(quat_wxyz))
 
 

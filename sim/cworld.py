@@ -38,6 +38,29 @@ class _Step(C.Structure):
 _M3 = (C.c_double * 3) * 3
 
 
+class _Packet(C.Structure):
+    _fields_ = [("at_us", C.c_uint64), ("module", C.c_uint8), ("len", C.c_uint8), ("data", C.c_uint8 * 30)]
+
+
+RADIO_QUEUE = 256
+
+
+class _Radio(C.Structure):
+    _fields_ = [
+        ("latency_us", C.c_uint32 * MAX_M),
+        ("jitter_us", C.c_uint32 * MAX_M),
+        ("spread_us", C.c_uint32 * MAX_M),
+        ("loss", C.c_double * MAX_M),
+        ("down", _Packet * RADIO_QUEUE),
+        ("up", _Packet * RADIO_QUEUE),
+        ("n_down", C.c_uint32),
+        ("n_up", C.c_uint32),
+        ("sent", C.c_uint32),
+        ("lost", C.c_uint32),
+        ("overflow", C.c_uint32),
+    ]
+
+
 class _World(C.Structure):
     _fields_ = [
         ("n_modules", C.c_int),
@@ -69,6 +92,7 @@ class _World(C.Structure):
         ("hist_head", C.c_uint32),
         ("hist_count", C.c_uint32),
         ("total_steps", C.c_uint64),
+        ("radio", _Radio),
     ]
 
 
@@ -84,6 +108,12 @@ def _lib() -> C.CDLL:
     dll.hmq_world_at.argtypes = [C.POINTER(_World), C.c_uint64]
     dll.hmq_world_at.restype = C.POINTER(_Step)
     dll.hmq_world_sizeof.restype = C.c_ulong
+    dll.hmq_world_send.argtypes = [C.POINTER(_World), C.c_int, C.c_char_p, C.c_size_t, C.c_uint64]
+    dll.hmq_world_broadcast.argtypes = [C.POINTER(_World), C.c_char_p, C.c_size_t, C.c_uint64]
+    dll.hmq_world_run_radio.argtypes = [C.POINTER(_World), C.POINTER(C.c_void_p), C.c_uint64]
+    dll.hmq_world_run_radio.restype = C.c_int
+    dll.hmq_world_host_pop.argtypes = [C.POINTER(_World), C.c_uint64, C.c_char_p, C.POINTER(C.c_int)]
+    dll.hmq_world_host_pop.restype = C.c_size_t
     if dll.hmq_world_sizeof() != C.sizeof(_World):
         raise RuntimeError(f"{path}: struct hmq_world is {dll.hmq_world_sizeof()} bytes, the mirror {C.sizeof(_World)}")
     return dll
@@ -147,9 +177,12 @@ class CWorld:
         """The modules it steps and their clocks (the loopback calls this)."""
         if len(modules) != self._w.n_modules:
             raise ValueError(f"{len(modules)} modules for a structure of {self._w.n_modules}")
+        radio = self._w.radio
         for i, link in enumerate(links):
             self._w.boot_us[i] = float(link.boot_offset_us)
             self._w.drift[i] = link.drift_ppm * 1e-6
+            radio.latency_us[i], radio.jitter_us[i] = link.latency_us, link.jitter_us
+            radio.spread_us[i], radio.loss[i] = link.broadcast_spread_us, link.loss
         self._modules = (C.c_void_p * len(modules))(*[m._ptr.value for m in modules])
 
     @property

@@ -18,7 +18,7 @@ import numpy as np
 
 from hmodquad.commander import Commander
 from hmodquad.control import Controller, State
-from hmodquad.loopback import CONTROL_PERIOD_US, Link, LoopbackTransport
+from hmodquad.loopback import CONTROL_PERIOD_US, Link
 from hmodquad.protocol import MODES
 from hmodquad.runtime import RuntimeStatus
 from hmodquad.structure import Structure, StructureSpec, build
@@ -26,6 +26,7 @@ from hmodquad.trajectory import Trajectory
 
 from .physics import matrix_to_quat, quat_to_matrix
 from .cworld import CWorld
+from .transport import SimTransport
 from .world import Imperfections
 
 METRICS_AFTER_S = 1.0  # metrics ignore the first second (the start's transient)
@@ -82,7 +83,7 @@ def run(
         )
         for _ in spec.modules
     ]
-    transport = LoopbackTransport(links, seed=seed, world=world)
+    transport = SimTransport(world, links)
     commander = Commander(transport, spec, mocap=world.mocap)
     commander.configure()
     commander.upload_program([(0.0, trajectory)])

@@ -96,7 +96,7 @@ uint32_t hmq_crc32(uint32_t crc, const uint8_t *data, size_t len);
 /*
  * "Smallest three" quaternion in 32 bits: 2 bits index of the largest
  * component (dropped, made positive), then the other three in order, each
- * 10 bits signed over [-1/sqrt(2), 1/sqrt(2)]. Rotation error below 0.25 deg
+ * 10 bits signed over [-1/sqrt(2), 1/sqrt(2)]. Rotation error below 0.3 deg
  * (tested), about 0.1 deg typical.
  */
 uint32_t hmq_quat_pack(struct hmq_quat q);

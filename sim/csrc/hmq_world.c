@@ -144,43 +144,149 @@ static uint64_t local_us(const struct hmq_world *w, int i, uint64_t host_us) {
   return (uint64_t)(w->boot_us[i] + (1.0 + w->drift[i]) * (double)host_us);
 }
 
+/* one control step at w->next_step_us; returns whether a module has a packet to send */
+static bool control_step(struct hmq_world *w, struct hmq_module *const *modules) {
+  w->now_us = w->next_step_us;
+  double command[HMQ_MAX_ROTORS];
+  bool any_tx = false, any_thrust = false;
+  for (int i = 0; i < w->n_modules; i++) {
+    struct hmq_vec gyro, accel;
+    float forces[HMQ_ROTORS_PER_MODULE];
+    sense(w, i, &gyro, &accel);
+    hmq_module_step(modules[i], local_us(w, i, w->now_us), gyro, accel, forces);
+    for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
+      int c = HMQ_ROTORS_PER_MODULE * i + j;
+      command[c] = (double)forces[j] * w->max_thrust[c];
+      any_thrust |= command[c] > 0.0;
+    }
+    any_tx |= modules[i]->tx_count > 0;
+  }
+  if (w->held && any_thrust) w->held = false;
+  if (!w->held)
+    for (int s = 0; s < PHYSICS_SUBSTEPS; s++) physics_step(w, command, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS);
+  w->next_step_us += CONTROL_US;
+  struct hmq_world_step *h = &w->hist[w->hist_head];
+  h->t_us = w->next_step_us;
+  memcpy(h->pos, w->pos, sizeof(h->pos));
+  memcpy(h->quat, w->quat, sizeof(h->quat));
+  for (int c = 0; c < w->n_rotors; c++) h->command[c] = (float)command[c];
+  const struct hmq_quat *q = &modules[0]->att_ref;
+  h->att_ref[0] = q->w, h->att_ref[1] = q->x, h->att_ref[2] = q->y, h->att_ref[3] = q->z;
+  h->mode0 = modules[0]->mode;
+  w->hist_head = (w->hist_head + 1) % HMQ_WORLD_HISTORY;
+  if (w->hist_count < HMQ_WORLD_HISTORY) w->hist_count++;
+  w->total_steps++;
+  return any_tx;
+}
+
 int hmq_world_run(struct hmq_world *w, struct hmq_module *const *modules, uint64_t until_us) {
   int steps = 0;
   while (w->next_step_us <= until_us) {
-    w->now_us = w->next_step_us;
-    double command[HMQ_MAX_ROTORS];
-    bool any_tx = false, any_thrust = false;
-    for (int i = 0; i < w->n_modules; i++) {
-      struct hmq_vec gyro, accel;
-      float forces[HMQ_ROTORS_PER_MODULE];
-      sense(w, i, &gyro, &accel);
-      hmq_module_step(modules[i], local_us(w, i, w->now_us), gyro, accel, forces);
-      for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
-        int c = HMQ_ROTORS_PER_MODULE * i + j;
-        command[c] = (double)forces[j] * w->max_thrust[c];
-        any_thrust |= command[c] > 0.0;
-      }
-      any_tx |= modules[i]->tx_count > 0;
-    }
-    if (w->held && any_thrust) w->held = false;
-    if (!w->held)
-      for (int s = 0; s < PHYSICS_SUBSTEPS; s++) physics_step(w, command, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS);
-    w->next_step_us += CONTROL_US;
-    struct hmq_world_step *h = &w->hist[w->hist_head];
-    h->t_us = w->next_step_us;
-    memcpy(h->pos, w->pos, sizeof(h->pos));
-    memcpy(h->quat, w->quat, sizeof(h->quat));
-    for (int c = 0; c < w->n_rotors; c++) h->command[c] = (float)command[c];
-    const struct hmq_quat *q = &modules[0]->att_ref;
-    h->att_ref[0] = q->w, h->att_ref[1] = q->x, h->att_ref[2] = q->y, h->att_ref[3] = q->z;
-    h->mode0 = modules[0]->mode;
-    w->hist_head = (w->hist_head + 1) % HMQ_WORLD_HISTORY;
-    if (w->hist_count < HMQ_WORLD_HISTORY) w->hist_count++;
-    w->total_steps++;
+    bool tx = control_step(w, modules);
     steps++;
-    if (any_tx) break;
+    if (tx) break;
   }
   return steps;
+}
+
+/* ---- the radio ---- */
+
+static void enqueue(struct hmq_world *w, struct hmq_radio_packet *pool, uint32_t *n, int module, const uint8_t *pkt,
+                    size_t len, uint64_t at_us) {
+  struct hmq_radio *r = &w->radio;
+  r->sent++;
+  if (r->loss[module] > 0.0 && uniform01(w->rng) < r->loss[module]) {
+    r->lost++;
+    return;
+  }
+  if (*n == HMQ_RADIO_QUEUE || len > HMQ_PROTO_MTU) {
+    r->overflow++;
+    return;
+  }
+  struct hmq_radio_packet *p = &pool[(*n)++];
+  p->at_us = at_us;
+  p->module = (uint8_t)module;
+  p->len = (uint8_t)len;
+  memcpy(p->data, pkt, len);
+}
+
+static uint32_t jitter(struct hmq_world *w, uint32_t max_us) {
+  return max_us ? (uint32_t)(uniform01(w->rng) * (double)(max_us + 1)) : 0;
+}
+
+void hmq_world_send(struct hmq_world *w, int module, const uint8_t *pkt, size_t len, uint64_t now_us) {
+  if (module < 0 || module >= w->n_modules) return;
+  struct hmq_radio *r = &w->radio;
+  uint64_t at = now_us + r->latency_us[module] + jitter(w, r->jitter_us[module]);
+  enqueue(w, r->down, &r->n_down, module, pkt, len, at);
+}
+
+void hmq_world_broadcast(struct hmq_world *w, const uint8_t *pkt, size_t len, uint64_t now_us) {
+  struct hmq_radio *r = &w->radio;
+  uint32_t widest = 0;
+  for (int i = 0; i < w->n_modules; i++)
+    if (r->jitter_us[i] > widest) widest = r->jitter_us[i];
+  uint32_t common = jitter(w, widest); /* one transmission: one delay for everyone */
+  for (int i = 0; i < w->n_modules; i++) {
+    uint32_t j = common < r->jitter_us[i] ? common : r->jitter_us[i];
+    uint64_t at = now_us + r->latency_us[i] + j + jitter(w, r->spread_us[i]);
+    enqueue(w, r->down, &r->n_down, i, pkt, len, at);
+  }
+}
+
+/* index of the earliest packet in a pool, -1 when empty */
+static int earliest(const struct hmq_radio_packet *pool, uint32_t n) {
+  int best = -1;
+  for (uint32_t k = 0; k < n; k++)
+    if (best < 0 || pool[k].at_us < pool[best].at_us) best = (int)k;
+  return best;
+}
+
+static void take(struct hmq_radio_packet *pool, uint32_t *n, int k) { pool[k] = pool[--(*n)]; }
+
+int hmq_world_run_radio(struct hmq_world *w, struct hmq_module *const *modules, uint64_t until_us) {
+  struct hmq_radio *r = &w->radio;
+  int steps = 0;
+  uint8_t out[HMQ_PROTO_MTU];
+  for (;;) {
+    /* deliver to the modules what arrives before the next step */
+    int k;
+    while ((k = earliest(r->down, r->n_down)) >= 0 && r->down[k].at_us <= w->next_step_us &&
+           r->down[k].at_us <= until_us) {
+      struct hmq_radio_packet *p = &r->down[k];
+      hmq_module_receive(modules[p->module], p->data, p->len, local_us(w, p->module, p->at_us));
+      take(r->down, &r->n_down, k);
+    }
+    int u = earliest(r->up, r->n_up);
+    if (u >= 0 && r->up[u].at_us <= until_us && r->up[u].at_us <= w->next_step_us) {
+      w->now_us = r->up[u].at_us > w->now_us ? r->up[u].at_us : w->now_us; /* the host has a packet */
+      return steps;
+    }
+    if (w->next_step_us > until_us) break;
+    if (control_step(w, modules)) {
+      for (int i = 0; i < w->n_modules; i++) {
+        size_t len;
+        while ((len = hmq_module_pop_tx(modules[i], out)) > 0) {
+          uint64_t at = w->now_us + r->latency_us[i] + jitter(w, r->jitter_us[i]);
+          enqueue(w, r->up, &r->n_up, i, out, len, at);
+        }
+      }
+    }
+    steps++;
+  }
+  if (until_us > w->now_us) w->now_us = until_us;
+  return steps;
+}
+
+size_t hmq_world_host_pop(struct hmq_world *w, uint64_t now_us, uint8_t *out, int *module) {
+  struct hmq_radio *r = &w->radio;
+  int k = earliest(r->up, r->n_up);
+  if (k < 0 || r->up[k].at_us > now_us) return 0;
+  size_t len = r->up[k].len;
+  memcpy(out, r->up[k].data, len);
+  *module = r->up[k].module;
+  take(r->up, &r->n_up, k);
+  return len;
 }
 
 unsigned long hmq_world_sizeof(void) { return (unsigned long)sizeof(struct hmq_world); }
