@@ -275,28 +275,42 @@ def _round_half_away(x: float) -> float:
     return math.copysign(math.floor(abs(x) + 0.5), x)
 
 
+_F32 = struct.Struct("<f")
+
+
+def _round_f32(x: float) -> float:
+    """Round to float32. One +, -, *, / or sqrt done in float64 and rounded once gives the float32
+    result exactly (float64 carries more than twice float32's bits), so this emulates C's float."""
+    return _F32.unpack(_F32.pack(x))[0]
+
+
+_SCALE_F = 511.0
+_SQRT1_2_F = _round_f32(0.70710678118654752)
+
+
 def quat_pack(q: Sequence[float]) -> int:
     """(w, x, y, z) -> u32, computed in float32 exactly as hmq_quat_pack."""
-    c = np.array(q, dtype=np.float32)
-    n = np.float32(np.sqrt(np.float32(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])))
-    if not n > 0 or not np.isfinite(n):
-        c = np.array([1, 0, 0, 0], dtype=np.float32)
+    c = [_round_f32(float(v)) for v in q]
+    acc = _round_f32(c[0] * c[0])
+    for v in c[1:]:
+        acc = _round_f32(acc + _round_f32(v * v))  # C's order: left to right
+    n = _round_f32(math.sqrt(acc)) if math.isfinite(acc) else math.nan
+    if not n > 0 or not math.isfinite(n):
+        c = [1.0, 0.0, 0.0, 0.0]
     else:
-        s = np.float32(np.float32(1.0) / n)
-        c = np.array([s * c[0], s * c[1], s * c[2], s * c[3]], dtype=np.float32)
+        inv = _round_f32(1.0 / n)
+        c = [_round_f32(inv * v) for v in c]
     largest = 0
     for i in range(1, 4):
         if abs(c[i]) > abs(c[largest]):
             largest = i
-    sign = np.float32(-1.0) if c[largest] < 0 else np.float32(1.0)
+    sign = -1.0 if c[largest] < 0 else 1.0
     packed = largest
     for i in range(4):
         if i == largest:
             continue
-        v = np.float32(np.float32(sign * c[i]) / _SQRT1_2)
-        v = min(max(v, np.float32(-1.0)), np.float32(1.0))
-        n10 = int(_round_half_away(float(np.float32(v * _SCALE))))
-        packed = (packed << 10) | (n10 & 0x3FF)
+        v = min(max(_round_f32(_round_f32(sign * c[i]) / _SQRT1_2_F), -1.0), 1.0)
+        packed = (packed << 10) | (int(_round_half_away(_round_f32(v * _SCALE_F))) & 0x3FF)
     return packed
 
 

@@ -37,6 +37,16 @@ class _Step(C.Structure):
 
 _M3 = (C.c_double * 3) * 3
 
+# the same record as numpy sees it, at the offsets ctypes computed
+_STEP_DTYPE = np.dtype(
+    {
+        "names": ["t_us", "pos", "quat", "command", "att_ref", "mode0"],
+        "formats": ["<u8", ("<f8", 3), ("<f8", 4), ("<f4", MAX_R), ("<f4", 4), "u1"],
+        "offsets": [getattr(_Step, n).offset for n in ("t_us", "pos", "quat", "command", "att_ref", "mode0")],
+        "itemsize": C.sizeof(_Step),
+    }
+)
+
 
 class _Packet(C.Structure):
     _fields_ = [("at_us", C.c_uint64), ("module", C.c_uint8), ("len", C.c_uint8), ("data", C.c_uint8 * 30)]
@@ -223,16 +233,12 @@ class CWorld:
     def mocap(self, now_us: int) -> Pose | None:
         return self._mocap(now_us)
 
-    def drain_log(self) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]]:
-        """The steps logged since the last call: (t_us, pos, quat, commands N, module 1's att_ref, its mode)."""
+    def drain_log(self) -> np.ndarray:
+        """The steps logged since the last call, oldest first, as a structured array (fields of _Step)."""
         w = self._w
         new = int(w.total_steps) - self._read
         if new > HISTORY:
             raise RuntimeError("the simulation log overflowed between two drains")
-        out = []
-        for k in range(new, 0, -1):
-            h = w.hist[(w.hist_head - k) % HISTORY]
-            out.append((int(h.t_us), np.array(h.pos[:]), np.array(h.quat[:]), np.array(h.command[: w.n_rotors]),
-                        np.array(h.att_ref[:]), int(h.mode0)))
         self._read = int(w.total_steps)
-        return out
+        ring = np.frombuffer((C.c_char * C.sizeof(w.hist)).from_address(C.addressof(w.hist)), dtype=_STEP_DTYPE)
+        return ring[(int(w.hist_head) - np.arange(new, 0, -1)) % HISTORY].copy()

@@ -92,14 +92,20 @@ def run(
     start_us = commander.start(START_DELAY_S)
     end_us = start_us + int(duration_s * 1e6)
     world.drain_log()  # the setup is not part of the log
-    rows: list[np.ndarray] = []
+    chunks: list[np.ndarray] = []
+    n_rotors = len(structure.max_thrust)
 
     def collect() -> None:
-        for t_us, pos, quat, command, att_ref, mode0 in world.drain_log():
-            t_step = t_us - CONTROL_PERIOD_US  # the log stamps the end of each step
-            if t_step < start_us or t_step >= end_us or (not rows and mode0 != FLYING):
-                continue  # the log starts with the first controlled step
-            rows.append(np.concatenate(([(t_step - start_us) / 1e6], pos, quat, att_ref, command)))
+        steps = world.drain_log()
+        t_step = steps["t_us"].astype(np.int64) - CONTROL_PERIOD_US  # the log stamps the end of each step
+        keep = (t_step >= start_us) & (t_step < end_us)
+        if not chunks:  # the log starts with the first controlled step
+            flying = np.flatnonzero(keep & (steps["mode0"] == FLYING))
+            keep &= np.arange(len(steps)) >= (flying[0] if len(flying) else len(steps))
+        s = steps[keep]
+        if len(s):
+            t = (t_step[keep] - start_us) / 1e6
+            chunks.append(np.column_stack([t, s["pos"], s["quat"], s["att_ref"], s["command"][:, :n_rotors]]))
 
     while transport.now_us() < end_us:
         commander.pump(min(0.1, (end_us - transport.now_us()) / 1e6))
@@ -113,10 +119,9 @@ def run(
     wall_s = time.perf_counter() - wall0
     commander.refresh_status()
 
-    logged = np.array(rows)
+    logged = np.concatenate(chunks)
     reference = trajectory.sample(logged[:, 0])["pos"]  # the same C function the modules evaluate
     data = np.column_stack([logged[:, :8], reference, logged[:, 8:]])
-    n_rotors = len(structure.max_thrust)
     names = ["t", "x", "y", "z", "qw", "qx", "qy", "qz", "x_ref", "y_ref", "z_ref", "qw_ref", "qx_ref", "qy_ref", "qz_ref"]
     names += [f"u{k // 4 + 1}_{k % 4 + 1}" for k in range(n_rotors)]  # module i, rotor M1..M4, N
     columns = {name: data[:, k] for k, name in enumerate(names)}
