@@ -180,10 +180,11 @@ class MocapFrames:
             if imp.mocap_dropout and self.rng.random() < imp.mocap_dropout:
                 pose = None
             else:
-                if imp.mocap_noise_m:
-                    pos = pos + self.rng.normal(0.0, imp.mocap_noise_m, 3)
-                if imp.mocap_noise_rad:
-                    quat = _qmul(_small_rotation_quat(self.rng.normal(0.0, imp.mocap_noise_rad, 3)), quat)
+                if imp.mocap_noise_m or imp.mocap_noise_rad:
+                    noise = self.rng.standard_normal(6)  # one draw per frame: position, then attitude
+                    pos = pos + imp.mocap_noise_m * noise[:3]
+                    if imp.mocap_noise_rad:
+                        quat = _qmul(_small_rotation_quat(imp.mocap_noise_rad * noise[3:]), quat)
                 pose = Pose(taken, pos, quat)
             self._frame = (frame, pose)
         return self._frame[1]
