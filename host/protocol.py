@@ -289,7 +289,38 @@ _SQRT1_2_F = _round_f32(0.70710678118654752)
 
 
 def quat_pack(q: Sequence[float]) -> int:
-    """(w, x, y, z) -> u32, computed in float32 exactly as hmq_quat_pack."""
+    """(w, x, y, z) -> u32, exactly as hmq_quat_pack computes it in float32.
+
+    A float64 pass decides unless a value lies within float32's error of a rounding boundary (a
+    tie for the largest component, or a scaled component near k + 1/2); then the float32 pass runs.
+    """
+    fast = _quat_pack_float64(q)
+    return fast if fast is not None else _quat_pack_float32(q)
+
+
+def _quat_pack_float64(q: Sequence[float]) -> int | None:
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (n > 1e-10 and math.isfinite(n)):
+        return None
+    c = (w / n, x / n, y / n, z / n)
+    mags = sorted(abs(v) for v in c)
+    if mags[3] - mags[2] < 1e-5:  # nearly tied for the largest: let float32 decide
+        return None
+    largest = max(range(4), key=lambda i: abs(c[i]))
+    sign = -1.0 if c[largest] < 0 else 1.0
+    packed = largest
+    for i in range(4):
+        if i == largest:
+            continue
+        v = sign * c[i] / math.sqrt(0.5) * 511.0
+        if abs(abs(v) % 1.0 - 0.5) < 1e-3:  # float32's rounding could go either way here
+            return None
+        packed = (packed << 10) | (int(_round_half_away(v)) & 0x3FF)
+    return packed
+
+
+def _quat_pack_float32(q: Sequence[float]) -> int:
     c = [_round_f32(float(v)) for v in q]
     acc = _round_f32(c[0] * c[0])
     for v in c[1:]:

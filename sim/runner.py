@@ -107,6 +107,7 @@ def run(
             t = (t_step[keep] - start_us) / 1e6
             chunks.append(np.column_stack([t, s["pos"], s["quat"], s["att_ref"], s["command"][:, :n_rotors]]))
 
+    flight_wall0, flight_sim0 = time.perf_counter(), transport.now_us()
     while transport.now_us() < end_us:
         commander.pump(min(0.1, (end_us - transport.now_us()) / 1e6))
         collect()
@@ -117,6 +118,7 @@ def run(
             progress(min(1.0, max(0.0, t_flown / duration_s)))
     simulated_s = transport.now_us() / 1e6
     wall_s = time.perf_counter() - wall0
+    flight_rtf = (transport.now_us() - flight_sim0) / 1e6 / (time.perf_counter() - flight_wall0)
     commander.refresh_status()
 
     logged = np.concatenate(chunks)
@@ -126,6 +128,7 @@ def run(
     names += [f"u{k // 4 + 1}_{k % 4 + 1}" for k in range(n_rotors)]  # module i, rotor M1..M4, N
     columns = {name: data[:, k] for k, name in enumerate(names)}
     result = SimResult(structure, trajectory, columns, metrics(columns, structure, simulated_s, wall_s), commander.modes())
+    result.metrics["flight_realtime_factor"] = float(flight_rtf)  # the flight alone, without set-up and sync
     result.modules = [m.status() for m in transport.modules]
     return result
 
