@@ -18,6 +18,7 @@ from hmodquad.commander import Pose
 from hmodquad.loopback import Link
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.structure import Structure
+from hmodquad.trajectory import Trajectory
 
 from .world import Imperfections, MocapFrames
 
@@ -118,6 +119,7 @@ def _lib() -> C.CDLL:
     dll.hmq_world_at.argtypes = [C.POINTER(_World), C.c_uint64]
     dll.hmq_world_at.restype = C.POINTER(_Step)
     dll.hmq_world_sizeof.restype = C.c_ulong
+    dll.hmq_traj_sample_positions.argtypes = [C.POINTER(N.Traj), C.POINTER(C.c_double), C.c_int, C.POINTER(C.c_double)]
     dll.hmq_world_send.argtypes = [C.POINTER(_World), C.c_int, C.c_char_p, C.c_size_t, C.c_uint64]
     dll.hmq_world_broadcast.argtypes = [C.POINTER(_World), C.c_char_p, C.c_size_t, C.c_uint64]
     dll.hmq_world_run_radio.argtypes = [C.POINTER(_World), C.POINTER(C.c_void_p), C.c_uint64]
@@ -127,6 +129,16 @@ def _lib() -> C.CDLL:
     if dll.hmq_world_sizeof() != C.sizeof(_World):
         raise RuntimeError(f"{path}: struct hmq_world is {dll.hmq_world_sizeof()} bytes, the mirror {C.sizeof(_World)}")
     return dll
+
+
+def reference_positions(trajectory: Trajectory, times: np.ndarray) -> np.ndarray:
+    """The trajectory's position reference at the given times (s), n x 3, in one call into C."""
+    t = np.ascontiguousarray(times, dtype=np.float64)
+    out = np.empty((len(t), 3))
+    c = trajectory.to_c()
+    _lib().hmq_traj_sample_positions(C.byref(c), t.ctypes.data_as(C.POINTER(C.c_double)), len(t),
+                                     out.ctypes.data_as(C.POINTER(C.c_double)))
+    return out
 
 
 def _set(array: C.Array, values: np.ndarray) -> None:  # type: ignore[type-arg]
@@ -224,11 +236,11 @@ class CWorld:
     def mocap_on(self, on: bool) -> None:
         self._mocap.on = on
 
-    def pose_at(self, t_us: int) -> tuple[np.ndarray, np.ndarray]:
+    def pose_at(self, t_us: int) -> tuple[list[float], list[float]]:
         h = self._lib.hmq_world_at(C.byref(self._w), max(0, t_us))
         if not h:
-            return np.array(self._w.pos[:]), np.array(self._w.quat[:])
-        return np.array(h.contents.pos[:]), np.array(h.contents.quat[:])
+            return self._w.pos[:], self._w.quat[:]
+        return h.contents.pos[:], h.contents.quat[:]
 
     def mocap(self, now_us: int) -> Pose | None:
         return self._mocap(now_us)

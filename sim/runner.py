@@ -25,7 +25,7 @@ from hmodquad.structure import Structure, StructureSpec, build
 from hmodquad.trajectory import Trajectory
 
 from .physics import matrix_to_quat, quat_to_matrix
-from .cworld import CWorld
+from .cworld import CWorld, reference_positions
 from .transport import SimTransport
 from .world import Imperfections
 
@@ -122,7 +122,7 @@ def run(
     commander.refresh_status()
 
     logged = np.concatenate(chunks)
-    reference = trajectory.sample(logged[:, 0])["pos"]  # the same C function the modules evaluate
+    reference = reference_positions(trajectory, logged[:, 0])  # the same C function the modules evaluate
     data = np.column_stack([logged[:, :8], reference, logged[:, 8:]])
     names = ["t", "x", "y", "z", "qw", "qx", "qy", "qz", "x_ref", "y_ref", "z_ref", "qw_ref", "qx_ref", "qy_ref", "qz_ref"]
     names += [f"u{k // 4 + 1}_{k % 4 + 1}" for k in range(n_rotors)]  # module i, rotor M1..M4, N

@@ -15,7 +15,8 @@ first); it is released hovering, rotors at their hover thrusts.
 from __future__ import annotations
 
 import bisect
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -23,7 +24,7 @@ import numpy as np
 from hmodquad.commander import Pose
 from hmodquad.structure import Structure
 
-from .physics import GRAVITY, StructurePhysics, _cross, quat_to_matrix
+from .physics import GRAVITY, StructurePhysics, quat_to_matrix
 
 PHYSICS_DT_S = 0.001  # 1 kHz, two RK4 steps per 500 Hz control step
 
@@ -58,16 +59,20 @@ def _rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _small_rotation_quat(v: np.ndarray) -> np.ndarray:
-    angle = float(np.linalg.norm(v))
+def _noisy_quat(q: Sequence[float], rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
+    """exp(r / 2) (x) q for a small rotation vector r, in plain floats (a 120 Hz hot path)."""
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
     if angle < 1e-12:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    return np.concatenate(([np.cos(angle / 2)], np.sin(angle / 2) * v / angle))
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, v1, w2, v2 = a[0], a[1:], b[0], b[1:]
-    return np.concatenate(([w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + _cross(v1, v2)))
+        return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+    k = math.sin(angle / 2) / angle
+    aw, ax, ay, az = math.cos(angle / 2), k * rx, k * ry, k * rz
+    bw, bx, by, bz = (float(v) for v in q)
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
 
 
 class SimWorld:
@@ -181,10 +186,11 @@ class MocapFrames:
                 pose = None
             else:
                 if imp.mocap_noise_m or imp.mocap_noise_rad:
-                    noise = self.rng.standard_normal(6)  # one draw per frame: position, then attitude
-                    pos = pos + imp.mocap_noise_m * noise[:3]
-                    if imp.mocap_noise_rad:
-                        quat = _qmul(_small_rotation_quat(imp.mocap_noise_rad * noise[3:]), quat)
-                pose = Pose(taken, pos, quat)
+                    noise = self.rng.standard_normal(6).tolist()  # one draw per frame: position, attitude
+                    sm, sr = imp.mocap_noise_m, imp.mocap_noise_rad
+                    pos = [pos[k] + sm * noise[k] for k in range(3)]
+                    if sr:
+                        quat = _noisy_quat(quat, sr * noise[3], sr * noise[4], sr * noise[5])
+                pose = Pose(taken, np.asarray(pos), np.asarray(quat))
             self._frame = (frame, pose)
         return self._frame[1]

@@ -289,6 +289,14 @@ size_t hmq_world_host_pop(struct hmq_world *w, uint64_t now_us, uint8_t *out, in
   return len;
 }
 
+void hmq_traj_sample_positions(const struct hmq_traj *t, const double *times, int n, double *out) {
+  struct hmq_reference r;
+  for (int k = 0; k < n; k++) {
+    hmq_traj_eval(t, (float)times[k], &r);
+    out[3 * k] = r.pos.x, out[3 * k + 1] = r.pos.y, out[3 * k + 2] = r.pos.z;
+  }
+}
+
 unsigned long hmq_world_sizeof(void) { return (unsigned long)sizeof(struct hmq_world); }
 
 const struct hmq_world_step *hmq_world_at(const struct hmq_world *w, uint64_t t_us) {

@@ -94,6 +94,9 @@ void hmq_world_broadcast(struct hmq_world *w, const uint8_t *pkt, size_t len, ui
 int hmq_world_run_radio(struct hmq_world *w, struct hmq_module *const *modules, uint64_t until_us);
 size_t hmq_world_host_pop(struct hmq_world *w, uint64_t now_us, uint8_t *out, int *module);
 
+/* the trajectory's position reference at n times (s): out gets n x 3 floats (for the log) */
+void hmq_traj_sample_positions(const struct hmq_traj *t, const double *times, int n, double *out);
+
 /* the logged step at or before t_us (for the motion capture); NULL when none */
 const struct hmq_world_step *hmq_world_at(const struct hmq_world *w, uint64_t t_us);
 
