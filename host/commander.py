@@ -88,6 +88,7 @@ class Commander:
     reply_timeout_s: float = 0.05
     retries: int = 10
     mocap: PoseSource | None = None
+    mocap_rejected: int = 0  # poses that could not be sent (out of range, not finite)
     statuses: dict[int, P.Status] = field(default_factory=dict)
     _pending: list[tuple[int, P.Message]] = field(default_factory=list)
     _sync_t1: dict[tuple[int, int], int] = field(default_factory=dict)
@@ -132,8 +133,15 @@ class Commander:
         if self.mocap is not None and now >= s.next_mocap_us:
             pose = self.mocap(now)
             if pose is not None and pose.t_us != s.last_pose_t_us:
-                self._send_all(P.Mocap.from_pose(pose.t_us, pose.pos, pose.quat).encode())
                 s.last_pose_t_us = pose.t_us
+                try:
+                    packet = P.Mocap.from_pose(pose.t_us, pose.pos, pose.quat).encode()
+                except P.ProtocolError:
+                    # out of the packet's +-32.7 m or not finite: not sent, and the modules'
+                    # own mocap timeout takes over if it lasts
+                    self.mocap_rejected += 1
+                else:
+                    self._send_all(packet)
             s.next_mocap_us = now + s.mocap_period_us
 
     def _dispatch(self, module: int, packet: bytes) -> None:

@@ -20,7 +20,7 @@ from hmodquad.runtime import ModuleRuntime
 from hmodquad.structure import Structure
 from hmodquad.trajectory import Trajectory
 
-from .world import Imperfections, MocapFrames
+from .world import Imperfections, MocapFrames, TrueModel
 
 MAX_M, MAX_R, HISTORY = N.MAX_MODULES, N.MAX_ROTORS, 16384
 
@@ -171,14 +171,15 @@ class CWorld:
         self._lib = _lib()
         self._lib.hmq_world_init(C.byref(w), seed)
         w.n_modules, w.n_rotors = n, nr
+        true = self.true = TrueModel.of(structure, imp, rng)
         for r in range(6):
-            _set(w.A[r], structure.A[r])
-        w.mass = structure.mass * (1.0 + imp.mass_error)
+            _set(w.A[r], true.A[r])
+        w.mass = true.mass
         for r in range(3):
-            _set(w.inertia[r], structure.inertia[r])
-            _set(w.inertia_inv[r], np.linalg.inv(structure.inertia)[r])
+            _set(w.inertia[r], true.inertia[r])
+            _set(w.inertia_inv[r], np.linalg.inv(true.inertia)[r])
         _set(w.max_thrust, structure.max_thrust)
-        _set(w.thrust_gain, 1.0 + rng.uniform(-1, 1, nr) * imp.rotor_thrust_error)
+        _set(w.thrust_gain, true.thrust_gain)
         for i, m in enumerate(structure.spec.modules):
             for r in range(3):
                 _set(w.R_SM[i][r], _rot_z(m.yaw)[r])

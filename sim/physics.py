@@ -15,6 +15,7 @@ i.e. the true geometry of every rotor (eqs. (fstructure), (taustructure)).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -58,22 +59,16 @@ class BodyState:
 class StructurePhysics:
     """One rigid structure and its rotors."""
 
-    def __init__(
-        self,
-        structure: Structure,
-        rotor_tau_s: float = ROTOR_TAU_S,
-        thrust_gain: np.ndarray | None = None,
-        mass_scale: float = 1.0,
-    ) -> None:
-        """thrust_gain (per rotor) and mass_scale make the true structure differ from the configured one."""
+    def __init__(self, structure: Structure, rotor_tau_s: float = ROTOR_TAU_S, true: Any = None) -> None:
+        """`true` (a hmodquad.sim.world.TrueModel) makes the physics differ from the configured structure."""
         self.structure = structure
-        self.mass = structure.mass * mass_scale
-        self.inertia = structure.inertia
-        self.inertia_inv = np.linalg.inv(structure.inertia)
-        self.A = structure.A
+        self.mass = structure.mass if true is None else true.mass
+        self.inertia = structure.inertia if true is None else true.inertia
+        self.inertia_inv = np.linalg.inv(self.inertia)
+        self.A = structure.A if true is None else true.A
         self.max_thrust = structure.max_thrust
         self.rotor_tau_s = rotor_tau_s
-        self.thrust_gain = np.ones(len(self.max_thrust)) if thrust_gain is None else np.asarray(thrust_gain, float)
+        self.thrust_gain = np.ones(len(self.max_thrust)) if true is None else true.thrust_gain
         self.state = BodyState(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3))
         self.thrust = np.zeros(len(self.max_thrust))  # N, actual
         self.accel = np.zeros(3)  # m/s^2, world, of the last step

@@ -46,12 +46,56 @@ class Imperfections:
     radio_loss: float = 0.01  # each packet, each way
     clock_drift_ppm: float = 100.0  # each module's crystal, uniform +-
     rotor_thrust_error: float = 0.0  # each rotor's true thrust coefficient, relative, uniform +-
+    rotor_tilt_error_deg: float = 0.0  # each rotor's true roll and pitch, uniform +-
     mass_error: float = 0.0  # the true mass, relative
+    inertia_error: float = 0.0  # the true inertia, relative (all axes together)
+    com_offset_m: float = 0.0  # the true centre of mass, this far from the configured one, in S's xy plane
 
     @classmethod
     def ideal(cls) -> Imperfections:
         """Every imperfection off: exact sensors, instant lossless radio, perfect clocks."""
         return cls(**{f.name: 0 for f in fields(cls)})
+
+
+@dataclass(frozen=True)
+class TrueModel:
+    """The structure as it really is, where it differs from what the modules were configured with."""
+
+    A: np.ndarray  # 6 x 4n, about the true centre of mass
+    mass: float
+    inertia: np.ndarray
+    thrust_gain: np.ndarray  # per rotor
+
+    @classmethod
+    def of(cls, structure: Structure, imp: Imperfections, rng: np.random.Generator) -> TrueModel:
+        n_rotors = len(structure.max_thrust)
+        gain = 1.0 + rng.uniform(-1, 1, n_rotors) * imp.rotor_thrust_error
+        A = structure.A.copy()
+        if imp.rotor_tilt_error_deg:
+            err = np.radians(imp.rotor_tilt_error_deg) * rng.uniform(-1, 1, (n_rotors, 2))
+            for c in range(n_rotors):
+                m = structure.spec.modules[c // 4]
+                roll, pitch = m.tilts[c % 4]
+                axis = _rot_z(m.yaw) @ _rot_y(pitch + err[c, 1]) @ _rot_x(roll + err[c, 0]) @ np.array([0.0, 0.0, 1.0])
+                drag = A[3:, c] - np.cross(structure.rotor_positions[c], A[:3, c])  # kappa km/kf axis
+                drag_per_axis = float(drag @ A[:3, c])  # kappa km/kf
+                A[:3, c] = axis
+                A[3:, c] = np.cross(structure.rotor_positions[c], axis) + drag_per_axis * axis
+        if imp.com_offset_m:
+            angle = rng.uniform(0.0, 2 * np.pi)
+            offset = imp.com_offset_m * np.array([np.cos(angle), np.sin(angle), 0.0])
+            A[3:] -= np.cross(offset, A[:3].T).T  # the lever arms about the true centre of mass
+        return cls(A, structure.mass * (1 + imp.mass_error), structure.inertia * (1 + imp.inertia_error), gain)
+
+
+def _rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -90,8 +134,8 @@ class SimWorld:
         self.imperfections = imp
         self._rng = np.random.default_rng(seed)
         n_rotors = len(structure.max_thrust)
-        gain = 1.0 + self._rng.uniform(-1, 1, n_rotors) * imp.rotor_thrust_error
-        self.physics = StructurePhysics(structure, thrust_gain=gain, mass_scale=1.0 + imp.mass_error)
+        self.true = TrueModel.of(structure, imp, self._rng)
+        self.physics = StructurePhysics(structure, true=self.true)
         self.physics.hover_at(start_pos, start_quat)
         self.held = True
         n = len(structure.spec.modules)

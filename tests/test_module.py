@@ -367,3 +367,15 @@ def test_the_estimate_compensates_mocap_latency_and_tracks_velocity(latency_ms: 
     lag = np.linalg.norm(velocity) * latency_ms / 1000
     assert np.linalg.norm(s.pos - truth_now) < 0.1 * lag + 0.002, "not lagging by the latency"
     np.testing.assert_allclose(s.vel, velocity, atol=0.02)
+
+
+def test_a_pose_the_packet_cannot_carry_is_dropped_and_the_modules_failsafe() -> None:
+    transport, c, mocap = rig("rect5")
+    ready(transport, c)
+    c.arm()
+    c.start(0.2)
+    c.pump(0.5)
+    mocap.pos = np.array([40.0, 0.0, 1.0])  # beyond the int16 millimetres
+    c.pump(0.3)
+    assert c.mocap_rejected > 10
+    assert modes(transport) == ["failsafe"] * 2
