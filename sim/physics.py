@@ -1,9 +1,8 @@
 """The structure's rigid-body physics: Newton-Euler (the paper's eqs. (newton), (euler)).
 
-A first version in numpy, used to fly the compiled module runtimes in closed
-loop over the loopback transport (:mod:`hmodquad.sim.world`). The simulator
-proper (batched, in C, with noise, radio and the experiments' CLI) is its own
-piece of work; this module is its physics reference and test bed.
+This is the numpy reference of the C loop in ``sim/csrc/hmq_world.c`` (the
+tests fly one session in both and compare); :mod:`hmodquad.sim.world` plugs it
+into the loopback transport.
 
 State: position and velocity of S's origin (the centre of mass) in the world,
 ^W q_S as (w, x, y, z), angular velocity in S, and each rotor's actual thrust.

@@ -99,8 +99,10 @@ def run(
         steps = world.drain_log()
         t_step = steps["t_us"].astype(np.int64) - CONTROL_PERIOD_US  # the log stamps the end of each step
         keep = (t_step >= start_us) & (t_step < end_us)
-        if not chunks:  # the log starts with the first controlled step
-            flying = np.flatnonzero(keep & (steps["mode0"] == FLYING))
+        if not chunks:  # the log starts with the first step every module controls
+            per_module = steps["command"][:, :n_rotors].reshape(len(steps), -1, 4)
+            all_on = (per_module > 0).any(axis=2).all(axis=1)
+            flying = np.flatnonzero(keep & (steps["mode0"] == FLYING) & all_on)
             keep &= np.arange(len(steps)) >= (flying[0] if len(flying) else len(steps))
         s = steps[keep]
         if len(s):
