@@ -20,7 +20,7 @@ from hmodquad.runtime import ModuleRuntime
 from hmodquad.structure import Structure
 from hmodquad.trajectory import Trajectory
 
-from .world import Imperfections, MocapFrames, TrueModel
+from .world import Imperfections, MocapFrames, TrueModel, _rot_z
 
 MAX_M, MAX_R, HISTORY = N.MAX_MODULES, N.MAX_ROTORS, 16384
 
@@ -144,11 +144,6 @@ def reference_positions(trajectory: Trajectory, times: np.ndarray) -> np.ndarray
 def _set(array: C.Array, values: np.ndarray) -> None:  # type: ignore[type-arg]
     for i, v in enumerate(np.ravel(values)):
         array[i] = float(v)
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class CWorld:
