@@ -137,7 +137,7 @@ class Mocap(Message):
     def from_pose(cls, t_us: int, pos_m: Sequence[float], quat_wxyz: Sequence[float]) -> Mocap:
         if any(not math.isfinite(v) or abs(v) > MOCAP_RANGE_M for v in pos_m):
             raise ProtocolError(f"mocap position {list(pos_m)} m outside +-{MOCAP_RANGE_M} m or not finite")
-        mm = [int(_round_half_away(_round_f32(_round_f32(float(v)) * 1000.0))) for v in pos_m]
+        mm = [int(_round_half_away(float(v) * 1000.0)) for v in pos_m]  # only the host encodes poses
         return cls(t_us & 0xFFFFFFFF, mm[0], mm[1], mm[2], quat_pack(quat_wxyz))
 
 

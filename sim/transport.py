@@ -30,6 +30,8 @@ class SimTransport:
         self._lib = world._lib
         self._buf = C.create_string_buffer(32)
         self._from = C.c_int(0)
+        self._state = world._w
+        self._radio = world._w.radio
 
     @property
     def n_modules(self) -> int:
@@ -40,7 +42,7 @@ class SimTransport:
         return self._broadcast
 
     def now_us(self) -> int:
-        return int(self.world._w.now_us)
+        return int(self._state.now_us)
 
     @property
     def last_step_us(self) -> int:
@@ -76,7 +78,7 @@ class SimTransport:
         return out
 
     def receive(self, timeout_s: float) -> list[tuple[int, bytes]]:
-        out = self._pop()
+        out = self._pop() if self._radio.n_up else []
         if not out:
             self._lib.hmq_world_run_radio(self._w, self.world._modules, self.now_us() + max(0, int(timeout_s * 1e6)))
             out = self._pop()
