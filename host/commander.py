@@ -218,7 +218,7 @@ class Commander:
             reply = self._request(
                 module,
                 parts[k],
-                lambda m: isinstance(m, P.ChunkAck) and m.kind == kind and (m.seq == want or m.code != 0),
+                lambda m, want=want: isinstance(m, P.ChunkAck) and m.kind == kind and (m.seq == want or m.code != 0),
                 f"{step} (chunk {k + 1}/{len(parts)})",
             )
             assert isinstance(reply, P.ChunkAck)

@@ -46,7 +46,7 @@ def plot(result: SimResult, folder: Path, title: str) -> list[Path]:
     paths.append(_save(fig, folder / "path3d.png"))
 
     fig, ax = plt.subplots(figsize=(7, 3.2))
-    for k, axis in enumerate("xyz"):
+    for axis in "xyz":
         ax.plot(t, (c[axis] - c[f"{axis}_ref"]) * 1e3, label=f"e_{axis}")
     ax.plot(t, np.linalg.norm([c[a] - c[f"{a}_ref"] for a in "xyz"], axis=0) * 1e3, color="k", lw=0.8, label="|e|")
     ax.axvline(METRICS_AFTER_S, color="0.7", lw=0.8)
