@@ -146,7 +146,7 @@ class Balance(C.Structure):
 
 
 class Gains(C.Structure):
-    _fields_ = [("kp", Vec), ("kv", Vec), ("kR", Vec), ("kw", Vec)]
+    _fields_ = [("kp", Vec), ("kv", Vec), ("kR", Vec), ("kw", Vec), ("ki", Vec)]
 
 
 class State(C.Structure):

@@ -16,12 +16,17 @@ Vec3 = tuple[float, float, float]
 
 @dataclass(frozen=True)
 class Gains:
-    """Diagonal gains: kp (1/s^2) and kv (1/s) per world axis, kR (1/s^2) and kw (1/s) per F axis."""
+    """Diagonal gains: kp (1/s^2) and kv (1/s) per world axis, kR (1/s^2) and kw (1/s) per F axis.
+
+    ki (1/s^3, per world axis) is a position integral the module runtime applies (0: the paper's
+    PD law); this stateless Controller does not integrate.
+    """
 
     kp: Vec3
     kv: Vec3
     kR: Vec3
     kw: Vec3
+    ki: Vec3 = (0.0, 0.0, 0.0)
 
     @classmethod
     def default(cls) -> Gains:
@@ -34,10 +39,10 @@ class Gains:
         def t(v: N.Vec) -> Vec3:
             return (float(v.x), float(v.y), float(v.z))
 
-        return cls(t(g.kp), t(g.kv), t(g.kR), t(g.kw))
+        return cls(t(g.kp), t(g.kv), t(g.kR), t(g.kw), t(g.ki))
 
     def to_c(self) -> N.Gains:
-        g = N.Gains(N.Vec(*self.kp), N.Vec(*self.kv), N.Vec(*self.kR), N.Vec(*self.kw))
+        g = N.Gains(N.Vec(*self.kp), N.Vec(*self.kv), N.Vec(*self.kR), N.Vec(*self.kw), N.Vec(*self.ki))
         N.check(N.lib().hmq_gains_validate(C.byref(g)))
         return g
 

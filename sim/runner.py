@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hmodquad.commander import Commander
-from hmodquad.control import Controller, State
+from hmodquad.control import Controller, Gains, State
 from hmodquad.loopback import CONTROL_PERIOD_US, Link
 from hmodquad.protocol import MODES
 from hmodquad.runtime import RuntimeStatus
@@ -59,11 +59,13 @@ def run(
     seed: int = 0,
     progress: Callable[[float], None] | None = None,
     during: Callable[[float, CWorld], None] | None = None,
+    gains: Gains | None = None,
 ) -> SimResult:
     """Fly `trajectory` for duration_s seconds with the default imperfections unless told otherwise.
 
     progress gets the fraction flown; during(t, world) is called every 0.1 s of flight (t from the
-    start, s) and may change the world, e.g. switch the motion capture off.
+    start, s) and may change the world, e.g. switch the motion capture off; gains replace every
+    module's defaults.
     """
     imp = Imperfections() if imperfections is None else imperfections
     structure = build(spec)
@@ -84,6 +86,9 @@ def run(
         for _ in spec.modules
     ]
     transport = SimTransport(world, links)
+    if gains is not None:  # the firmware takes them as parameters; here straight into each runtime
+        for module in transport.modules:
+            module.set_gains(gains)
     commander = Commander(transport, spec, mocap=world.mocap)
     commander.configure()
     commander.upload_program([(0.0, trajectory)])

@@ -133,3 +133,24 @@ def test_cli_refusals_exit_2_with_a_clear_message(argv: list[str], words: str, c
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err
+
+
+def test_the_optional_position_integral_removes_a_mass_error_offset() -> None:
+    """The paper's PD law leaves g x 10 % / kp_z of z error with a 10 % heavier structure; ki removes it."""
+    from dataclasses import replace
+
+    from hmodquad.control import Gains
+    from hmodquad.sim.world import Imperfections
+
+    heavy = replace(Imperfections(), mass_error=0.10)
+    spec, traj = preset_structure("rect6"), parse_trajectory_spec("hover:z=1")
+
+    def late_z_error(gains: Gains | None) -> float:
+        c = run(spec, traj, 10.0, imperfections=heavy, gains=gains).columns
+        late = c["t"] > 7.0
+        return float(np.mean(c["z"][late] - c["z_ref"][late]))
+
+    pd = late_z_error(None)
+    assert pd == pytest.approx(-9.81 * 0.10 / Gains.default().kp[2], rel=0.2)
+    with_integral = late_z_error(replace(Gains.default(), ki=(3.0, 3.0, 3.0)))
+    assert abs(with_integral) < 0.01

@@ -15,6 +15,7 @@ void hmq_gains_default(struct hmq_gains *g) {
   g->kv = hmq_mkvec(4.0f, 4.0f, 4.5f);
   g->kR = hmq_mkvec(120.0f, 120.0f, 40.0f);
   g->kw = hmq_mkvec(17.5f, 17.5f, 10.0f);
+  g->ki = hmq_vzero();
 }
 
 int hmq_gains_validate(const struct hmq_gains *g) {
@@ -24,6 +25,8 @@ int hmq_gains_validate(const struct hmq_gains *g) {
     if (!hmq_visfinite(v[i])) return HMQ_ERR_NONFINITE;
     if (!(v[i].x > 0.0f && v[i].y > 0.0f && v[i].z > 0.0f)) return HMQ_ERR_GAIN;
   }
+  if (!hmq_visfinite(g->ki)) return HMQ_ERR_NONFINITE;
+  if (g->ki.x < 0.0f || g->ki.y < 0.0f || g->ki.z < 0.0f) return HMQ_ERR_GAIN;
   return HMQ_OK;
 }
 

@@ -49,6 +49,10 @@ struct hmq_gains {
   struct hmq_vec kv;     /* 1/s, velocity, world axes */
   struct hmq_vec kR;     /* 1/s^2, attitude, F axes */
   struct hmq_vec kw;     /* 1/s, angular rate, F axes */
+  /* 1/s^3, position integral, world axes: not in the paper, 0 by default (its PD law). The
+   * controller here is stateless; the module runtime keeps the integral and feeds ki * integral
+   * in as reference acceleration, so this law and hmq_control_*() are unchanged by it. */
+  struct hmq_vec ki;
 };
 
 /* the structure's state as the estimator gives it */

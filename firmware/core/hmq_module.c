@@ -423,11 +423,20 @@ int hmq_module_receive(struct hmq_module *m, const uint8_t *pkt, size_t len, uin
 
 /* ---- the control step ---- */
 
-static void control(struct hmq_module *m, const struct hmq_reference *ref, float forces[HMQ_ROTORS_PER_MODULE]) {
+/* the position integral's acceleration, ki * integral, each axis within +-HMQ_INTEGRAL_MAX_ACCEL */
+static struct hmq_vec integral_accel(const struct hmq_module *m) {
+  struct hmq_vec a = hmq_veltmul(m->gains.ki, m->pos_integral);
+  const float lim = HMQ_INTEGRAL_MAX_ACCEL;
+  return hmq_mkvec(hmq_clampf(a.x, -lim, lim), hmq_clampf(a.y, -lim, lim), hmq_clampf(a.z, -lim, lim));
+}
+
+static void control(struct hmq_module *m, const struct hmq_reference *ref_in, float forces[HMQ_ROTORS_PER_MODULE]) {
   struct hmq_state x = {m->est.pos, m->est.vel, m->est.q, m->est.omega};
+  struct hmq_reference ref = *ref_in;
+  ref.acc = hmq_vadd(ref.acc, integral_accel(m));
   uint8_t sat = 0;
   struct hmq_control_out out;
-  int err = hmq_control_module(active_config(m), &m->gains, &x, ref, m->index, &out, forces, &sat);
+  int err = hmq_control_module(active_config(m), &m->gains, &x, &ref, m->index, &out, forces, &sat);
   if (err) {
     /* an estimate the controller refuses: nothing sensible to fly on */
     m->last_error = (int8_t)err;
@@ -437,6 +446,19 @@ static void control(struct hmq_module *m, const struct hmq_reference *ref, float
   }
   if (sat) m->saturated_steps++;
   m->att_ref = hmq_rotmat2quat(out.R_des);
+  uint64_t now = m->est.t_us;
+  if (!sat && m->last_control_us != 0 && now > m->last_control_us) { /* frozen while saturated: no wind-up */
+    float dt = hmq_clampf((float)(now - m->last_control_us) * 1e-6f, 0.0f, 0.02f);
+    struct hmq_vec next = hmq_vadd(m->pos_integral, hmq_vscl(dt, hmq_vsub(ref_in->pos, m->est.pos)));
+    struct hmq_vec ki = m->gains.ki;
+    const float lim = HMQ_INTEGRAL_MAX_ACCEL;
+    /* keep ki * integral within the clamp, so that it can unwind at once */
+    if (ki.x > 0.0f) next.x = hmq_clampf(next.x, -lim / ki.x, lim / ki.x);
+    if (ki.y > 0.0f) next.y = hmq_clampf(next.y, -lim / ki.y, lim / ki.y);
+    if (ki.z > 0.0f) next.z = hmq_clampf(next.z, -lim / ki.z, lim / ki.z);
+    m->pos_integral = next;
+  }
+  m->last_control_us = now;
 }
 
 /* hold the estimate itself as the reference: zero position and velocity error, so
@@ -467,7 +489,11 @@ void hmq_module_step(struct hmq_module *m, uint64_t local_us, struct hmq_vec gyr
   switch (m->mode) {
     case HMQ_MODE_ARMED:
       if (host_lost) try_disarm(m);
-      else if (m->started && now >= m->start_us) set_mode(m, HMQ_MODE_FLYING);
+      else if (m->started && now >= m->start_us) {
+        set_mode(m, HMQ_MODE_FLYING);
+        m->pos_integral = hmq_vzero(); /* each flight integrates its own errors */
+        m->last_control_us = 0;
+      }
       break;
     case HMQ_MODE_FLYING: {
       if (!mocap_ok) {

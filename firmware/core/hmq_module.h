@@ -9,6 +9,10 @@
  *                         it returns the four normalised rotor forces M1..M4;
  *   hmq_module_pop_tx()   to collect the packets to send back.
  *
+ * With gains.ki > 0 the runtime integrates the position error while flying
+ * or landing (reset at the start, frozen while a rotor saturates, clamped to
+ * HMQ_INTEGRAL_MAX_ACCEL) and adds ki * integral to the reference acceleration.
+ *
  * Modes:
  *   IDLE        no configuration
  *   CONFIGURED  a structure is configured (and a program may be loaded)
@@ -71,6 +75,7 @@ struct hmq_limits {
 };
 
 #define HMQ_TX_QUEUE 8
+#define HMQ_INTEGRAL_MAX_ACCEL 2.0f /* m/s^2 per axis: the most the position integral may add */
 
 struct hmq_upload_state {
   bool active;
@@ -112,6 +117,8 @@ struct hmq_module {
   float forces[HMQ_ROTORS_PER_MODULE];
   struct hmq_reference ref;
   struct hmq_quat att_ref;         /* ^W q_F desired at the last controlled step */
+  struct hmq_vec pos_integral;     /* m s, of the position error while flying (gains.ki) */
+  uint64_t last_control_us;        /* structure time of the last controlled step */
   /* outgoing packets */
   uint8_t tx[HMQ_TX_QUEUE][HMQ_PROTO_MTU];
   uint8_t tx_len[HMQ_TX_QUEUE];
