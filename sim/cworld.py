@@ -14,13 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from hmodquad import _native as N
-from hmodquad.commander import Pose
 from hmodquad.loopback import Link
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.structure import Structure
 from hmodquad.trajectory import Trajectory
 
-from .world import Imperfections, MocapFrames, TrueModel, _rot_z
+from .world import Imperfections, MocapFrames, TrueModel, WithMocap, _rot_z
 
 MAX_M, MAX_R, HISTORY = N.MAX_MODULES, N.MAX_ROTORS, 16384
 
@@ -146,7 +145,7 @@ def _set(array: C.Array, values: np.ndarray) -> None:  # type: ignore[type-arg]
         array[i] = float(v)
 
 
-class CWorld:
+class CWorld(WithMocap):
     """Physics, sensors and module stepping in C; the loopback calls run_until() between events."""
 
     def __init__(
@@ -224,22 +223,11 @@ class CWorld:
     def held(self) -> bool:
         return bool(self._w.held)
 
-    @property
-    def mocap_on(self) -> bool:
-        return self._mocap.on
-
-    @mocap_on.setter
-    def mocap_on(self, on: bool) -> None:
-        self._mocap.on = on
-
     def pose_at(self, t_us: int) -> tuple[list[float], list[float]]:
         h = self._lib.hmq_world_at(C.byref(self._w), max(0, t_us))
         if not h:
             return self._w.pos[:], self._w.quat[:]
         return h.contents.pos[:], h.contents.quat[:]
-
-    def mocap(self, now_us: int) -> Pose | None:
-        return self._mocap(now_us)
 
     def drain_log(self) -> np.ndarray:
         """The steps logged since the last call, oldest first, as a structured array (fields of _Step)."""

@@ -119,7 +119,24 @@ def _noisy_quat(q: Sequence[float], rx: float, ry: float, rz: float) -> tuple[fl
     )
 
 
-class SimWorld:
+class WithMocap:
+    """What both worlds give the commander: a motion-capture source and its switch (self._mocap)."""
+
+    _mocap: MocapFrames
+
+    @property
+    def mocap_on(self) -> bool:
+        return self._mocap.on
+
+    @mocap_on.setter
+    def mocap_on(self, on: bool) -> None:
+        self._mocap.on = on
+
+    def mocap(self, now_us: int) -> Pose | None:
+        return self._mocap(now_us)
+
+
+class SimWorld(WithMocap):
     def __init__(
         self,
         structure: Structure,
@@ -185,18 +202,6 @@ class SimWorld:
     def pose_at(self, t_us: int) -> tuple[np.ndarray, np.ndarray]:
         k = max(0, bisect.bisect_right(self._times, t_us) - 1)
         return self._poses[k]
-
-    @property
-    def mocap_on(self) -> bool:
-        return self._mocap.on
-
-    @mocap_on.setter
-    def mocap_on(self, on: bool) -> None:
-        self._mocap.on = on
-
-    def mocap(self, now_us: int) -> Pose | None:
-        return self._mocap(now_us)
-
 
 class MocapFrames:
     """A motion-capture system: frames on a 120 Hz grid, delivered late, noisy, sometimes lost."""

@@ -32,6 +32,18 @@ def plane_tie_borderline(rs: ref.RefStructure, z: np.ndarray) -> bool:
     return 1e-6 < gap < 1e-2
 
 
+def judgeable_fframe(spec: StructureSpec) -> tuple[ref.RefStructure, tuple[np.ndarray, np.ndarray, int]]:
+    """The reference structure and F-frame, skipping structures too close to a tolerance to judge."""
+    rs = ref.structure(ref.ref_from_spec(spec))
+    sig_f = np.linalg.svd(rs.A[:3], compute_uv=False)
+    sig_A = np.linalg.svd(rs.A, compute_uv=False)
+    assume(not borderline(sig_f) and not borderline(sig_A) and not tie_borderline(sig_f))
+    assume(ref.refusal(rs) is None)
+    fframe = ref.fframe(rs)
+    assume(fframe[2] == 1 or not plane_tie_borderline(rs, fframe[0][:, 2]))
+    return rs, fframe
+
+
 @given(structures())
 def test_model_matches_reference(spec: StructureSpec) -> None:
     rs = ref.structure(ref.ref_from_spec(spec))
@@ -58,13 +70,7 @@ def test_model_matches_reference(spec: StructureSpec) -> None:
 
 @given(structures())
 def test_fframe_matches_reference(spec: StructureSpec) -> None:
-    rs = ref.structure(ref.ref_from_spec(spec))
-    sig_f = np.linalg.svd(rs.A[:3], compute_uv=False)
-    sig_A = np.linalg.svd(rs.A, compute_uv=False)
-    assume(not borderline(sig_f) and not borderline(sig_A) and not tie_borderline(sig_f))
-    assume(ref.refusal(rs) is None)
-    R_ref, sig_ref, rank_f = ref.fframe(rs)
-    assume(rank_f == 1 or not plane_tie_borderline(rs, R_ref[:, 2]))
+    rs, (R_ref, sig_ref, rank_f) = judgeable_fframe(spec)
     mean = rs.A[:3].sum(axis=1)
     cos_mean = abs(R_ref[:, 2] @ mean) / np.linalg.norm(mean)
     assume(not (1e-4 < cos_mean < 1e-2) and not any(1e-4 < abs(R_ref[k, 0]) < 1e-2 for k in range(3)))
@@ -82,13 +88,7 @@ def test_fframe_matches_reference(spec: StructureSpec) -> None:
 
 @given(structures())
 def test_allocation_matches_reference(spec: StructureSpec) -> None:
-    rs = ref.structure(ref.ref_from_spec(spec))
-    sig_f = np.linalg.svd(rs.A[:3], compute_uv=False)
-    sig_A = np.linalg.svd(rs.A, compute_uv=False)
-    assume(not borderline(sig_f) and not borderline(sig_A) and not tie_borderline(sig_f))
-    assume(ref.refusal(rs) is None)
-    R_SF, _, rank_f = ref.fframe(rs)
-    assume(rank_f == 1 or not plane_tie_borderline(rs, R_SF[:, 2]))
+    rs, (R_SF, _, rank_f) = judgeable_fframe(spec)
     dof = ref.rank(rs.A)
     B, axis5 = ref.allocation(rs, R_SF, dof)
     sig_B = np.linalg.svd(B, compute_uv=False)
