@@ -17,7 +17,8 @@ arm-none-eabi-size -t "$@"
 su=$(for obj in "$@"; do if [ -f "${obj%.o}.su" ]; then cat "${obj%.o}.su"; fi; done)
 if [ -n "$su" ]; then
   echo "largest stack frames (bytes, per function, not including callees):"
-  sort -t$'\t' -k2 -n -r <<<"$su" | head -5 | awk -F'\t' '{printf "  %6s  %s\n", $2, $1}'
+  # awk reads all of sort's output (no early close: head would SIGPIPE sort under pipefail)
+  sort -t$'\t' -k2 -n -r <<<"$su" | awk -F'\t' 'NR <= 5 {printf "  %6s  %s\n", $2, $1}'
 fi
 if [ "$bad" != 0 ]; then exit 1; fi
 echo "firmware-check: $# objects, no double-precision helpers, no heap"
