@@ -246,6 +246,8 @@ class ModuleStatus(C.Structure):
         ("forces", C.c_float * 4),
         ("ref", Reference),
         ("att_ref", Quat),
+        ("clock_offset_us", C.c_int64),
+        ("clock_drift_ppm", C.c_float),
     ]
 
 
@@ -308,6 +310,8 @@ _SIGNATURES: dict[str, tuple[object, list[object]]] = {
     "hmq_module_init": (None, [C.c_void_p]),
     "hmq_module_set_limits": (C.c_int, [C.c_void_p, _P(Limits)]),
     "hmq_module_set_gains": (C.c_int, [C.c_void_p, _P(Gains)]),
+    "hmq_module_get_limits": (None, [C.c_void_p, _P(Limits)]),
+    "hmq_module_get_gains": (None, [C.c_void_p, _P(Gains)]),
     "hmq_module_receive": (C.c_int, [C.c_void_p, C.c_char_p, C.c_size_t, C.c_uint64]),
     "hmq_module_step": (None, [C.c_void_p, C.c_uint64, Vec, Vec, _P(C.c_float)]),
     "hmq_module_pop_tx": (C.c_size_t, [C.c_void_p, C.c_char_p]),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from .commander import CommanderError
@@ -12,12 +13,13 @@ from .design import design_report, format_report
 from .presets import preset_names, preset_structure, preset_trajectory
 from .structure import StructureSpec
 from .structure_file import StructureFileError, build_from_spec, load_structure_file
-from .trajectory import TrajectoryError
+from .trajectory import Trajectory, TrajectoryError
 from .trajectory_spec import parse_trajectory_spec, require_dof
 
 EXPERIMENT_SECONDS = {"helix4": 20.0, "rect5": 22.0, "rect6": 22.0}  # a helix's z period and more; a rectangle loop
 
 EXIT_USAGE = 2
+METRICS_AFTER_FLY_S = 1.0  # the flight's metrics leave out the trajectory's first second
 
 
 class CliError(Exception):
@@ -112,6 +114,136 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _trajectory_for(structure_arg: str, spec_text: str | None) -> Trajectory:
+    if spec_text:
+        return parse_trajectory_spec(spec_text)
+    if structure_arg in EXPERIMENT_SECONDS:
+        return preset_trajectory(structure_arg)
+    raise CliError("give --trajectory NAME:key=value,... (only the presets helix4, rect5, rect6 have a default)")
+
+
+class _StatusLine:
+    """A live one-line status on stderr when it is a terminal; otherwise a line every few seconds."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self._last = 0.0
+
+    def __call__(self, text: str) -> None:
+        if not self.enabled:
+            return
+        if self.tty:
+            sys.stderr.write("\r\x1b[2K" + text)
+        elif time.monotonic() - self._last >= 2.0 or not text.startswith("t "):
+            sys.stderr.write(text + "\n")
+            self._last = time.monotonic()
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled and self.tty:
+            sys.stderr.write("\n")
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    from .cflib_transport import DEFAULT_CACHE, CflibTransport, ConnectError
+    from .commander import Commander
+    from .fly import FlyOptions, fly
+    from .mocap import MocapError, open_source
+
+    spec, source = resolve_structure(args.structure)
+    structure = build_from_spec(spec, source)
+    trajectory = _trajectory_for(args.structure, args.trajectory)
+    require_dof(trajectory, structure.dof)
+    uris = [u.strip() for u in args.uris.split(",") if u.strip()]
+    if len(uris) != len(spec.modules):
+        raise CliError(f"--uris gives {len(uris)} URIs; the structure has {len(spec.modules)} modules (in module order)")
+    duration = args.duration or EXPERIMENT_SECONDS.get(args.structure, 20.0)
+    if not duration > METRICS_AFTER_FLY_S:
+        raise CliError(f"--duration must be more than {METRICS_AFTER_FLY_S:g} s, got {duration:g}")
+    if args.mocap_latency_ms < 0:
+        raise CliError(f"--mocap-latency-ms must be >= 0, got {args.mocap_latency_ms:g}")
+    try:
+        mocap = open_source(args.mocap, latency_us=int(args.mocap_latency_ms * 1000))
+    except MocapError as e:
+        raise CliError(str(e)) from e
+    status = _StatusLine(not args.json)
+    try:
+        status(f"connecting {len(uris)} modules")
+        try:
+            transport = CflibTransport(uris, cache_dir=Path(args.cache) if args.cache else DEFAULT_CACHE,
+                                       names=[m.name for m in spec.modules])  # fmt: skip
+        except ConnectError as e:
+            raise CliError(str(e)) from e
+        try:
+            commander = Commander(transport, spec, mocap=mocap.stream)
+            options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff)
+            report = fly(commander, mocap.stream, trajectory, options, platform_arm=transport.platform_arm,
+                         lost_links=transport.lost_links, battery=transport.battery, status=status)  # fmt: skip
+        finally:
+            transport.close()
+    finally:
+        status.done()
+        mocap.close()
+    out = report.to_json()
+    if args.out:
+        folder = Path(args.out)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "flight.json").write_text(json.dumps(out, indent=1) + "\n")
+    if args.json:
+        json.dump(out, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(f"{spec.name}: {report.outcome}")
+        print(f"  position RMSE {report.pos_rmse_m * 1e3:.1f} mm, max {report.pos_max_m * 1e3:.1f} mm "
+              f"(mocap against the reference, {report.poses} poses after {METRICS_AFTER_FLY_S:g} s)")  # fmt: skip
+        print(f"  clock skew between modules {report.clock_skew_ms:.3f} ms")
+        for m in report.modules:
+            print(f"  {m.name}: {m.mode}, last error {m.last_error}, refused packets {m.rx_errors}, "
+                  f"saturated steps {m.saturated_steps}")  # fmt: skip
+    if report.outcome.startswith("interrupted"):
+        return 130
+    return 0 if report.outcome == "landed" else 1
+
+
+def cmd_bridge(args: argparse.Namespace) -> int:
+    from .sim.bridge import Bridge
+    from .sim.world import Imperfections
+
+    spec, source = resolve_structure(args.structure)
+    build_from_spec(spec, source)  # a clear error for a structure that cannot fly
+    if not 1 <= args.port <= 65535 - len(spec.modules):
+        raise CliError(f"--port {args.port}: ports {args.port}..{args.port + len(spec.modules) - 1} must be valid")
+    try:
+        bridge = Bridge(spec, imperfections=Imperfections.ideal() if args.ideal else Imperfections(), seed=args.seed,
+                        host=args.host, port=args.port, mocap_out=args.mocap_out, requires_arming=not args.no_arming)  # fmt: skip
+    except OSError as e:
+        raise CliError(str(e)) from e
+    print(f"hmodquad bridge: {spec.name}, {len(spec.modules)} modules: {','.join(bridge.uris)}"
+          + (f"; mocap to {args.mocap_out}" if args.mocap_out else ""), flush=True)  # fmt: skip
+    try:
+        try:
+            bridge.serve(duration_s=args.duration)
+        except KeyboardInterrupt:
+            pass  # Ctrl-C: a clean stop, outputs still written
+        files = bridge.write_outputs(Path(args.out)) if args.out else []
+    finally:
+        bridge.close()
+    summary = bridge.stats.summary()
+    summary["datagrams_dropped"] = float(sum(e.counters.dropped for e in bridge.endpoints))
+    summary["datagrams_received"] = float(sum(e.counters.received for e in bridge.endpoints))
+    if args.json:
+        json.dump(summary, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(f"hmodquad bridge: {summary['simulated_s']:.1f} s simulated; steps late p50 {summary['late_p50_us']:.0f} us, "
+              f"p99 {summary['late_p99_us']:.0f} us; headroom {summary['headroom']:.0f}x real time; "
+              f"{summary['datagrams_dropped']:.0f} of {summary['datagrams_received']:.0f} datagrams dropped")  # fmt: skip
+        for f in files:
+            print(f"  wrote {f}")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hmodquad", description="H-ModQuad modular multi-rotors")
     sub = p.add_subparsers(dest="command", required=True)
@@ -130,6 +262,32 @@ def parser() -> argparse.ArgumentParser:
     sm.add_argument("--out", help="folder for log.csv, metrics.json and the plots")
     sm.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     sm.set_defaults(func=cmd_sim)
+    b = sub.add_parser("bridge", help="serve simulated modules as Crazyflie endpoints on UDP, paced to the wall clock")
+    b.add_argument("structure", help="a preset or a YAML structure file")
+    b.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    b.add_argument("--port", type=int, default=19850, help="module i listens on PORT + i (default 19850, cflib's UDP scan)")
+    b.add_argument("--mocap-out", help="publish the simulated motion capture as MAVLink ATT_POS_MOCAP, e.g. udpout:127.0.0.1:14550")
+    b.add_argument("--no-arming", action="store_true", help="motors spin without platform arming (a CF2; default: the Bolt's arming)")
+    b.add_argument("--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
+    b.add_argument("--seed", type=int, default=0, help="random seed of the imperfections (default 0)")
+    b.add_argument("--ideal", action="store_true", help="turn every imperfection off")
+    b.add_argument("--out", help="folder for log.csv, metrics.json and the plots, written when it stops")
+    b.add_argument("--json", action="store_true", help="print the timing summary as one JSON object")
+    b.set_defaults(func=cmd_bridge)
+    f = sub.add_parser("fly", help="fly a structure of real (or bridged) modules under motion capture")
+    f.add_argument("structure", help="a preset or a YAML structure file")
+    f.add_argument("--uris", required=True, help="one cflib URI per module, in module order, comma-separated")
+    f.add_argument("--mocap", required=True,
+                   help="mavlink:udpin:HOST:PORT or motioncapture:TYPE:key=value,...:BODY")  # fmt: skip
+    f.add_argument("--mocap-latency-ms", type=float, default=0.0,
+                   help="the mocap system's latency to subtract from arrival times (default 0)")  # fmt: skip
+    f.add_argument("--trajectory", help="NAME:key=value,... as in hmodquad sim (default: the preset's)")
+    f.add_argument("--duration", type=float, help="seconds of trajectory after the take-off (default: the preset's, else 20)")
+    f.add_argument("--takeoff", type=float, default=3.0, help="seconds from the floor to the trajectory's start (default 3)")
+    f.add_argument("--cache", help="cflib TOC cache folder (default ~/.cache/hmodquad/cflib-toc)")
+    f.add_argument("--out", help="folder for flight.json")
+    f.add_argument("--json", action="store_true", help="print the flight report as one JSON object")
+    f.set_defaults(func=cmd_fly)
     return p
 
 

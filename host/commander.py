@@ -279,6 +279,10 @@ class Commander:
         samples.append(_SyncSample(t4, rtt, plus_up, minus_down))
         del samples[:-128]
 
+    def probe_clocks(self) -> None:
+        """One round-trip exchange with every module (keeps sync_report() current during a flight)."""
+        self._sync_requests()
+
     def _sync_requests(self) -> None:
         for i in range(self.n):
             self._seq = (self._seq + 1) & 0xFFFF

@@ -69,6 +69,8 @@ class RuntimeStatus:
     forces: np.ndarray
     ref_pos: np.ndarray  # m, the last step's position reference
     att_ref: np.ndarray  # ^W q_F desired at the last controlled step, (w, x, y, z)
+    clock_offset_us: int  # local - structure clock at the last step
+    clock_drift_ppm: float  # the module's crystal against the host's, as estimated
 
 
 class ModuleRuntime:
@@ -87,6 +89,16 @@ class ModuleRuntime:
 
     def set_gains(self, gains: Gains) -> None:
         N.check(self._lib.hmq_module_set_gains(self._ptr, C.byref(gains.to_c())))
+
+    def limits(self) -> Limits:
+        c = N.Limits()
+        self._lib.hmq_module_get_limits(self._ptr, C.byref(c))
+        return Limits(**{name: getattr(c, name) for name, _ in N.Limits._fields_})
+
+    def gains(self) -> Gains:
+        c = N.Gains()
+        self._lib.hmq_module_get_gains(self._ptr, C.byref(c))
+        return Gains.from_c(c)
 
     def receive(self, packet: bytes, local_us: int) -> int:
         """Hand the module one packet; returns the core's code (0: accepted)."""
@@ -136,4 +148,6 @@ class ModuleRuntime:
             forces=np.array(s.forces[:]),
             ref_pos=v(s.ref.pos),
             att_ref=np.array([s.att_ref.w, s.att_ref.x, s.att_ref.y, s.att_ref.z]),
+            clock_offset_us=int(s.clock_offset_us),
+            clock_drift_ppm=float(s.clock_drift_ppm),
         )

@@ -31,6 +31,7 @@ class _Step(C.Structure):
         ("quat", C.c_double * 4),
         ("command", C.c_float * MAX_R),
         ("att_ref", C.c_float * 4),
+        ("ref_pos", C.c_float * 3),
         ("mode0", C.c_uint8),
     ]
 
@@ -40,9 +41,9 @@ _M3 = (C.c_double * 3) * 3
 # the same record as numpy sees it, at the offsets ctypes computed
 _STEP_DTYPE = np.dtype(
     {
-        "names": ["t_us", "pos", "quat", "command", "att_ref", "mode0"],
-        "formats": ["<u8", ("<f8", 3), ("<f8", 4), ("<f4", MAX_R), ("<f4", 4), "u1"],
-        "offsets": [getattr(_Step, n).offset for n in ("t_us", "pos", "quat", "command", "att_ref", "mode0")],
+        "names": ["t_us", "pos", "quat", "command", "att_ref", "ref_pos", "mode0"],
+        "formats": ["<u8", ("<f8", 3), ("<f8", 4), ("<f4", MAX_R), ("<f4", 4), ("<f4", 3), "u1"],
+        "offsets": [getattr(_Step, n).offset for n in ("t_us", "pos", "quat", "command", "att_ref", "ref_pos", "mode0")],
         "itemsize": C.sizeof(_Step),
     }
 )
@@ -103,6 +104,10 @@ class _World(C.Structure):
         ("hist_count", C.c_uint32),
         ("total_steps", C.c_uint64),
         ("radio", _Radio),
+        ("has_ground", C.c_bool),
+        ("on_ground", C.c_bool),
+        ("ground_z", C.c_double),
+        ("motors_locked", C.c_uint8 * MAX_M),
     ]
 
 

@@ -590,6 +590,10 @@ int hmq_module_set_gains(struct hmq_module *m, const struct hmq_gains *g) {
   return HMQ_OK;
 }
 
+void hmq_module_get_limits(const struct hmq_module *m, struct hmq_limits *l) { *l = m->limits; }
+
+void hmq_module_get_gains(const struct hmq_module *m, struct hmq_gains *g) { *g = m->gains; }
+
 void hmq_module_get_status(const struct hmq_module *m, struct hmq_module_status *s) {
   memset(s, 0, sizeof(*s));
   uint64_t now = structure_now(m);
@@ -616,4 +620,6 @@ void hmq_module_get_status(const struct hmq_module *m, struct hmq_module_status 
   memcpy(s->forces, m->forces, sizeof(s->forces));
   s->ref = m->ref;
   s->att_ref = m->att_ref;
+  s->clock_offset_us = (int64_t)m->now_local_us - (int64_t)now;
+  s->clock_drift_ppm = m->clock.drift * 1e6f;
 }

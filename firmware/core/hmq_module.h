@@ -141,6 +141,8 @@ struct hmq_module_status {
   float forces[HMQ_ROTORS_PER_MODULE];
   struct hmq_reference ref;        /* the last step's reference */
   struct hmq_quat att_ref;         /* ^W q_F desired at the last controlled step */
+  int64_t clock_offset_us;         /* local - structure clock at the last step (latency removed) */
+  float clock_drift_ppm;           /* the local crystal against the host's */
 };
 
 void hmq_limits_default(struct hmq_limits *l);
@@ -149,6 +151,8 @@ void hmq_module_init(struct hmq_module *m);
 /* set limits or gains (validated; the old ones stay on error); refused while flying */
 int hmq_module_set_limits(struct hmq_module *m, const struct hmq_limits *l);
 int hmq_module_set_gains(struct hmq_module *m, const struct hmq_gains *g);
+void hmq_module_get_limits(const struct hmq_module *m, struct hmq_limits *l);
+void hmq_module_get_gains(const struct hmq_module *m, struct hmq_gains *g);
 
 /* one packet from the host, received at local_us; returns HMQ_OK or why it was dropped */
 int hmq_module_receive(struct hmq_module *m, const uint8_t *pkt, size_t len, uint64_t local_us);

@@ -88,6 +88,15 @@ static void derivative(const struct hmq_world *w, const double x[13], const doub
   mv(w->inertia_inv, tau, dx + 10);
 }
 
+/* on the floor the structure stays put until its rotors lift more than its weight */
+static bool resting(const struct hmq_world *w, const double wrench[6]) {
+  if (!w->has_ground || w->pos[2] > w->ground_z) return false;
+  double R[3][3], f_W[3];
+  rotation(w->quat, R);
+  mv(R, wrench, f_W);
+  return f_W[2] <= w->mass * GRAVITY;
+}
+
 static void physics_step(struct hmq_world *w, const double command[HMQ_MAX_ROTORS], double dt) {
   double decay = exp(-dt / w->rotor_tau_s), wrench[6] = {0};
   for (int c = 0; c < w->n_rotors; c++) {
@@ -96,6 +105,8 @@ static void physics_step(struct hmq_world *w, const double command[HMQ_MAX_ROTOR
     w->thrust[c] = target + (w->thrust[c] - target) * decay;
     for (int r = 0; r < 6; r++) wrench[r] += w->A[r][c] * w->thrust[c];
   }
+  w->on_ground = resting(w, wrench);
+  if (w->on_ground) return;
   double x[13], k[4][13], tmp[13];
   memcpy(x, w->pos, sizeof(w->pos));
   memcpy(x + 3, w->vel, sizeof(w->vel));
@@ -113,6 +124,11 @@ static void physics_step(struct hmq_world *w, const double command[HMQ_MAX_ROTOR
   memcpy(w->vel, x + 3, sizeof(w->vel));
   memcpy(w->quat, x + 6, sizeof(w->quat));
   memcpy(w->omega, x + 10, sizeof(w->omega));
+  if (w->has_ground && w->pos[2] < w->ground_z) { /* touch-down: inelastic, the floor stops it */
+    w->pos[2] = w->ground_z;
+    memset(w->vel, 0, sizeof(w->vel));
+    memset(w->omega, 0, sizeof(w->omega));
+  }
 }
 
 /* ---- sensors: the module's own frame ---- */
@@ -120,8 +136,8 @@ static void physics_step(struct hmq_world *w, const double command[HMQ_MAX_ROTOR
 static void sense(struct hmq_world *w, int i, struct hmq_vec *gyro, struct hmq_vec *accel) {
   double f_S[3], R[3][3], g[3], a[3];
   rotation(w->quat, R);
-  if (w->held) {
-    const double up[3] = {0.0, 0.0, GRAVITY}; /* the stand holds it */
+  if (w->held || w->on_ground) {
+    const double up[3] = {0.0, 0.0, GRAVITY}; /* the stand or the floor holds it */
     mtv(R, up, f_S);
   } else {
     for (int r = 0; r < 3; r++) {
@@ -156,7 +172,7 @@ static bool control_step(struct hmq_world *w, struct hmq_module *const *modules)
     hmq_module_step(modules[i], local_us(w, i, w->now_us), gyro, accel, forces);
     for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
       int c = HMQ_ROTORS_PER_MODULE * i + j;
-      command[c] = (double)forces[j] * w->max_thrust[c];
+      command[c] = w->motors_locked[i] ? 0.0 : (double)forces[j] * w->max_thrust[c];
       any_thrust |= command[c] > 0.0;
     }
     any_tx |= modules[i]->tx_count > 0;
@@ -172,6 +188,7 @@ static bool control_step(struct hmq_world *w, struct hmq_module *const *modules)
   for (int c = 0; c < w->n_rotors; c++) h->command[c] = (float)command[c];
   const struct hmq_quat *q = &modules[0]->att_ref;
   h->att_ref[0] = q->w, h->att_ref[1] = q->x, h->att_ref[2] = q->y, h->att_ref[3] = q->z;
+  h->ref_pos[0] = modules[0]->ref.pos.x, h->ref_pos[1] = modules[0]->ref.pos.y, h->ref_pos[2] = modules[0]->ref.pos.z;
   h->mode0 = modules[0]->mode;
   w->hist_head = (w->hist_head + 1) % HMQ_WORLD_HISTORY;
   if (w->hist_count < HMQ_WORLD_HISTORY) w->hist_count++;

@@ -42,6 +42,7 @@ struct hmq_world_step {
   double pos[3], quat[4];           /* S in the world */
   float command[HMQ_MAX_ROTORS];    /* N, commanded this step */
   float att_ref[4];                 /* module 1's desired ^W q_F */
+  float ref_pos[3];                 /* module 1's position reference */
   uint8_t mode0;                    /* module 1's mode */
 };
 
@@ -66,6 +67,12 @@ struct hmq_world {
   uint32_t hist_head, hist_count;
   uint64_t total_steps;             /* steps ever taken: the log's sequence number */
   struct hmq_radio radio;
+  /* the floor, for the bridge's sessions that start and end on the ground (off in hmodquad sim) */
+  bool has_ground;
+  bool on_ground;                   /* resting on it: still, the floor pushes back g */
+  double ground_z;                  /* m: S's origin's height when the structure stands on the floor */
+  /* a locked module's motors stay off whatever it commands: the Bolt's platform arming */
+  uint8_t motors_locked[HMQ_MAX_MODULES];
 };
 
 /* sizeof(struct hmq_world), for the ctypes mirror's check */

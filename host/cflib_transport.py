@@ -1,0 +1,178 @@
+"""The commander's transport over cflib: real radios (``radio://``), USB, and the bridge (``udp://``).
+
+One ``Crazyflie`` per module URI, connected in parallel with a TOC cache (the
+second connection skips the TOC download); app-channel packets both ways.
+cflib has no broadcast driver (cflib issue #472), so this transport unicasts:
+the commander then sends beacons and poses to each module in turn and marks
+its beacons as not broadcast.
+
+Platform arming (the Bolt's ``CONFIG_MOTORS_REQUIRE_ARMING``) goes through
+``cf.supervisor.send_arming_request``; :meth:`close` disarms every module
+before closing its link, whatever happened before.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from .mocap import host_clock_us
+
+DEFAULT_CACHE = Path.home() / ".cache" / "hmodquad" / "cflib-toc"
+
+
+class ConnectError(RuntimeError):
+    """One or more modules could not be connected; the message names them."""
+
+
+def _init_drivers() -> None:
+    import cflib.crtp
+
+    if not getattr(_init_drivers, "done", False):  # init_drivers() twice duplicates the driver list
+        cflib.crtp.init_drivers()
+        _init_drivers.done = True  # type: ignore[attr-defined]
+
+
+class CflibTransport:
+    def __init__(
+        self,
+        uris: Sequence[str],
+        *,
+        cache_dir: Path | None = DEFAULT_CACHE,
+        connect_timeout_s: float = 20.0,
+        names: Sequence[str] | None = None,
+    ) -> None:
+        from cflib.crazyflie import Crazyflie
+
+        _init_drivers()
+        if not uris:
+            raise ConnectError("no module URIs given")
+        self.uris = list(uris)
+        self.names = list(names) if names is not None else [f"module {i + 1}" for i in range(len(uris))]
+        if cache_dir is not None:
+            cache_dir.mkdir(parents=True, exist_ok=True)
+        cache = str(cache_dir) if cache_dir is not None else None
+        self._rx: queue.Queue[tuple[int, bytes]] = queue.Queue()
+        self.cfs = [Crazyflie(rw_cache=cache) for _ in self.uris]
+        self._lost: dict[int, str] = {}
+        self._platform_armed = [False] * len(self.uris)
+        self._closed = False
+        for i, cf in enumerate(self.cfs):
+            cf.appchannel.packet_received.add_callback(lambda data, i=i: self._rx.put((i, bytes(data))))
+            cf.connection_lost.add_callback(lambda uri, msg, i=i: self._lost.__setitem__(i, str(msg)))
+        self._vbat: list[float | None] = [None] * len(self.uris)
+        try:
+            self._connect_all(connect_timeout_s)
+        except BaseException:
+            self.close()
+            raise
+        for i in range(len(self.uris)):
+            self._watch_battery(i)
+
+    def _watch_battery(self, i: int) -> None:
+        """Log pm.vbat at 1 Hz where the firmware has it (a real board; the bridge has none)."""
+        from cflib.crazyflie.log import LogConfig
+
+        toc = self.cfs[i].log.toc
+        if toc is None or "vbat" not in toc.toc.get("pm", {}):  # (the lookup by name prints when missing)
+            return
+        conf = LogConfig(name="hmq_battery", period_in_ms=1000)
+        conf.add_variable("pm.vbat", "float")
+        conf.data_received_cb.add_callback(lambda _t, data, _c, i=i: self._vbat.__setitem__(i, float(data["pm.vbat"])))
+        try:
+            self.cfs[i].log.add_config(conf)
+            conf.start()
+        except (KeyError, AttributeError):
+            pass  # no battery reading: the status line shows none
+
+    def battery(self) -> list[float | None]:
+        """Each module's battery voltage (V), None where unknown."""
+        return list(self._vbat)
+
+    def _connect_one(self, i: int, timeout_s: float) -> str | None:
+        cf, uri = self.cfs[i], self.uris[i]
+        done, failure = threading.Event(), []
+        cf.fully_connected.add_callback(lambda _uri: done.set())
+        cf.connection_failed.add_callback(lambda _uri, msg: (failure.append(str(msg)), done.set()))
+        cf.open_link(uri)
+        if not done.wait(timeout_s):
+            return f"no answer within {timeout_s:g} s"
+        return failure[0].splitlines()[0] if failure else None
+
+    def _connect_all(self, timeout_s: float) -> None:
+        with ThreadPoolExecutor(max_workers=len(self.uris)) as pool:
+            results = list(pool.map(lambda i: self._connect_one(i, timeout_s), range(len(self.uris))))
+        failed = [(i, r) for i, r in enumerate(results) if r is not None]
+        if failed:
+            raise ConnectError(
+                "; ".join(f"{self.names[i]} ({self.uris[i]}): cannot connect: {why}" for i, why in failed)
+            )
+
+    # ---- Transport ----
+
+    @property
+    def n_modules(self) -> int:
+        return len(self.uris)
+
+    @property
+    def supports_broadcast(self) -> bool:
+        return False
+
+    def now_us(self) -> int:
+        return host_clock_us()
+
+    def send(self, module: int, packet: bytes) -> None:
+        if not 0 <= module < self.n_modules:
+            raise IndexError(f"module {module} outside 0..{self.n_modules - 1}")
+        self.cfs[module].appchannel.send_packet(packet)
+
+    def broadcast(self, packet: bytes) -> None:
+        raise RuntimeError("cflib has no broadcast driver: the commander unicasts")
+
+    def receive(self, timeout_s: float) -> list[tuple[int, bytes]]:
+        out = []
+        try:
+            out.append(self._rx.get(timeout=max(0.0, timeout_s)) if timeout_s > 0 else self._rx.get_nowait())
+        except queue.Empty:
+            return out
+        while True:
+            try:
+                out.append(self._rx.get_nowait())
+            except queue.Empty:
+                return out
+
+    # ---- links and platform ----
+
+    def lost_links(self) -> dict[int, str]:
+        """Modules whose link dropped, with cflib's reason."""
+        return dict(self._lost)
+
+    def platform_arm(self, armed: bool = True) -> None:
+        """The firmware's own arming (the Bolt needs it before its motors spin)."""
+        for i, cf in enumerate(self.cfs):
+            if cf.link is not None:
+                cf.supervisor.send_arming_request(armed)
+                self._platform_armed[i] = armed
+
+    def close(self) -> None:
+        """Disarm every module's platform, then close every link. Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        for i, cf in enumerate(self.cfs):
+            try:
+                if cf.link is not None:
+                    cf.supervisor.send_arming_request(False)
+                    self._platform_armed[i] = False
+            except Exception:  # a dead link: nothing more to send on it
+                pass
+        time.sleep(0.05)  # let the disarm requests leave before the links close
+        for cf in self.cfs:
+            try:
+                cf.close_link()
+            except Exception:
+                pass

@@ -1,0 +1,227 @@
+"""One real flight, start to finish: what ``hmodquad fly`` does, as a library call.
+
+connect -> wait for healthy motion capture -> configure and verify every module
+-> upload the program (a take-off from where the structure stands to the
+trajectory's start, then the trajectory) -> synchronise clocks -> arm (platform
+and module) -> start every module at one structure time -> fly (a live status
+line) -> land -> disarm. On any failure (a refusal, a dropped link, stalled
+motion capture, Ctrl-C) it lands, or cuts the motors when landing cannot be
+commanded, then disarms; the transport's close() disarms the platform on every
+path.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .commander import Commander, CommanderError
+from .mocap import PoseStream
+from .structure import StructureSpec
+from .trajectory import Trajectory
+
+METRICS_AFTER_S = 1.0  # as in hmodquad sim: the trajectory's first second is left out
+
+
+class FlightAborted(RuntimeError):
+    """The flight stopped early; the message says why."""
+
+
+@dataclass(frozen=True)
+class FlyOptions:
+    duration_s: float = 20.0  # of the trajectory, after the take-off
+    takeoff_s: float = 3.0  # from where the structure stands to the trajectory's start
+    sync_s: float | None = None  # None: 2 s with broadcast, 4 s unicast (see README)
+    start_delay_s: float = 0.5
+    land_wait_s: float = 15.0
+    mocap_stall_s: float = 0.5  # no pose for this long in flight: abort (the modules fail safe at 0.1 s)
+    min_mocap_hz: float = 30.0
+
+
+@dataclass
+class ModuleReport:
+    name: str
+    mode: str
+    last_error: int
+    rx_errors: int  # packets the module refused
+    saturated_steps: int  # control steps with a rotor at a limit
+    clock_spread_us: int  # the module's clock-filter jitter
+    mocap_age_ms: int  # of its newest pose when it reported (65535: never)
+
+
+@dataclass
+class FlightReport:
+    outcome: str  # "landed", or why it stopped
+    pos_rmse_m: float = float("nan")
+    pos_max_m: float = float("nan")
+    clock_skew_ms: float = float("nan")
+    flown_s: float = 0.0
+    poses: int = 0
+    modules: list[ModuleReport] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, object]:
+        def num(x: float) -> float | None:
+            return None if math.isnan(x) else x
+
+        return {
+            "outcome": self.outcome,
+            "pos_rmse_m": num(self.pos_rmse_m),
+            "pos_max_m": num(self.pos_max_m),
+            "clock_skew_ms": num(self.clock_skew_ms),
+            "flown_s": self.flown_s,
+            "poses": self.poses,
+            "modules": [m.__dict__ for m in self.modules],
+        }
+
+
+StatusLine = Callable[[str], None]
+
+
+def takeoff_segment(start_pos: np.ndarray, trajectory: Trajectory, seconds: float) -> Trajectory:
+    """A minimum-jerk goto from where the structure stands to the trajectory's start."""
+    r0 = trajectory.evaluate(0.0)
+    return Trajectory(
+        kind="goto", x0=float(start_pos[0]), y0=float(start_pos[1]), z0=float(start_pos[2]),
+        x=float(r0.pos[0]), y=float(r0.pos[1]), z=float(r0.pos[2]), period=seconds, yaw=r0.yaw,
+    )  # fmt: skip
+
+
+@dataclass
+class _Tracking:
+    """Position errors of the mocap poses against the program, over the trajectory after its first second."""
+
+    trajectory: Trajectory
+    traj_start_us: int
+    duration_s: float
+    errors: list[float] = field(default_factory=list)
+    last_t_us: int = 0
+    latest_error_m: float = float("nan")
+
+    def add(self, poses: list) -> None:
+        for pose in poses:
+            self.last_t_us = pose.t_us
+            tau = (pose.t_us - self.traj_start_us) / 1e6
+            if tau < 0.0:
+                continue
+            e = float(np.linalg.norm(pose.pos - self.trajectory.evaluate(min(tau, self.duration_s)).pos))
+            self.latest_error_m = e
+            if METRICS_AFTER_S <= tau <= self.duration_s:
+                self.errors.append(e)
+
+
+def fly(
+    commander: Commander,
+    mocap: PoseStream,
+    trajectory: Trajectory,
+    options: FlyOptions,
+    *,
+    platform_arm: Callable[[bool], None] | None = None,
+    lost_links: Callable[[], dict[int, str]] | None = None,
+    battery: Callable[[], list[float | None]] | None = None,
+    status: StatusLine | None = None,
+) -> FlightReport:
+    """Fly the structure the commander drives. Never returns with motors armed."""
+    spec: StructureSpec = commander.structure
+    report = FlightReport(outcome="not started")
+    tracking: _Tracking | None = None
+    flying = False
+    t_flight0 = 0.0
+
+    def say(text: str) -> None:
+        if status is not None:
+            status(text)
+
+    def check_health() -> None:
+        if lost_links is not None and (lost := lost_links()):
+            i, why = next(iter(lost.items()))
+            raise FlightAborted(f"module {i + 1} ({spec.modules[i].name}): link lost: {why}")
+        age = mocap.stats().age_s
+        if age > options.mocap_stall_s:
+            raise FlightAborted(f"motion capture stalled: no pose for {age:.2f} s")
+        bad = [(i, m) for i, m in enumerate(commander.modes()) if m in ("failsafe", "emergency")]
+        if bad:
+            i, m = bad[0]
+            raise FlightAborted(f"module {i + 1} ({spec.modules[i].name}) went to {m}")
+
+    try:
+        say("waiting for motion capture")
+        mocap.wait_healthy(options.min_mocap_hz)
+        say("configuring")
+        commander.configure()
+        here = mocap(commander.transport.now_us())
+        assert here is not None  # wait_healthy saw poses
+        trajectory.validate()
+        program = [(options.takeoff_s, takeoff_segment(here.pos, trajectory, options.takeoff_s)),
+                   (options.duration_s, trajectory)]  # fmt: skip
+        commander.upload_program(program)
+        sync_s = options.sync_s or (2.0 if commander.transport.supports_broadcast else 4.0)
+        say(f"synchronising clocks ({sync_s:g} s)")
+        commander.sync(sync_s)
+        if platform_arm is not None:
+            platform_arm(True)
+        commander.arm()
+        start_us = commander.start(options.start_delay_s)
+        flying = True
+        tracking = _Tracking(trajectory, start_us + int(options.takeoff_s * 1e6), options.duration_s)
+        end_us = tracking.traj_start_us + int(options.duration_s * 1e6)
+        t_flight0 = time.monotonic()
+        next_probe = 0
+        while (now := commander.transport.now_us()) < end_us:
+            commander.pump(0.1)
+            tracking.add(mocap.since(tracking.last_t_us))
+            if now >= next_probe:
+                commander.probe_clocks()  # keeps the skew measurement current
+                next_probe = now + 100_000
+            check_health()
+            t = (now - start_us) / 1e6
+            vbat = battery() if battery is not None else []
+            bat = " ".join(f"{v:.2f}V" for v in vbat if v is not None)
+            say(f"t {t:6.1f} s  |e| {tracking.latest_error_m * 100:5.1f} cm  modes {' '.join(commander.modes())}"
+                + (f"  battery {bat}" if bat else ""))  # fmt: skip
+        skew = commander.sync_report(window_s=2.0).skew_us
+        report.clock_skew_ms = skew / 1e3
+        say("landing")
+        commander.land(wait_s=options.land_wait_s)
+        flying = False
+        report.outcome = "landed"
+    except (CommanderError, FlightAborted, KeyboardInterrupt) as e:
+        report.outcome = "interrupted (Ctrl-C)" if isinstance(e, KeyboardInterrupt) else str(e)
+        if flying:
+            _stop_safely(commander, options.land_wait_s, say)
+    finally:
+        try:
+            commander.disarm(strict=False)
+        finally:
+            if platform_arm is not None:
+                platform_arm(False)
+    report.flown_s = time.monotonic() - t_flight0 if t_flight0 else 0.0
+    if tracking is not None and tracking.errors:
+        err = np.array(tracking.errors)
+        report.pos_rmse_m, report.pos_max_m, report.poses = float(np.sqrt(np.mean(err**2))), float(err.max()), len(err)
+    commander.refresh_status()
+    for i, m in enumerate(commander.modes()):
+        st = commander.statuses.get(i)
+        report.modules.append(
+            ModuleReport(
+                spec.modules[i].name, m,
+                st.last_error if st else 0, st.rx_errors if st else -1, st.saturated_steps if st else -1,
+                st.clock_spread_us if st else -1, st.mocap_age_ms if st else -1,
+            )
+        )  # fmt: skip
+    return report
+
+
+def _stop_safely(commander: Commander, wait_s: float, say: StatusLine) -> None:
+    """Land; if that cannot be commanded or does not finish, cut the motors."""
+    say("stopping: landing")
+    try:
+        commander.land(wait_s=wait_s)
+    except (CommanderError, KeyboardInterrupt):
+        say("stopping: landing failed, cutting the motors")
+        commander.emergency()
+
+

@@ -1,0 +1,271 @@
+"""``hmodquad bridge``: the simulator paced to the wall clock, its modules served as Crazyflie endpoints.
+
+Module i listens on UDP ``port + i`` (cflib's ``udp://HOST:PORT`` driver: one
+datagram per CRTP packet). What arrives on the app channel enters the simulated
+radio (latency, jitter, loss) on its way to the compiled module runtime; what
+the module sends goes back the same way and out to the last address that
+talked to that endpoint. The structure starts at rest on the floor (S's origin
+at z = 0, level) and lands back on it. With mocap_out set, the simulated
+motion capture (120 Hz, with its latency, noise and dropouts) is published as
+MAVLink ``ATT_POS_MOCAP`` in NED.
+
+The loop runs the C world up to "now" (wall clock), then waits for datagrams
+until the next control step is due. Lateness is how far behind its due wall
+time the first control step of each batch ran; headroom is simulated time
+over the wall time spent computing it (how much faster than real time the
+bridge could run).
+"""
+
+from __future__ import annotations
+
+import ctypes as C
+import json
+import random
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hmodquad.frames import enu_to_ned
+from hmodquad.loopback import CONTROL_PERIOD_US, Link
+from hmodquad.protocol import MODES
+from hmodquad.runtime import ModuleRuntime
+from hmodquad.structure import StructureSpec, build
+
+from .cworld import CWorld
+from .endpoint import PLATFORM, CrazyflieEndpoint, packet
+from .world import Imperfections
+
+DEFAULT_PORT = 19850
+FLYING = MODES.index("flying")
+
+
+@dataclass
+class BridgeStats:
+    late_us: list[float] = field(default_factory=list)  # per batch of control steps
+    busy_s: float = 0.0
+    simulated_s: float = 0.0
+    wall_s: float = 0.0
+    mocap_sent: int = 0
+    to_unknown_peer: int = 0  # module packets before any client talked to that endpoint
+
+    def summary(self) -> dict[str, float]:
+        late = np.array(self.late_us) if self.late_us else np.zeros(1)
+        return {
+            "late_p50_us": float(np.percentile(late, 50)),
+            "late_p99_us": float(np.percentile(late, 99)),
+            "late_max_us": float(late.max()),
+            "headroom": float(self.simulated_s / self.busy_s) if self.busy_s > 0 else float("inf"),
+            "simulated_s": self.simulated_s,
+            "wall_s": self.wall_s,
+            "mocap_sent": float(self.mocap_sent),
+        }
+
+
+class Bridge:
+    def __init__(
+        self,
+        spec: StructureSpec,
+        *,
+        imperfections: Imperfections | None = None,
+        seed: int = 0,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        mocap_out: str | None = None,
+        requires_arming: bool = True,
+    ) -> None:
+        self.spec = spec
+        self.structure = build(spec)
+        imp = Imperfections() if imperfections is None else imperfections
+        self.world = CWorld(self.structure, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), imperfections=imp, seed=seed)
+        w = self.world._w
+        w.held, w.has_ground, w.on_ground, w.ground_z = False, True, True, 0.0
+        for c in range(len(self.structure.max_thrust)):
+            w.thrust[c] = 0.0
+        rng = random.Random(seed)
+        links = [
+            Link(
+                latency_us=imp.radio_latency_us,
+                jitter_us=imp.radio_jitter_us,
+                loss=imp.radio_loss,
+                drift_ppm=rng.uniform(-1, 1) * imp.clock_drift_ppm,
+                boot_offset_us=rng.randint(0, 10**9),
+            )
+            for _ in spec.modules
+        ]
+        self.modules = [ModuleRuntime() for _ in spec.modules]
+        self.world.attach(self.modules, links)
+        self._lib, self._wp = self.world._lib, C.byref(w)
+        self.endpoints = [
+            CrazyflieEndpoint(
+                m,
+                (lambda data, i=i: self._lib.hmq_world_send(self._wp, i, data, len(data), int(w.now_us))),
+                requires_arming=requires_arming,
+                on_arming=(lambda armed, i=i: self._lock_motors(i, not armed)),
+            )
+            for i, m in enumerate(self.modules)
+        ]
+        for i, e in enumerate(self.endpoints):
+            self._lock_motors(i, not e.platform_armed)
+        self.sockets: list[socket.socket] = []
+        try:
+            for i in range(len(spec.modules)):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.setblocking(False)
+                s.bind((host, port + i))
+                self.sockets.append(s)
+        except OSError as e:
+            self.close()
+            raise OSError(f"cannot bind UDP {host}:{port + len(self.sockets)} for module {len(self.sockets) + 1}: {e}") from e
+        self.peers: list[tuple[str, int] | None] = [None] * len(spec.modules)
+        self.uris = [f"udp://{host}:{port + i}" for i in range(len(spec.modules))]
+        self._mav = None
+        if mocap_out:
+            from pymavlink import mavutil
+
+            self._mav = mavutil.mavlink_connection(mocap_out, source_system=1, source_component=1, dialect="common")
+        self.stats = BridgeStats()
+        self._log: list[np.ndarray] = []
+        self._buf = C.create_string_buffer(32)
+        self._from = C.c_int(0)
+
+    def _lock_motors(self, module: int, locked: bool) -> None:
+        self.world._w.motors_locked[module] = int(locked)
+
+    # ---- the loop ----
+
+    def serve(self, duration_s: float | None = None, stop: threading.Event | None = None) -> BridgeStats:
+        """Run paced to the wall clock until duration_s (None: forever) or stop is set."""
+        w = self.world._w
+        wall0, sim0 = time.perf_counter(), int(w.now_us)
+        last_frame, next_heartbeat, next_drain = -1, sim0, sim0 + 1_000_000
+        try:
+            while not (stop is not None and stop.is_set()):
+                elapsed = time.perf_counter() - wall0
+                if duration_s is not None and elapsed >= duration_s:
+                    break
+                target = sim0 + int(elapsed * 1e6)
+                busy0 = time.perf_counter()
+                if int(w.next_step_us) <= target:
+                    self.stats.late_us.append(target - int(w.next_step_us))
+                self._advance(target)
+                now = int(w.now_us)
+                pose = self.world.mocap(now)
+                if pose is not None and pose.t_us != last_frame:
+                    last_frame = pose.t_us
+                    self._publish_pose(pose.t_us, pose.pos, pose.quat)
+                if self._mav is not None and now >= next_heartbeat:
+                    self._mav.mav.heartbeat_send(2, 0, 0, 0, 0)  # MAV_TYPE_QUADROTOR, generic autopilot
+                    next_heartbeat = now + 1_000_000
+                for i, e in enumerate(self.endpoints):
+                    if self.peers[i] is not None:
+                        for p in e.due_log_packets(now / 1e3, now // 1000):
+                            self._send(i, p)
+                if now >= next_drain:
+                    self._log.append(self.world.drain_log())
+                    next_drain = now + 1_000_000
+                self.stats.busy_s += time.perf_counter() - busy0
+                wait = (int(w.next_step_us) - sim0) / 1e6 - (time.perf_counter() - wall0)
+                self._receive(max(0.0, min(wait, 0.002)))
+        finally:
+            self.stats.simulated_s = (int(w.now_us) - sim0) / 1e6
+            self.stats.wall_s = time.perf_counter() - wall0
+            self._log.append(self.world.drain_log())
+        return self.stats
+
+    def _advance(self, target_us: int) -> None:
+        """Run the world to target_us; packets reaching the host on the way go out as they arrive."""
+        w = self.world._w
+        while int(w.now_us) < target_us:
+            self._lib.hmq_world_run_radio(self._wp, self.world._modules, target_us)
+            while (n := self._lib.hmq_world_host_pop(self._wp, int(w.now_us), self._buf, C.byref(self._from))) > 0:
+                self._send(self._from.value, packet(PLATFORM, 2, self._buf.raw[:n]))
+                self.endpoints[self._from.value].counters.app_out += 1
+
+    def _receive(self, timeout_s: float) -> None:
+        readable, _, _ = select.select(self.sockets, [], [], timeout_s)
+        now_ms = int(self.world._w.now_us) / 1e3
+        for s in readable:
+            i = self.sockets.index(s)
+            for _ in range(64):  # drain what is there, bounded
+                try:
+                    data, addr = s.recvfrom(64)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # e.g. ECONNREFUSED from an earlier send to a closed client
+                    continue
+                self.peers[i] = addr
+                for reply in self.endpoints[i].handle(data, now_ms):
+                    self._send(i, reply)
+
+    def _send(self, module: int, data: bytes) -> None:
+        peer = self.peers[module]
+        if peer is None:
+            self.stats.to_unknown_peer += 1
+            return
+        try:
+            self.sockets[module].sendto(data, peer)
+        except OSError:
+            pass  # the client went away; the next datagram from it sets the peer again
+
+    def _publish_pose(self, t_us: int, pos: np.ndarray, quat: np.ndarray) -> None:
+        if self._mav is None:
+            return
+        p, q = enu_to_ned(np.asarray(pos), np.asarray(quat))
+        self._mav.mav.att_pos_mocap_send(t_us, [float(v) for v in q], float(p[0]), float(p[1]), float(p[2]))
+        self.stats.mocap_sent += 1
+
+    # ---- after ----
+
+    def log_columns(self) -> dict[str, np.ndarray]:
+        """The whole session, one row per control step: the same columns as ``hmodquad sim``'s log.csv."""
+        steps = np.concatenate([s for s in self._log if len(s)]) if any(len(s) for s in self._log) else None
+        if steps is None:
+            return {}
+        n_rotors = len(self.structure.max_thrust)
+        t = (steps["t_us"].astype(np.int64) - CONTROL_PERIOD_US) / 1e6
+        cols = {"t": t}
+        for k, name in enumerate("xyz"):
+            cols[name] = steps["pos"][:, k]
+        for k, name in enumerate(("qw", "qx", "qy", "qz")):
+            cols[name] = steps["quat"][:, k]
+        for k, name in enumerate(("x_ref", "y_ref", "z_ref")):
+            cols[name] = steps["ref_pos"][:, k].astype(np.float64)
+        for k, name in enumerate(("qw_ref", "qx_ref", "qy_ref", "qz_ref")):
+            cols[name] = steps["att_ref"][:, k].astype(np.float64)
+        for c in range(n_rotors):
+            cols[f"u{c // 4 + 1}_{c % 4 + 1}"] = steps["command"][:, c].astype(np.float64)
+        cols["mode1"] = steps["mode0"].astype(np.float64)
+        return cols
+
+    def write_outputs(self, folder: Path) -> list[Path]:
+        """log.csv, metrics.json (over the steps module 1 flew its program) and the plots."""
+        from .report import write_log, write_outputs
+        from .runner import SimResult, metrics
+
+        cols = self.log_columns()
+        if not cols:
+            return []
+        flying = cols["mode1"] == FLYING
+        flown = {k: v[flying] for k, v in cols.items()}
+        if len(flown["t"]):
+            flown["t"] = flown["t"] - flown["t"][0]
+        m = self.stats.summary()
+        if len(flown["t"]) <= 500:  # no flight worth a plot: the log and the timing only
+            folder.mkdir(parents=True, exist_ok=True)
+            result = SimResult(self.structure, None, cols, m)  # type: ignore[arg-type]
+            write_log(result, folder / "log.csv")
+            (folder / "metrics.json").write_text(json.dumps(m, indent=1) + "\n")
+            return [folder / "log.csv", folder / "metrics.json"]
+        m.update(metrics(flown, self.structure, self.stats.simulated_s, self.stats.wall_s))
+        return write_outputs(SimResult(self.structure, None, cols, m), folder, "bridge")  # type: ignore[arg-type]
+
+    def close(self) -> None:
+        for s in self.sockets:
+            s.close()
+        if self._mav is not None:
+            self._mav.close()

@@ -1,0 +1,183 @@
+"""The bridge: simulated modules as Crazyflie endpoints that stock cflib connects to, and a whole flight through it."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hmodquad.presets import preset_structure
+from hmodquad.runtime import ModuleRuntime
+from hmodquad.sim.bridge import Bridge
+from hmodquad.sim.endpoint import PARAM, CrazyflieEndpoint, packet
+from hmodquad.sim.module_vars import LOGS, NAME_LIMIT, PARAMS
+from hmodquad.sim.world import Imperfections
+
+
+def _free_ports(n: int) -> int:
+    """A base port with n free UDP ports after it."""
+    for _ in range(50):
+        base = random.randint(20000, 60000)
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.bind(("127.0.0.1", base + i))
+                socks.append(s)
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP ports")
+
+
+@pytest.fixture
+def bridge(tmp_path: Path) -> Iterator[Bridge]:
+    b = Bridge(preset_structure("rect5"), port=_free_ports(4), imperfections=Imperfections.ideal())
+    stop = threading.Event()
+    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
+    thread.start()
+    yield b
+    stop.set()
+    thread.join(5)
+    b.close()
+
+
+def _sync_cf(uri: str, cache: Path):  # type: ignore[no-untyped-def]
+    from cflib.crazyflie import Crazyflie
+    from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+
+    from hmodquad.cflib_transport import _init_drivers
+
+    _init_drivers()
+    return SyncCrazyflie(uri, cf=Crazyflie(rw_cache=str(cache)))
+
+
+def _check_endpoint(uri: str, module: ModuleRuntime, cache: Path) -> None:
+    from cflib.crazyflie.log import LogConfig
+    from cflib.crazyflie.syncLogger import SyncLogger
+
+    with _sync_cf(uri, cache) as scf:
+        cf = scf.cf
+        deadline = time.monotonic() + 5
+        while not scf.is_params_updated() and time.monotonic() < deadline:  # fully_connected: all values read
+            time.sleep(0.01)
+        assert scf.is_params_updated()
+        assert float(cf.param.get_value("hmqGain.kp_z")) == pytest.approx(module.gains().kp[2])
+        cf.param.set_value("hmqGain.kp_z", 9.25)
+        deadline = time.monotonic() + 2
+        while module.gains().kp[2] != pytest.approx(9.25) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert module.gains().kp[2] == pytest.approx(9.25)
+        assert int(cf.param.get_value("hmq.index")) == module.status().index
+        conf = LogConfig("t", 20)
+        for name in ("hmq.mode", "hmq.t_ms", "hmqEst.z", "hmqMot.f1"):
+            conf.add_variable(name)
+        with SyncLogger(scf, conf) as logger:
+            rows = [entry for _, entry in zip(range(5), logger)]
+        assert len(rows) == 5
+        stamps = [r[0] for r in rows]
+        assert all(b > a for a, b in zip(stamps, stamps[1:]))  # the firmware-style ms timestamps advance
+        assert all(r[1]["hmq.mode"] == 0 for r in rows)  # idle: nobody configured it
+
+
+def test_stock_cflib_connects_reads_writes_and_logs_on_every_endpoint(bridge: Bridge, tmp_path: Path) -> None:
+    for uri, module in zip(bridge.uris, bridge.modules):
+        _check_endpoint(uri, module, tmp_path / "cache")
+
+
+def test_garbage_datagrams_are_dropped_and_counted_and_the_endpoint_still_serves(bridge: Bridge, tmp_path: Path) -> None:
+    rng = random.Random(5)
+    host, port = bridge.uris[0][len("udp://") :].split(":")
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for _ in range(2000):
+        s.sendto(bytes(rng.randrange(256) for _ in range(rng.randrange(0, 64))), (host, int(port)))
+    for d in (b"", b"\x5c\x06", b"\x2c\x03", b"\x2e\xff\xff\x00", b"\x5d\x07\x01"):  # empty, truncated, bad ids
+        s.sendto(d, (host, int(port)))
+    s.close()
+    time.sleep(0.3)
+    counters = bridge.endpoints[0].counters
+    assert counters.received >= 1500 and counters.dropped > 500
+    _check_endpoint(bridge.uris[0], bridge.modules[0], tmp_path / "cache")
+
+
+def test_endpoint_refused_parameter_write_echoes_the_value_kept() -> None:
+    m = ModuleRuntime()
+    e = CrazyflieEndpoint(m, lambda _d: None)
+    ident = next(k for k, p in enumerate(PARAMS) if p.full_name == "hmqGain.kp_x")
+    import struct
+
+    reply = e.handle(packet(PARAM, 2, struct.pack("<Hf", ident, -1.0)), 0.0)  # negative gain: refused by the core
+    assert struct.unpack("<Hf", reply[0][1:]) == (ident, pytest.approx(m.gains().kp[0]))
+    assert m.gains().kp[0] > 0
+
+
+def test_names_fit_the_firmware_limit_and_are_unique() -> None:
+    names = [v.full_name for v in (*PARAMS, *LOGS)]
+    assert len(set(names)) == len(names)
+    for v in (*PARAMS, *LOGS):
+        assert len(v.group) + len(v.name) + 1 <= NAME_LIMIT, v.full_name
+
+
+def test_platform_arming_gates_the_motors_and_the_floor_holds_the_structure() -> None:
+    b = Bridge(preset_structure("rect5"), port=_free_ports(2), imperfections=Imperfections.ideal())
+    try:
+        w = b.world._w
+        assert all(w.motors_locked[i] for i in range(len(b.modules)))  # like a Bolt: locked until armed
+        b.endpoints[0].handle(packet(0x9, 1, bytes([0x01, 1])), 0.0)
+        assert not w.motors_locked[0] and all(w.motors_locked[i] for i in range(1, len(b.modules)))
+        b.serve(duration_s=0.3)  # nobody flies it: it rests on the floor, still
+        assert w.on_ground and abs(w.pos[2]) < 1e-12 and np.allclose(w.vel[:], 0)
+    finally:
+        b.close()
+
+
+def _bridge_process(tmp_path: Path, base: int, mav_port: int) -> subprocess.Popen[str]:
+    cmd = [sys.executable, "-m", "hmodquad.cli", "bridge", "rect6", "--port", str(base),
+           "--mocap-out", f"udpout:127.0.0.1:{mav_port}", "--out", str(tmp_path / "bridge"), "--json"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    line = proc.stdout.readline()  # the bridge says where it serves once its sockets are bound
+    assert line.startswith("hmodquad bridge: rect6"), line + proc.stderr.read() if proc.stderr else ""
+    return proc
+
+
+def test_fly_rect6_through_the_bridge_over_udp_with_mavlink_mocap(tmp_path: Path) -> None:
+    """The done-when test: hmodquad bridge rect6 + hmodquad fly rect6, two processes, stock cflib in between."""
+    base, mav_port = _free_ports(4), _free_ports(1)
+    bridge = _bridge_process(tmp_path, base, mav_port)
+    try:
+        uris = ",".join(f"udp://127.0.0.1:{base + i}" for i in range(4))
+        env = {**os.environ, "HOME": str(tmp_path)}  # a fresh TOC cache
+        fly = subprocess.run(
+            [sys.executable, "-m", "hmodquad.cli", "fly", "rect6", "--uris", uris, "--mocap",
+             f"mavlink:udpin:127.0.0.1:{mav_port}", "--mocap-latency-ms", "10", "--duration", "10", "--json"],
+            capture_output=True, text=True, timeout=120, env=env,
+        )  # fmt: skip
+    finally:
+        bridge.send_signal(signal.SIGINT)  # Ctrl-C: the bridge stops cleanly and writes its outputs
+        out, err = bridge.communicate(timeout=60)
+    assert fly.returncode == 0, fly.stderr
+    report = json.loads(fly.stdout)
+    assert report["outcome"] == "landed"
+    assert report["pos_rmse_m"] < 0.05, report
+    assert report["clock_skew_ms"] < 1.0, report
+    assert report["poses"] > 800  # 9 s of the trajectory at 120 Hz, give or take the dropouts
+    assert all(m["mode"] in ("synced", "configured") and m["last_error"] == 0 for m in report["modules"])
+    assert bridge.returncode == 0, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["datagrams_dropped"] == 0 and summary["mocap_sent"] > 1000
+    assert (tmp_path / "bridge" / "log.csv").exists() and (tmp_path / "bridge" / "position_error.png").exists()
