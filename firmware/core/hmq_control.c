@@ -35,8 +35,17 @@ static struct hmq_vec direction_or_up(struct hmq_vec a) {
   return n > HMQ_MIN_ACCEL ? hmq_vscl(1.0f / n, a) : hmq_mkvec(0.0f, 0.0f, 1.0f);
 }
 
+/* the stages of hmq_control_wrench() are kept out of line (noinline): each one's
+ * matrix temporaries then live in its own frame, one stage at a time, which
+ * keeps the 500 Hz step within the Crazyflie's 1.8 KB stabilizer stack */
+#if defined(__GNUC__)
+#define HMQ_OWN_FRAME __attribute__((noinline))
+#else
+#define HMQ_OWN_FRAME
+#endif
+
 /* eq. (direction4) */
-static struct hmq_mat33 desired_attitude4(struct hmq_vec a_r, float yaw) {
+HMQ_OWN_FRAME static struct hmq_mat33 desired_attitude4(struct hmq_vec a_r, float yaw) {
   struct hmq_vec z = direction_or_up(a_r);
   struct hmq_vec xc = hmq_mkvec(cosf(yaw), sinf(yaw), 0.0f);
   struct hmq_vec y = hmq_vcross(z, xc);
@@ -46,7 +55,7 @@ static struct hmq_mat33 desired_attitude4(struct hmq_vec a_r, float yaw) {
 }
 
 /* eq. (direction5) */
-static struct hmq_mat33 desired_attitude5(struct hmq_vec a_r, float yaw, float pitch) {
+HMQ_OWN_FRAME static struct hmq_mat33 desired_attitude5(struct hmq_vec a_r, float yaw, float pitch) {
   struct hmq_mat33 Ryp = hmq_mmul(hmq_rot_z(yaw), hmq_rot_y(pitch));
   struct hmq_vec zc = direction_or_up(a_r);
   struct hmq_vec x = hmq_mcolumn(Ryp, 0);
@@ -56,7 +65,7 @@ static struct hmq_mat33 desired_attitude5(struct hmq_vec a_r, float yaw, float p
   return hmq_mcolumns(x, y, hmq_vcross(x, y));
 }
 
-static struct hmq_mat33 desired_attitude6(float yaw, float pitch, float roll) {
+HMQ_OWN_FRAME static struct hmq_mat33 desired_attitude6(float yaw, float pitch, float roll) {
   return hmq_mmul(hmq_rot_z(yaw), hmq_mmul(hmq_rot_y(pitch), hmq_rot_x(roll)));
 }
 
@@ -65,6 +74,28 @@ static bool state_is_finite(const struct hmq_state *x, const struct hmq_referenc
          isfinite(x->quat.x) && isfinite(x->quat.y) && isfinite(x->quat.z) && hmq_visfinite(r->pos) &&
          hmq_visfinite(r->vel) && hmq_visfinite(r->acc) && isfinite(r->yaw) && isfinite(r->yaw_rate) &&
          isfinite(r->pitch) && isfinite(r->roll);
+}
+
+static struct hmq_mat33 desired_attitude(int dof, struct hmq_vec a_r, const struct hmq_reference *ref) {
+  if (dof == 4) return desired_attitude4(a_r, ref->yaw);
+  if (dof == 5) return desired_attitude5(a_r, ref->yaw, ref->pitch);
+  return desired_attitude6(ref->yaw, ref->pitch, ref->roll);
+}
+
+/* attitude and angular-velocity errors on F and the torque (S) that corrects them */
+HMQ_OWN_FRAME static void attitude_control(const struct hmq_config *c, const struct hmq_gains *g,
+                                           const struct hmq_state *x, const struct hmq_reference *ref,
+                                           const struct hmq_mat33 *R, struct hmq_control_out *o) {
+  /* attitude error on F: e_R = vee(R_d^T R - R^T R_d) / 2, the antisymmetric part of R_d^T R */
+  o->e_R = hmq_mskew_vee(hmq_mtmul(o->R_des, *R));
+  const struct hmq_mat33 R_SF = c->f.R_SF;
+  struct hmq_vec w_F = hmq_mtvmul(R_SF, x->omega);
+  struct hmq_vec w_d = hmq_mkvec(0.0f, 0.0f, ref->yaw_rate);
+  o->e_w = hmq_vsub(w_F, hmq_mtvmul(*R, w_d));
+  struct hmq_vec a_R = hmq_vneg(hmq_vadd(hmq_veltmul(g->kR, o->e_R), hmq_veltmul(g->kw, o->e_w)));
+  const struct hmq_mat33 *I = &c->s.inertia;
+  o->torque = hmq_vadd(hmq_mvmul(*I, hmq_mvmul(R_SF, a_R)), hmq_vcross(x->omega, hmq_mvmul(*I, x->omega)));
+
 }
 
 int hmq_control_wrench(const struct hmq_config *c, const struct hmq_gains *g, const struct hmq_state *x,
@@ -85,23 +116,10 @@ int hmq_control_wrench(const struct hmq_config *c, const struct hmq_gains *g, co
   o->a_r = hmq_vadd(hmq_vadd(hmq_veltmul(g->kp, e_r), hmq_veltmul(g->kv, e_v)),
                    hmq_vadd(hmq_mkvec(0.0f, 0.0f, HMQ_GRAVITY), ref->acc));
 
-  struct hmq_mat33 R_SF = c->f.R_SF;
   struct hmq_mat33 R_WS = hmq_quat2rotmat(hmq_qnormalize(x->quat));
-  struct hmq_mat33 R = hmq_mmul(R_WS, R_SF); /* ^W R_F now */
-
-  if (c->dof == 4) o->R_des = desired_attitude4(o->a_r, ref->yaw);
-  else if (c->dof == 5) o->R_des = desired_attitude5(o->a_r, ref->yaw, ref->pitch);
-  else o->R_des = desired_attitude6(ref->yaw, ref->pitch, ref->roll);
-
-  /* attitude error on F; R_d^T R - R^T R_d = M - M^T with M = R_d^T R */
-  struct hmq_mat33 M = hmq_mmul(hmq_mtranspose(o->R_des), R);
-  o->e_R = hmq_vscl(0.5f, hmq_mvee(hmq_msub(M, hmq_mtranspose(M))));
-  struct hmq_vec w_F = hmq_mtvmul(R_SF, x->omega);
-  struct hmq_vec w_d = hmq_mkvec(0.0f, 0.0f, ref->yaw_rate);
-  o->e_w = hmq_vsub(w_F, hmq_mtvmul(R, w_d));
-  struct hmq_vec a_R = hmq_vneg(hmq_vadd(hmq_veltmul(g->kR, o->e_R), hmq_veltmul(g->kw, o->e_w)));
-  const struct hmq_mat33 *I = &c->s.inertia;
-  o->torque = hmq_vadd(hmq_mvmul(*I, hmq_mvmul(R_SF, a_R)), hmq_vcross(x->omega, hmq_mvmul(*I, x->omega)));
+  struct hmq_mat33 R = hmq_mmul(R_WS, c->f.R_SF); /* ^W R_F now */
+  o->R_des = desired_attitude(c->dof, o->a_r, ref);
+  attitude_control(c, g, x, ref, &R, o);
 
   /* the force rows of the wrench */
   struct hmq_vec force = hmq_vscl(c->s.mass, o->a_r); /* N, world */

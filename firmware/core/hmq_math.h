@@ -128,6 +128,14 @@ static inline struct hmq_vec hmq_mvmul(struct hmq_mat33 a, struct hmq_vec v) {
                    a.m[1][0] * v.x + a.m[1][1] * v.y + a.m[1][2] * v.z,
                    a.m[2][0] * v.x + a.m[2][1] * v.y + a.m[2][2] * v.z);
 }
+/* a^T b without forming the transpose */
+static inline struct hmq_mat33 hmq_mtmul(struct hmq_mat33 a, struct hmq_mat33 b) {
+  struct hmq_mat33 r;
+  for (int i = 0; i < 3; i++)
+    for (int j = 0; j < 3; j++)
+      r.m[i][j] = a.m[0][i] * b.m[0][j] + a.m[1][i] * b.m[1][j] + a.m[2][i] * b.m[2][j];
+  return r;
+}
 /* a^T v without forming the transpose */
 static inline struct hmq_vec hmq_mtvmul(struct hmq_mat33 a, struct hmq_vec v) {
   return hmq_mkvec(a.m[0][0] * v.x + a.m[1][0] * v.y + a.m[2][0] * v.z,
@@ -144,6 +152,10 @@ static inline struct hmq_mat33 hmq_mouter(struct hmq_vec a, struct hmq_vec b) {
 /* the "vee" map of a skew-symmetric matrix */
 static inline struct hmq_vec hmq_mvee(struct hmq_mat33 s) {
   return hmq_mkvec(s.m[2][1], s.m[0][2], s.m[1][0]);
+}
+/* vee((a - a^T) / 2): the axial vector of a's antisymmetric part */
+static inline struct hmq_vec hmq_mskew_vee(struct hmq_mat33 a) {
+  return hmq_mkvec(0.5f * (a.m[2][1] - a.m[1][2]), 0.5f * (a.m[0][2] - a.m[2][0]), 0.5f * (a.m[1][0] - a.m[0][1]));
 }
 static inline bool hmq_misfinite(struct hmq_mat33 a) {
   for (int i = 0; i < 3; i++)
