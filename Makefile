@@ -27,7 +27,7 @@ ARM_OBJS  := $(patsubst $(CORE_DIR)/%.c,$(FW_CHECK)/%.o,$(CORE_SRC))
 
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup lib test pytest firmware-check arm-toolchain bench demo clean fuzz clang
+.PHONY: setup lib test pytest firmware-check arm-toolchain bench bench-m4 qemu crazyflie demo clean fuzz clang
 
 setup: $(VENV)/.installed $(LIB) $(SIM_LIB)
 
@@ -64,15 +64,57 @@ arm-toolchain:
 
 $(FW_CHECK)/%.o: $(CORE_DIR)/%.c $(CORE_HDR) Makefile | arm-toolchain
 	@mkdir -p $(dir $@)
-	$(ARM_CC) $(ARM_CFLAGS) -fstack-usage -c -o $@ $<
+	$(ARM_CC) $(ARM_CFLAGS) -fstack-usage -fcallgraph-info=su -c -o $@ $<
+
+# Worst-case stack of the paths the Crazyflie app runs, summed over the call graph
+# (README, "Crazyflie app"): the 500 Hz step runs in the firmware's 1800-byte
+# stabilizer stack, uploads and commits in the app task's 5120 bytes (app-config),
+# parameter writes in the param task's 1200.
+STACK_LIMITS := --limit hmq_module_step=1200 --limit hmq_module_receive=4096 \
+                --limit hmq_module_set_gains=256 --limit hmq_module_set_limits=256
 
 firmware-check: arm-toolchain $(ARM_OBJS)
 	@firmware/check-objects.sh $(ARM_OBJS)
+	@echo "worst-case stack depth of the app's entry points:"
+	@$(PYTHON) firmware/stack_depth.py $(STACK_LIMITS) $(ARM_OBJS:.o=.ci)
 
-$(BENCH_BIN): firmware/bench/hmq_bench.c $(CORE_SRC) $(CORE_HDR) Makefile
+$(BENCH_BIN): firmware/bench/hmq_bench.c firmware/bench/hmq_scenario.c firmware/bench/hmq_scenario.h $(CORE_SRC) $(CORE_HDR) Makefile
 	@mkdir -p $(dir $@)
 	$(CC) -std=gnu11 -O2 -Wall -Wextra -Werror -Wdouble-promotion -fno-math-errno -I$(CORE_DIR) \
-	  -o $@ firmware/bench/hmq_bench.c $(CORE_SRC) -lm
+	  -o $@ firmware/bench/hmq_bench.c firmware/bench/hmq_scenario.c $(CORE_SRC) -lm
+
+# The Crazyflie app against a firmware checkout (not in CI: it has none).
+CRAZYFLIE_BASE ?=
+crazyflie: arm-toolchain
+	@if [ -z "$(CRAZYFLIE_BASE)" ] || [ ! -f "$(CRAZYFLIE_BASE)/tools/make/oot.mk" ]; then \
+	  echo "crazyflie: skipped: set CRAZYFLIE_BASE to a crazyflie-firmware checkout (git clone --recursive) to build the app"; \
+	else \
+	  for platform in bolt cf2; do \
+	    rm -rf firmware/crazyflie/build && \
+	    $(MAKE) -C firmware/crazyflie CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) $${platform}_defconfig >/dev/null && \
+	    $(MAKE) -C firmware/crazyflie CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) -j2 2>&1 | grep -E '^(Flash|RAM|CCM) |error:' ; \
+	    mkdir -p $(BUILD)/crazyflie && cp firmware/crazyflie/build/$$platform.bin $(BUILD)/crazyflie/ && \
+	    echo "crazyflie: built $(BUILD)/crazyflie/$$platform.bin" || exit 1; \
+	  done; \
+	fi
+
+# The core on a Cortex-M4F in qemu (netduinoplus2 = STM32F405), instructions counted; see firmware/bench/m4.
+M4_ELF := $(BUILD)/m4/m4_bench.elf
+M4_CORE := $(filter-out $(CORE_DIR)/hmq_abi.c,$(CORE_SRC))
+qemu:
+	@command -v qemu-system-arm >/dev/null 2>&1 || { \
+	  echo "installing Debian's qemu-system-arm"; \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq qemu-system-arm >/dev/null; }
+
+$(M4_ELF): firmware/bench/m4/m4_bench.c firmware/bench/m4/startup.c firmware/bench/m4/m4.ld firmware/bench/hmq_scenario.c $(CORE_SRC) $(CORE_HDR) Makefile | arm-toolchain
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(ARM_CFLAGS) -I$(CORE_DIR) -Ifirmware/bench -nostartfiles --specs=rdimon.specs -Wl,--gc-sections \
+	  -T firmware/bench/m4/m4.ld -o $@ firmware/bench/m4/startup.c firmware/bench/m4/m4_bench.c \
+	  firmware/bench/hmq_scenario.c $(M4_CORE) -lm
+
+bench-m4: qemu $(M4_ELF)
+	@qemu-system-arm -M netduinoplus2 -nographic -monitor none -serial none \
+	  -semihosting-config enable=on,target=native -icount shift=0 -kernel $(M4_ELF)
 
 BENCH_ARGS ?=
 bench: setup $(BENCH_BIN)

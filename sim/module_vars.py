@@ -116,4 +116,8 @@ LOGS: tuple[LogVar, ...] = (
     LogVar("hmqCnt", "sat", "uint32_t", lambda s: s.saturated_steps),
     LogVar("hmqCnt", "tx_drop", "uint32_t", lambda s: s.tx_dropped),
     LogVar("hmqCnt", "mocap_drop", "uint32_t", lambda s: s.mocap_dropped),
+    # the board's glue counts these (stabilizer steps skipped while a commit held the lock, app-channel
+    # receive-queue overflows); a simulated endpoint has neither a lock nor that queue: always 0
+    LogVar("hmqCnt", "lock_skip", "uint32_t", lambda s: 0),
+    LogVar("hmqCnt", "rx_overflow", "uint32_t", lambda s: 0),
 )
