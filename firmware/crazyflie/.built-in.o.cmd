@@ -1,1 +1,0 @@
-cmd_/work/main/firmware/crazyflie/built-in.o :=  arm-none-eabi-gcc -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16  -r -o /work/main/firmware/crazyflie/built-in.o /work/main/firmware/crazyflie/src/built-in.o /work/main/firmware/crazyflie/core/built-in.o
