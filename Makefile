@@ -117,8 +117,8 @@ bench-m4: qemu $(M4_ELF)
 	  -semihosting-config enable=on,target=native -icount shift=0 -kernel $(M4_ELF)
 
 BENCH_ARGS ?=
-bench: setup $(BENCH_BIN)
-	@$(VPY) -m hmodquad.bench --core $(BENCH_BIN) $(BENCH_ARGS)
+bench: setup $(BENCH_BIN) $(M4_ELF)
+	@$(VPY) -m hmodquad.bench --core $(BENCH_BIN) --m4 $(M4_ELF) $(BENCH_ARGS)
 
 # libFuzzer over the module runtime, under AddressSanitizer and UBSan: make fuzz FUZZ_SECONDS=600
 FUZZ_SECONDS ?= 60

@@ -68,10 +68,84 @@ def simulator_figures(seconds: float) -> dict[str, Any]:
     return {"target_realtime_factor": 200, "cases": cases}
 
 
+def bridge_figures(seconds: float) -> dict[str, Any]:
+    """How late the bridge's control steps run against the wall clock, idle and serving a flight."""
+    import signal
+
+    from .presets import preset_structure
+    from .sim.bridge import Bridge
+
+    idle = Bridge(preset_structure("rect6"), port=_free_port_base(4))
+    try:
+        idle.serve(duration_s=seconds)
+    finally:
+        idle.close()
+    base, mav = _free_port_base(4), _free_port_base(1)
+    cli = [sys.executable, "-m", "hmodquad.cli"]
+    bridge = subprocess.Popen([*cli, "bridge", "rect6", "--port", str(base), "--mocap-out", f"udpout:127.0.0.1:{mav}", "--json"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert bridge.stdout is not None
+        bridge.stdout.readline()  # serving
+        uris = ",".join(f"udp://127.0.0.1:{base + i}" for i in range(4))
+        fly = subprocess.run([*cli, "fly", "rect6", "--uris", uris, "--mocap", f"mavlink:udpin:127.0.0.1:{mav}",
+                              "--mocap-latency-ms", "10", "--duration", str(seconds), "--json"],
+                             capture_output=True, text=True, timeout=300)  # fmt: skip
+    finally:
+        bridge.send_signal(signal.SIGINT)
+        out, _ = bridge.communicate(timeout=60)
+    flight = json.loads(fly.stdout) if fly.returncode == 0 else {"error": fly.stderr.strip()[-300:]}
+    return {
+        "what": "lateness of each batch's first control step against its wall-clock time; headroom = simulated / busy time",
+        "idle_rect6": idle.stats.summary(),
+        "serving_a_flight_rect6": json.loads(out.strip().splitlines()[-1]),
+        "flight": {k: flight.get(k) for k in ("outcome", "pos_rmse_m", "clock_skew_ms", "error") if k in flight},
+    }
+
+
+def _free_port_base(n: int) -> int:
+    import random
+    import socket
+
+    for _ in range(100):
+        base = random.randint(20000, 60000)
+        socks = []
+        try:
+            for i in range(n):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(sock)
+                sock.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+    raise RuntimeError("no free UDP ports")
+
+
+def m4_figures(elf: str) -> dict[str, Any]:
+    """The core on a Cortex-M4F in qemu, instructions counted (firmware/bench/m4/m4_bench.c)."""
+    import shutil
+
+    if not shutil.which("qemu-system-arm"):
+        return {"skipped": "qemu-system-arm is not installed (make bench-m4 installs it)"}
+    cmd = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none", "-serial", "none",
+           "-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel", elf]  # fmt: skip
+    m4 = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=120).stdout)
+    mhz, budget_us = 168.0, 2000.0
+    for cpi in (1.0, 2.0):  # the M4's CPI on this code lies between (README)
+        m4[f"module_step_us_at_cpi_{cpi:g}"] = round(m4["module_step_max"] * cpi / mhz, 1)
+    m4["budget_us"] = budget_us
+    m4["budget_used_at_cpi_2"] = round(m4["module_step_max"] * 2.0 / mhz / budget_us, 4)
+    return m4
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hmodquad.bench", description=__doc__)
     p.add_argument("--core", help="path of the C benchmark binary (build/bench/hmq_bench)")
     p.add_argument("--quick", action="store_true", help="one run per clock case (for tests)")
+    p.add_argument("--m4", help="path of the Cortex-M4 benchmark image (build/m4/m4_bench.elf)")
     args = p.parse_args(argv)
     out: dict[str, Any] = {}
     if args.core:
@@ -89,6 +163,9 @@ def main(argv: list[str] | None = None) -> int:
         "wall_s": round(time.perf_counter() - t0, 1),
     }
     out["simulator"] = simulator_figures(4.0 if args.quick else 10.0)
+    out["bridge"] = bridge_figures(3.0 if args.quick else 10.0)
+    if args.m4:
+        out["cortex_m4"] = m4_figures(args.m4)
     json.dump(out, sys.stdout, indent=1)
     sys.stdout.write("\n")
     return 0

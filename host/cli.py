@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -148,7 +149,7 @@ class _StatusLine:
 def cmd_fly(args: argparse.Namespace) -> int:
     from .cflib_transport import DEFAULT_CACHE, CflibTransport, ConnectError
     from .commander import Commander
-    from .fly import FlyOptions, fly
+    from .fly import FlyOptions, fly, write_outputs
     from .mocap import MocapError, open_source
 
     spec, source = resolve_structure(args.structure)
@@ -156,6 +157,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
     trajectory = _trajectory_for(args.structure, args.trajectory)
     require_dof(trajectory, structure.dof)
     uris = [u.strip() for u in args.uris.split(",") if u.strip()]
+    for uri in uris:
+        if not re.match(r"^(radio|radiobroadcast|udp|usb|tcp|serial|prrt)://", uri):
+            raise CliError(f"--uris: {uri!r} is not a cflib URI (e.g. radio://0/80/2M/E7E7E7E7E7, udp://127.0.0.1:19850)")
     if len(uris) != len(spec.modules):
         raise CliError(f"--uris gives {len(uris)} URIs; the structure has {len(spec.modules)} modules (in module order)")
     duration = args.duration or EXPERIMENT_SECONDS.get(args.structure, 20.0)
@@ -172,7 +176,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         status(f"connecting {len(uris)} modules")
         try:
             transport = CflibTransport(uris, cache_dir=Path(args.cache) if args.cache else DEFAULT_CACHE,
-                                       names=[m.name for m in spec.modules])  # fmt: skip
+                                       names=[m.name for m in spec.modules], connect_timeout_s=args.connect_timeout)  # fmt: skip
         except ConnectError as e:
             raise CliError(str(e)) from e
         try:
@@ -186,10 +190,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         status.done()
         mocap.close()
     out = report.to_json()
-    if args.out:
-        folder = Path(args.out)
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "flight.json").write_text(json.dumps(out, indent=1) + "\n")
+    files = write_outputs(report, Path(args.out)) if args.out else []
     if args.json:
         json.dump(out, sys.stdout)
         sys.stdout.write("\n")
@@ -201,6 +202,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         for m in report.modules:
             print(f"  {m.name}: {m.mode}, last error {m.last_error}, refused packets {m.rx_errors}, "
                   f"saturated steps {m.saturated_steps}")  # fmt: skip
+        for f in files:
+            print(f"  wrote {f}")
     if report.outcome.startswith("interrupted"):
         return 130
     return 0 if report.outcome == "landed" else 1
@@ -284,8 +287,9 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--trajectory", help="NAME:key=value,... as in hmodquad sim (default: the preset's)")
     f.add_argument("--duration", type=float, help="seconds of trajectory after the take-off (default: the preset's, else 20)")
     f.add_argument("--takeoff", type=float, default=3.0, help="seconds from the floor to the trajectory's start (default 3)")
+    f.add_argument("--connect-timeout", type=float, default=20.0, help="seconds to wait for each module's link (default 20)")
     f.add_argument("--cache", help="cflib TOC cache folder (default ~/.cache/hmodquad/cflib-toc)")
-    f.add_argument("--out", help="folder for flight.json")
+    f.add_argument("--out", help="folder for flight.json, flight.csv and position_error.png")
     f.add_argument("--json", action="store_true", help="print the flight report as one JSON object")
     f.set_defaults(func=cmd_fly)
     return p

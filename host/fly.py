@@ -16,6 +16,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -62,6 +63,7 @@ class FlightReport:
     flown_s: float = 0.0
     poses: int = 0
     modules: list[ModuleReport] = field(default_factory=list)
+    track: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))  # t, x, y, z, x_ref, y_ref, z_ref
 
     def to_json(self) -> dict[str, object]:
         def num(x: float) -> float | None:
@@ -98,6 +100,7 @@ class _Tracking:
     traj_start_us: int
     duration_s: float
     errors: list[float] = field(default_factory=list)
+    rows: list[tuple[float, ...]] = field(default_factory=list)  # t (s from the trajectory's start), pos, ref
     last_t_us: int = 0
     latest_error_m: float = float("nan")
 
@@ -107,8 +110,10 @@ class _Tracking:
             tau = (pose.t_us - self.traj_start_us) / 1e6
             if tau < 0.0:
                 continue
-            e = float(np.linalg.norm(pose.pos - self.trajectory.evaluate(min(tau, self.duration_s)).pos))
+            ref = self.trajectory.evaluate(min(tau, self.duration_s)).pos
+            e = float(np.linalg.norm(pose.pos - ref))
             self.latest_error_m = e
+            self.rows.append((tau, *pose.pos, *ref))
             if METRICS_AFTER_S <= tau <= self.duration_s:
                 self.errors.append(e)
 
@@ -140,12 +145,12 @@ def fly(
             i, why = next(iter(lost.items()))
             raise FlightAborted(f"module {i + 1} ({spec.modules[i].name}): link lost: {why}")
         age = mocap.stats().age_s
-        if age > options.mocap_stall_s:
-            raise FlightAborted(f"motion capture stalled: no pose for {age:.2f} s")
         bad = [(i, m) for i, m in enumerate(commander.modes()) if m in ("failsafe", "emergency")]
+        gone = f"; module {bad[0][0] + 1} ({spec.modules[bad[0][0]].name}) went to {bad[0][1]}" if bad else ""
+        if age > options.mocap_stall_s or (bad and age > 0.1):  # the modules' own timeout is 0.1 s
+            raise FlightAborted(f"motion capture stalled: no pose for {age:.2f} s{gone}")
         if bad:
-            i, m = bad[0]
-            raise FlightAborted(f"module {i + 1} ({spec.modules[i].name}) went to {m}")
+            raise FlightAborted(gone[2:])
 
     try:
         say("waiting for motion capture")
@@ -199,6 +204,8 @@ def fly(
             if platform_arm is not None:
                 platform_arm(False)
     report.flown_s = time.monotonic() - t_flight0 if t_flight0 else 0.0
+    if tracking is not None and tracking.rows:
+        report.track = np.array(tracking.rows)
     if tracking is not None and tracking.errors:
         err = np.array(tracking.errors)
         report.pos_rmse_m, report.pos_max_m, report.poses = float(np.sqrt(np.mean(err**2))), float(err.max()), len(err)
@@ -215,13 +222,61 @@ def fly(
     return report
 
 
+DOWN = ("idle", "configured", "synced", "emergency")  # motors off, or never on
+
+
 def _stop_safely(commander: Commander, wait_s: float, say: StatusLine) -> None:
-    """Land; if that cannot be commanded or does not finish, cut the motors."""
+    """Land; wait until every module is down, then cut whatever is not.
+
+    A module in failsafe (its mocap gone) ignores the landing and comes down on
+    its own; DISARM, refused while its motors run, takes it out once they stop.
+    """
     say("stopping: landing")
     try:
-        commander.land(wait_s=wait_s)
+        commander.land(wait_s=0.0)
+        end = commander.transport.now_us() + int(wait_s * 1e6)
+        while commander.transport.now_us() < end:
+            commander.pump(0.2)
+            commander.refresh_status()
+            modes = commander.modes()
+            if all(m in DOWN for m in modes):
+                return
+            if "failsafe" in modes:
+                commander.disarm(strict=False)  # refused by each module until its motors are off
+        say(f"stopping: not down after {wait_s:g} s ({' '.join(commander.modes())}): cutting the motors")
     except (CommanderError, KeyboardInterrupt):
         say("stopping: landing failed, cutting the motors")
-        commander.emergency()
+    commander.emergency()
 
 
+def write_outputs(report: FlightReport, folder: Path) -> list[Path]:
+    """flight.json, flight.csv (mocap against the reference) and its position-error plot."""
+    import json
+
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = [folder / "flight.json", folder / "flight.csv"]
+    paths[0].write_text(json.dumps(report.to_json(), indent=1) + "\n")
+    header = "t,x,y,z,x_ref,y_ref,z_ref"  # s from the trajectory's start; m, world (ENU)
+    np.savetxt(paths[1], report.track, delimiter=",", header=header, comments="", fmt="%.6g")
+    if len(report.track):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        t, pos, ref = report.track[:, 0], report.track[:, 1:4], report.track[:, 4:7]
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        for k, axis in enumerate("xyz"):
+            ax.plot(t, (pos[:, k] - ref[:, k]) * 1e3, label=f"e_{axis}")
+        ax.plot(t, np.linalg.norm(pos - ref, axis=1) * 1e3, color="k", lw=0.8, label="|e|")
+        ax.axvline(METRICS_AFTER_S, color="0.7", lw=0.8)
+        ax.set_xlabel("t from the trajectory's start (s)")
+        ax.set_ylabel("position error (mm)")
+        ax.set_title(f"flight: {report.pos_rmse_m * 1e3:.1f} mm RMSE (mocap against the reference)")
+        ax.legend(ncol=4, fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(folder / "position_error.png", dpi=120)
+        plt.close(fig)
+        paths.append(folder / "position_error.png")
+    return paths

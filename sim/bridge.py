@@ -52,6 +52,7 @@ class BridgeStats:
     wall_s: float = 0.0
     mocap_sent: int = 0
     to_unknown_peer: int = 0  # module packets before any client talked to that endpoint
+    clock_skew_us: list[float] = field(default_factory=list)  # the truth: modules' structure clocks at one step
 
     def summary(self) -> dict[str, float]:
         late = np.array(self.late_us) if self.late_us else np.zeros(1)
@@ -63,7 +64,15 @@ class BridgeStats:
             "simulated_s": self.simulated_s,
             "wall_s": self.wall_s,
             "mocap_sent": float(self.mocap_sent),
+            **_percentiles("true_clock_skew_us", self.clock_skew_us),
         }
+
+
+def _percentiles(name: str, values: list[float]) -> dict[str, float]:
+    if not values:
+        return {}
+    v = np.array(values)
+    return {f"{name}_p50": float(np.percentile(v, 50)), f"{name}_p99": float(np.percentile(v, 99)), f"{name}_max": float(v.max())}
 
 
 class Bridge:
@@ -103,7 +112,7 @@ class Bridge:
         self.endpoints = [
             CrazyflieEndpoint(
                 m,
-                (lambda data, i=i: self._lib.hmq_world_send(self._wp, i, data, len(data), int(w.now_us))),
+                (lambda data, i=i: self._lib.hmq_world_send(self._wp, i, data, len(data), self._arrival_us)),
                 requires_arming=requires_arming,
                 on_arming=(lambda armed, i=i: self._lock_motors(i, not armed)),
             )
@@ -132,6 +141,12 @@ class Bridge:
         self._log: list[np.ndarray] = []
         self._buf = C.create_string_buffer(32)
         self._from = C.c_int(0)
+        self._wall0, self._sim0 = time.perf_counter(), 0
+        self._arrival_us = 0  # the datagram being handled arrived at this simulated time
+
+    def _sim_now_us(self) -> int:
+        """The wall clock in simulated time: what the world's time should be now."""
+        return self._sim0 + int((time.perf_counter() - self._wall0) * 1e6)
 
     def _lock_motors(self, module: int, locked: bool) -> None:
         self.world._w.motors_locked[module] = int(locked)
@@ -142,7 +157,8 @@ class Bridge:
         """Run paced to the wall clock until duration_s (None: forever) or stop is set."""
         w = self.world._w
         wall0, sim0 = time.perf_counter(), int(w.now_us)
-        last_frame, next_heartbeat, next_drain = -1, sim0, sim0 + 1_000_000
+        self._wall0, self._sim0 = wall0, sim0
+        last_frame, next_heartbeat, next_drain, next_skew = -1, sim0, sim0 + 1_000_000, sim0
         try:
             while not (stop is not None and stop.is_set()):
                 elapsed = time.perf_counter() - wall0
@@ -168,14 +184,26 @@ class Bridge:
                 if now >= next_drain:
                     self._log.append(self.world.drain_log())
                     next_drain = now + 1_000_000
+                if now >= next_skew:
+                    self._sample_clock_skew()
+                    next_skew = now + 100_000
                 self.stats.busy_s += time.perf_counter() - busy0
-                wait = (int(w.next_step_us) - sim0) / 1e6 - (time.perf_counter() - wall0)
+                # sleep until the next step is due or a module's packet reaches the host, whichever is first
+                due = min(int(w.next_step_us), self._next_uplink_us())
+                wait = (due - sim0) / 1e6 - (time.perf_counter() - wall0)
                 self._receive(max(0.0, min(wait, 0.002)))
         finally:
             self.stats.simulated_s = (int(w.now_us) - sim0) / 1e6
             self.stats.wall_s = time.perf_counter() - wall0
             self._log.append(self.world.drain_log())
         return self.stats
+
+    def _sample_clock_skew(self) -> None:
+        """Every module stepped at the same instant last: their structure times then should agree."""
+        statuses = [m.status() for m in self.modules]
+        if all(s.synced for s in statuses):
+            times = [s.structure_time_us for s in statuses]
+            self.stats.clock_skew_us.append(float(max(times) - min(times)))
 
     def _advance(self, target_us: int) -> None:
         """Run the world to target_us; packets reaching the host on the way go out as they arrive."""
@@ -185,6 +213,10 @@ class Bridge:
             while (n := self._lib.hmq_world_host_pop(self._wp, int(w.now_us), self._buf, C.byref(self._from))) > 0:
                 self._send(self._from.value, packet(PLATFORM, 2, self._buf.raw[:n]))
                 self.endpoints[self._from.value].counters.app_out += 1
+
+    def _next_uplink_us(self) -> int:
+        radio = self.world._w.radio
+        return min((int(radio.up[k].at_us) for k in range(int(radio.n_up))), default=2**63)
 
     def _receive(self, timeout_s: float) -> None:
         readable, _, _ = select.select(self.sockets, [], [], timeout_s)
@@ -199,6 +231,8 @@ class Bridge:
                 except OSError:  # e.g. ECONNREFUSED from an earlier send to a closed client
                     continue
                 self.peers[i] = addr
+                # stamped when it arrived, not when the world last caught up: the radio's latency starts here
+                self._arrival_us = max(int(self.world._w.now_us), self._sim_now_us())
                 for reply in self.endpoints[i].handle(data, now_ms):
                     self._send(i, reply)
 

@@ -164,7 +164,7 @@ def test_fly_rect6_through_the_bridge_over_udp_with_mavlink_mocap(tmp_path: Path
         env = {**os.environ, "HOME": str(tmp_path)}  # a fresh TOC cache
         fly = subprocess.run(
             [sys.executable, "-m", "hmodquad.cli", "fly", "rect6", "--uris", uris, "--mocap",
-             f"mavlink:udpin:127.0.0.1:{mav_port}", "--mocap-latency-ms", "10", "--duration", "10", "--json"],
+             f"mavlink:udpin:127.0.0.1:{mav_port}", "--mocap-latency-ms", "10", "--duration", "10", "--json", "--out", str(tmp_path / "fly")],
             capture_output=True, text=True, timeout=120, env=env,
         )  # fmt: skip
     finally:
@@ -180,4 +180,119 @@ def test_fly_rect6_through_the_bridge_over_udp_with_mavlink_mocap(tmp_path: Path
     assert bridge.returncode == 0, err
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["datagrams_dropped"] == 0 and summary["mocap_sent"] > 1000
+    assert summary["true_clock_skew_us_p99"] < 1000, summary  # the modules' clocks as the simulator knows them
     assert (tmp_path / "bridge" / "log.csv").exists() and (tmp_path / "bridge" / "position_error.png").exists()
+    track = np.loadtxt(tmp_path / "fly" / "flight.csv", delimiter=",", skiprows=1)
+    assert track.shape[1] == 7 and len(track) > 800 and (tmp_path / "fly" / "position_error.png").exists()
+
+
+def test_a_mocap_stall_in_flight_brings_every_module_down_and_disarms(tmp_path: Path) -> None:
+    """The modules fail safe on their own; fly reports the stall, waits them down, disarms them and the platform."""
+    from hmodquad.cflib_transport import CflibTransport
+    from hmodquad.commander import Commander
+    from hmodquad.fly import FlyOptions, fly
+    from hmodquad.mocap import open_source
+    from hmodquad.presets import preset_trajectory
+
+    mav = _free_ports(1)
+    b = Bridge(preset_structure("rect5"), port=_free_ports(2), mocap_out=f"udpout:127.0.0.1:{mav}")
+    stop = threading.Event()
+    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
+    thread.start()
+    source = open_source(f"mavlink:udpin:127.0.0.1:{mav}", latency_us=10_000)
+    transport = CflibTransport(b.uris, cache_dir=tmp_path / "cache")
+    seen_flying: list[bool] = []
+
+    def status(text: str) -> None:  # the live line; two seconds into the flight the mocap goes dark
+        if text.startswith("t ") and float(text.split()[1]) > 2.0 and b.world.mocap_on:
+            seen_flying.append(all(m.status().mode == "flying" for m in b.modules))
+            b.world.mocap_on = False
+
+    try:
+        commander = Commander(transport, b.spec, mocap=source.stream)
+        report = fly(commander, source.stream, preset_trajectory("rect5"), FlyOptions(duration_s=8, takeoff_s=2),
+                     platform_arm=transport.platform_arm, lost_links=transport.lost_links, status=status)  # fmt: skip
+    finally:
+        transport.close()
+        source.close()
+        time.sleep(0.2)
+        stop.set()
+        thread.join(5)
+        b.close()
+    assert seen_flying == [True]
+    assert report.outcome.startswith("motion capture stalled"), report.outcome
+    assert all(m.mode in ("synced", "configured", "emergency") for m in report.modules), report.modules
+    assert not any(e.platform_armed for e in b.endpoints)  # the transport disarmed every platform
+    assert all(b.world._w.motors_locked[i] for i in range(len(b.modules)))
+    assert b.world._w.on_ground  # it came down (failsafe hold, blind descent, motors off)
+
+
+def test_ctrl_c_in_flight_lands_disarms_and_exits_130(tmp_path: Path) -> None:
+    mav = _free_ports(1)
+    b = Bridge(preset_structure("rect5"), port=_free_ports(2), mocap_out=f"udpout:127.0.0.1:{mav}")
+    stop = threading.Event()
+    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
+    thread.start()
+    env = {**os.environ, "HOME": str(tmp_path)}
+    cmd = [sys.executable, "-m", "hmodquad.cli", "fly", "rect5", "--uris", ",".join(b.uris),
+           "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--duration", "20", "--takeoff", "2"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert proc.stderr is not None
+        seen = []
+        for line in proc.stderr:  # not a terminal: the status comes a line at a time
+            seen.append(line)
+            if line.startswith("t ") and float(line.split()[1]) > 3.0:
+                break
+        modes = [m.status().mode for m in b.modules]
+        assert modes == ["flying"] * len(modes), (modes, "".join(seen))
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        stop.set()
+        thread.join(5)
+        b.close()
+    assert proc.returncode == 130, err
+    assert "interrupted (Ctrl-C)" in out
+    assert all(m.status().mode in ("synced", "configured") for m in b.modules)  # landed, then disarmed
+    assert not any(e.platform_armed for e in b.endpoints)
+    assert b.world._w.on_ground
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--uris", "udp://127.0.0.1:1", "--mocap", "mavlink:udpin:127.0.0.1:9"], "gives 1 URIs; the structure has 4"),
+        (["--uris", "a,b,c,d", "--mocap", "mavlink:udpin:127.0.0.1:9"], "'a' is not a cflib URI"),
+        (["--uris", ",".join(["udp://127.0.0.1:9"] * 4), "--mocap", "optitrack:1.2.3.4"], "unknown mocap source"),
+        (["--uris", ",".join(["udp://127.0.0.1:9"] * 4), "--mocap", "mavlink:udpin:127.0.0.1:9",
+          "--trajectory", "hover:z=1,speed=3"], "speed"),
+    ],
+)
+def test_fly_refuses_bad_arguments_with_exit_2(extra: list[str], message: str) -> None:
+    proc = subprocess.run([sys.executable, "-m", "hmodquad.cli", "fly", "rect6", *extra], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.startswith("hmodquad: error:") and message in proc.stderr, proc.stderr
+
+
+def test_fly_names_the_module_that_does_not_answer(tmp_path: Path) -> None:
+    base, mav = _free_ports(2), _free_ports(1)
+    b = Bridge(preset_structure("rect5"), port=base)  # only module 1 is served: module 2's port is silent
+    b.sockets[1].close()
+    stop = threading.Event()
+    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
+    b.sockets = b.sockets[:1]
+    thread.start()
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "hmodquad.cli", "fly", "rect5", "--uris", f"udp://127.0.0.1:{base},udp://127.0.0.1:{base + 1}",
+             "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--connect-timeout", "1"],
+            capture_output=True, text=True, timeout=60, env={**os.environ, "HOME": str(tmp_path)},
+        )  # fmt: skip
+    finally:
+        stop.set()
+        thread.join(5)
+        b.close()
+    assert proc.returncode == 2, proc.stderr
+    assert f"m2 (udp://127.0.0.1:{base + 1}): cannot connect" in proc.stderr and "m1" not in proc.stderr

@@ -52,6 +52,13 @@ def test_bench_prints_every_case_as_json() -> None:
     assert all(c["inter_module_skew_us"]["p99"] >= 0 and c["host_offset_us"]["max"] >= 0 for c in clock)
     assert {c["experiment"] for c in report["simulator"]["cases"]} == {"helix4", "rect5", "rect6"}
     assert all(c["realtime_factor"] > 0 for c in report["simulator"]["cases"])
+    bridge = report["bridge"]
+    for case in ("idle_rect6", "serving_a_flight_rect6"):
+        assert bridge[case]["late_p99_us"] >= bridge[case]["late_p50_us"] >= 0 and bridge[case]["headroom"] > 1
+    assert bridge["flight"]["outcome"] == "landed", bridge["flight"]
+    m4 = report["cortex_m4"]
+    if "skipped" not in m4:  # qemu-system-arm present
+        assert m4["flying"] and 0 < m4["module_step_mean"] <= m4["module_step_max"]
     core = report["core"]
     assert set(core["packet_ns"]) == {"sync_beacon", "mocap", "status_request", "unknown_type"}
     assert core["module_step_ns"] > 0, "the benchmarked module reached flying"
