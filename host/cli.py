@@ -302,6 +302,9 @@ def main(argv: list[str] | None = None) -> int:
     except (CliError, StructureFileError, TrajectoryError, CommanderError) as e:
         print(f"hmodquad: error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("hmodquad: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:
         # the reader (`| head`) went away: not an error of ours
         sys.stderr.close()

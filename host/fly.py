@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .commander import Commander, CommanderError
-from .mocap import PoseStream
+from .mocap import MocapError, PoseStream
 from .structure import StructureSpec
 from .trajectory import Trajectory
 
@@ -193,7 +193,7 @@ def fly(
         commander.land(wait_s=options.land_wait_s)
         flying = False
         report.outcome = "landed"
-    except (CommanderError, FlightAborted, KeyboardInterrupt) as e:
+    except (CommanderError, FlightAborted, MocapError, KeyboardInterrupt) as e:
         report.outcome = "interrupted (Ctrl-C)" if isinstance(e, KeyboardInterrupt) else str(e)
         if flying:
             _stop_safely(commander, options.land_wait_s, say)

@@ -31,6 +31,8 @@ from .frames import ned_to_enu
 Clock = Callable[[], int]  # host time, us
 
 MAV_FRAME_LOCAL_NED, MAV_FRAME_MOCAP_NED = 1, 14
+USUAL_TYPES = ("vicon", "optitrack", "qualisys", "vrpn", "mock")  # the package may know more
+RESTART_US = 1_000_000  # a MAVLink source whose clock jumps back this far restarted: follow it
 
 
 class MocapError(ValueError):
@@ -159,7 +161,8 @@ class MavlinkMocap(MocapSource):
         if msg.get_type() == "ODOMETRY" and msg.frame_id not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_MOCAP_NED):
             self.stream.reject()
             return
-        if msg.time_usec <= self._last_time_usec:  # out of order or repeated: the newer one is in
+        older = msg.time_usec <= self._last_time_usec
+        if older and msg.time_usec > self._last_time_usec - RESTART_US:  # out of order or repeated
             self.stream.reject()
             return
         self._last_time_usec = msg.time_usec
@@ -181,6 +184,8 @@ class MotionCaptureMocap(MocapSource):
         try:
             self.mc = motioncapture.connect(kind, config)
         except Exception as e:  # the C++ binding raises RuntimeError, or worse, for a bad config
+            if "Unknown motion capture type" in str(e):
+                raise MocapError(f"unknown motioncapture type {kind!r}; the usual: {', '.join(USUAL_TYPES)}") from e
             raise MocapError(f"motioncapture:{kind}: cannot connect: {e}") from e
         self.body = body
 
@@ -220,8 +225,5 @@ def open_source(spec: str, *, clock: Clock = host_clock_us, latency_us: int = 0)
         if len(parts) != 3 or not parts[0] or not parts[2]:
             raise MocapError("motioncapture source is motioncapture:TYPE:key=value,...:BODY (options may be empty)")
         mc_type, options, body = parts
-        known = ("vicon", "optitrack", "optitrack_closed_source", "qualisys", "vrpn", "mock", "nokov", "fzmotion", "motionanalysis")
-        if mc_type not in known:
-            raise MocapError(f"unknown motioncapture type {mc_type!r}; known: {', '.join(known)}")
         return MotionCaptureMocap(mc_type, _parse_config(options), body, stream).start()
     raise MocapError(f"unknown mocap source {spec!r}: use mavlink:CONNECTION or motioncapture:TYPE:OPTIONS:BODY")

@@ -81,10 +81,11 @@ def test_mavlink_att_pos_mocap_arrives_in_enu_and_out_of_order_frames_are_droppe
     try:
         enu_pos, enu_q = np.array([0.5, -1.0, 1.2]), _quat(0.9, 0.1, -0.2, 0.3)
         ned_pos, ned_q = enu_to_ned(enu_pos, enu_q)
+        t0 = 5_000_000
         for k in range(1, 40):
-            out.mav.att_pos_mocap_send(k * 10_000, list(ned_q), *ned_pos)
+            out.mav.att_pos_mocap_send(t0 + k * 10_000, list(ned_q), *ned_pos)
             time.sleep(0.005)
-        out.mav.att_pos_mocap_send(5_000, [1.0, 0, 0, 0], 9.0, 9.0, 9.0)  # older than the rest
+        out.mav.att_pos_mocap_send(t0 + 5_000, [1.0, 0, 0, 0], 9.0, 9.0, 9.0)  # older than the rest
         time.sleep(0.2)
         pose = source.stream(0)
         assert pose is not None
@@ -92,6 +93,11 @@ def test_mavlink_att_pos_mocap_arrives_in_enu_and_out_of_order_frames_are_droppe
         assert abs(abs(np.dot(pose.quat, enu_q)) - 1) < 1e-6
         stats = source.stream.stats()
         assert stats.frames >= 35 and stats.rejected == 1
+        out.mav.att_pos_mocap_send(1_000, [1.0, 0, 0, 0], 2.0, 1.0, -0.5)  # the sender restarted: its clock is back at 0
+        time.sleep(0.2)
+        pose = source.stream(0)
+        assert pose is not None
+        np.testing.assert_allclose(pose.pos, [1.0, 2.0, 0.5], atol=1e-6)
     finally:
         source.close()
         out.close()
