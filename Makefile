@@ -70,8 +70,14 @@ $(FW_CHECK)/%.o: $(CORE_DIR)/%.c $(CORE_HDR) Makefile | arm-toolchain
 # (README, "Crazyflie app"): the 500 Hz step runs in the firmware's 1800-byte
 # stabilizer stack, uploads and commits in the app task's 5120 bytes (app-config),
 # parameter writes in the param task's 1200.
-STACK_LIMITS := --limit hmq_module_step=1200 --limit hmq_module_receive=4096 \
-                --limit hmq_module_set_gains=256 --limit hmq_module_set_limits=256
+# libm, libc and libgcc's own frames count (read from their prologues); newlib's large-argument
+# path of sinf/cosf (__kernel_rem_pio2f, over 400 bytes) is never entered: every angle goes
+# through hmq_wrap_pi() first (hmq_math.h; tests/test_tooling.py checks there is no other way in).
+ARM_LIBS = $(foreach l,libm.a libc.a,$(shell $(ARM_CC) $(filter -m%,$(ARM_CFLAGS)) -print-file-name=$(l) 2>/dev/null)) \
+           $(shell $(ARM_CC) $(filter -m%,$(ARM_CFLAGS)) -print-libgcc-file-name 2>/dev/null)
+STACK_LIMITS = --limit hmq_module_step=1200 --limit hmq_module_receive=4096 \
+                --limit hmq_module_set_gains=256 --limit hmq_module_set_limits=256 \
+                $(addprefix --lib ,$(ARM_LIBS)) --unreachable __kernel_rem_pio2f
 
 firmware-check: arm-toolchain $(ARM_OBJS)
 	@firmware/check-objects.sh $(ARM_OBJS)

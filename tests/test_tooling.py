@@ -82,3 +82,78 @@ def test_demo_flies_the_three_experiments_and_prints_the_table(
     for title, folder in (("helix4", "helix4"), ("rect5 pitch -5 deg", "rect5_pitch-5"), ("rect6", "rect6")):
         assert any(line.startswith(title) and "mm" in line for line in out.splitlines())
         assert (tmp_path / folder / "attitude.png").exists() and (tmp_path / folder / "log.csv").exists()
+
+
+def _stack_depth(tmp_path: Path, source: str, *limits: str) -> subprocess.CompletedProcess[str]:
+    c = tmp_path / "probe.c"
+    c.write_text(source)
+    subprocess.run([ARM_CC, *ARM_FLAGS, "-fcallgraph-info=su", "-o", str(tmp_path / "probe.o"), str(c)], check=True,
+                   cwd=tmp_path)  # type: ignore[list-item]  # fmt: skip
+    args = [arg for limit in limits for arg in ("--limit", limit)]
+    return subprocess.run(["python3", str(ROOT / "firmware/stack_depth.py"), *args, str(tmp_path / "probe.ci")],
+                          capture_output=True, text=True)  # fmt: skip
+
+
+CHAIN = """
+__attribute__((noinline)) static float leaf(volatile float *v) { volatile float big[64]; big[3] = *v; return big[3]; }
+__attribute__((noinline)) static float middle(volatile float *v) { volatile float mid[16]; mid[1] = leaf(v); return mid[1]; }
+float entry(float x) { volatile float v = x; return middle(&v) + leaf(&v); }
+"""
+
+
+@pytest.mark.skipif(ARM_CC is None, reason="arm-none-eabi-gcc missing: `make firmware-check` installs it")
+def test_stack_depth_sums_the_deepest_path_and_fails_above_its_limit(tmp_path: Path) -> None:
+    ok = _stack_depth(tmp_path, CHAIN, "entry=4096")
+    assert ok.returncode == 0, ok.stderr
+    depth = int(ok.stdout.split("entry: ")[1].split()[0])
+    assert depth >= 4 * (64 + 16)  # leaf's and middle's arrays, one above the other
+    assert "entry > middle > leaf" in ok.stdout
+    too_deep = _stack_depth(tmp_path, CHAIN, f"entry={depth - 1}")
+    assert too_deep.returncode == 1 and "TOO DEEP" in too_deep.stdout
+
+
+@pytest.mark.skipif(ARM_CC is None, reason="arm-none-eabi-gcc missing: `make firmware-check` installs it")
+def test_stack_depth_refuses_to_bound_recursion(tmp_path: Path) -> None:
+    source = "int f(int n) { volatile int a[8]; a[0] = n; return n > 0 ? f(n - 1) + a[0] : 0; }\n"
+    proc = _stack_depth(tmp_path, source, "f=100000")
+    assert proc.returncode == 1 and "recursion" in proc.stdout
+
+
+def test_the_core_takes_sines_and_cosines_only_of_wrapped_angles() -> None:
+    """The stack bound leaves out newlib's large-argument trig path: nothing may bypass hmq_wrap_pi()."""
+    import re
+
+    core = ROOT / "firmware" / "core"
+    for path in [*core.glob("*.c"), *core.glob("*.h")]:
+        text = re.sub(r"/\*.*?\*/", "", path.read_text(), flags=re.S)
+        raw = re.findall(r"(?<![\w])(sinf|cosf|tanf|sincosf)\s*\(", text)
+        if path.name == "hmq_math.h":
+            assert raw == ["sinf", "cosf"], raw  # inside hmq_sinf and hmq_cosf, after hmq_wrap_pi
+        else:
+            assert not raw, f"{path.name} calls {raw} directly: use hmq_sinf / hmq_cosf"
+
+
+def test_wrap_pi_keeps_angles_and_reduces_the_rest(tmp_path: Path) -> None:
+    import numpy as np
+
+    probe = tmp_path / "wrap.c"
+    probe.write_text(
+        '#include <stdio.h>\n#include "hmq_math.h"\n'
+        "int main(void) { float a; while (scanf(\"%f\", &a) == 1) printf(\"%.9g\\n\", (double)hmq_wrap_pi(a)); return 0; }\n"
+    )
+    exe = tmp_path / "wrap"
+    subprocess.run(["cc", "-std=gnu11", "-O2", f"-I{ROOT / 'firmware/core'}", "-o", str(exe), str(probe), "-lm"], check=True)
+    angles = np.array([0.0, 1.0, -3.1, 3.14159, 4.0, -4.0, 7.5, 250.0, -1234.5, 1e5, 3e7, 1e30, float("nan")], dtype=np.float32)
+    out = subprocess.run([str(exe)], input="\n".join(repr(float(a)) for a in angles), capture_output=True, text=True, check=True)
+    got = np.array([float(v) for v in out.stdout.split()])
+    for a, g in zip(angles.astype(np.float64), got):
+        if np.isnan(a):
+            assert np.isnan(g)
+            continue
+        assert -np.pi <= g <= np.pi
+        if abs(a) <= np.pi:
+            assert abs(g - a) <= 1e-7 * abs(a)  # untouched (to the printed digits)
+        elif abs(a) < 1e6:
+            assert abs(np.sin(g) - np.sin(a)) < 1e-3 * max(1.0, abs(a) / 100)  # the same angle, to float32's precision
+        elif abs(a) > 1e7:
+            assert g == 0.0

@@ -47,9 +47,9 @@ static struct hmq_vec direction_or_up(struct hmq_vec a) {
 /* eq. (direction4) */
 HMQ_OWN_FRAME static struct hmq_mat33 desired_attitude4(struct hmq_vec a_r, float yaw) {
   struct hmq_vec z = direction_or_up(a_r);
-  struct hmq_vec xc = hmq_mkvec(cosf(yaw), sinf(yaw), 0.0f);
+  struct hmq_vec xc = hmq_mkvec(hmq_cosf(yaw), hmq_sinf(yaw), 0.0f);
   struct hmq_vec y = hmq_vcross(z, xc);
-  if (hmq_vmag(y) < HMQ_MIN_CROSS) y = hmq_mkvec(-sinf(yaw), cosf(yaw), 0.0f);
+  if (hmq_vmag(y) < HMQ_MIN_CROSS) y = hmq_mkvec(-hmq_sinf(yaw), hmq_cosf(yaw), 0.0f);
   y = hmq_vnormalize(y);
   return hmq_mcolumns(hmq_vcross(y, z), y, z);
 }

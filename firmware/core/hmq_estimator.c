@@ -44,8 +44,8 @@ static struct hmq_quat integrate(struct hmq_quat q, struct hmq_vec w, float dt) 
   float angle = hmq_vmag(half);
   struct hmq_quat dq;
   if (angle > 1e-6f) {
-    float s = sinf(angle) / angle;
-    dq = hmq_mkquat(cosf(angle), s * half.x, s * half.y, s * half.z);
+    float s = hmq_sinf(angle) / angle;
+    dq = hmq_mkquat(hmq_cosf(angle), s * half.x, s * half.y, s * half.z);
   } else {
     dq = hmq_mkquat(1.0f, half.x, half.y, half.z);
   }
@@ -95,8 +95,8 @@ static struct hmq_vec rotation_vector(struct hmq_quat q) {
 static struct hmq_quat from_rotation_vector(struct hmq_vec r) {
   float angle = hmq_vmag(r);
   if (angle < 1e-7f) return hmq_qnormalize(hmq_mkquat(1.0f, 0.5f * r.x, 0.5f * r.y, 0.5f * r.z));
-  float s = sinf(0.5f * angle) / angle;
-  return hmq_mkquat(cosf(0.5f * angle), s * r.x, s * r.y, s * r.z);
+  float s = hmq_sinf(0.5f * angle) / angle;
+  return hmq_mkquat(hmq_cosf(0.5f * angle), s * r.x, s * r.y, s * r.z);
 }
 
 int hmq_est_mocap(struct hmq_estimator *e, uint64_t t_meas_us, struct hmq_vec pos, struct hmq_quat q) {

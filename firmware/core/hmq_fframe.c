@@ -61,7 +61,7 @@ static struct hmq_vec minor_axis(const struct hmq_structure *s, struct hmq_vec z
     }
   }
   float theta = 0.5f * atan2f(2.0f * q, p - r);
-  return hmq_vadd(hmq_vscl(cosf(theta), b1), hmq_vscl(sinf(theta), b2));
+  return hmq_vadd(hmq_vscl(hmq_cosf(theta), b1), hmq_vscl(hmq_sinf(theta), b2));
 }
 
 int hmq_fframe_compute(const struct hmq_structure_spec *spec, const struct hmq_structure *s,

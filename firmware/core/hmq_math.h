@@ -164,20 +164,34 @@ static inline bool hmq_misfinite(struct hmq_mat33 a) {
   return true;
 }
 
+/* ---- trigonometry: every sine and cosine of the core goes through these ---- */
+
+/* a, wrapped into [-pi, pi]. Then newlib's sinf and cosf never take their
+ * large-argument path (|a| > 2^7 pi/2: __kernel_rem_pio2f, a 400-byte frame),
+ * which keeps the stack bound of firmware/stack_depth.py true. Beyond 1e7 rad
+ * float32 holds no fraction of a turn: such an angle becomes 0. */
+static inline float hmq_wrap_pi(float a) {
+  if (a >= -HMQ_PI && a <= HMQ_PI) return a;
+  float r = a - 2.0f * HMQ_PI * floorf((a + HMQ_PI) / (2.0f * HMQ_PI));
+  return fabsf(r) <= HMQ_PI || isnan(r) ? r : 0.0f;
+}
+static inline float hmq_sinf(float a) { return sinf(hmq_wrap_pi(a)); }
+static inline float hmq_cosf(float a) { return cosf(hmq_wrap_pi(a)); }
+
 /* ---- elementary rotations (active, right-handed) ---- */
 
 static inline struct hmq_mat33 hmq_rot_x(float a) {
-  float c = cosf(a), s = sinf(a);
+  float c = hmq_cosf(a), s = hmq_sinf(a);
   struct hmq_mat33 r = {{{1.0f, 0.0f, 0.0f}, {0.0f, c, -s}, {0.0f, s, c}}};
   return r;
 }
 static inline struct hmq_mat33 hmq_rot_y(float a) {
-  float c = cosf(a), s = sinf(a);
+  float c = hmq_cosf(a), s = hmq_sinf(a);
   struct hmq_mat33 r = {{{c, 0.0f, s}, {0.0f, 1.0f, 0.0f}, {-s, 0.0f, c}}};
   return r;
 }
 static inline struct hmq_mat33 hmq_rot_z(float a) {
-  float c = cosf(a), s = sinf(a);
+  float c = hmq_cosf(a), s = hmq_sinf(a);
   struct hmq_mat33 r = {{{c, -s, 0.0f}, {s, c, 0.0f}, {0.0f, 0.0f, 1.0f}}};
   return r;
 }

@@ -68,7 +68,7 @@ static float footprint_separation(const struct hmq_module_spec *a, const struct 
   const struct hmq_module_spec *rect[2] = {a, b};
   float axes[4][2];
   for (int r = 0; r < 2; r++) {
-    float c = cosf(rect[r]->yaw), s = sinf(rect[r]->yaw);
+    float c = hmq_cosf(rect[r]->yaw), s = hmq_sinf(rect[r]->yaw);
     axes[2 * r][0] = c;
     axes[2 * r][1] = s;
     axes[2 * r + 1][0] = -s;

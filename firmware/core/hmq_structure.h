@@ -94,7 +94,7 @@ static inline struct hmq_vec hmq_rotor_offset(int j, float d) {
 
 /* a rotor's thrust axis in its module frame, eq. (ori) */
 static inline struct hmq_vec hmq_tilt_axis(struct hmq_tilt t) {
-  float ca = cosf(t.roll), sa = sinf(t.roll), cb = cosf(t.pitch), sb = sinf(t.pitch);
+  float ca = hmq_cosf(t.roll), sa = hmq_sinf(t.roll), cb = hmq_cosf(t.pitch), sb = hmq_sinf(t.pitch);
   return hmq_mkvec(ca * sb, -sa, ca * cb);
 }
 

@@ -101,7 +101,7 @@ static float phase(float rho, float period) { return (2.0f * HMQ_PI / period) * 
 static void circle_xy(float r, float period, struct smooth rho, float *p, float *v, float *a) {
   float w = 2.0f * HMQ_PI / period;
   float phi = phase(rho.s, period), dphi = w * rho.ds, ddphi = w * rho.dds;
-  float c = cosf(phi), s = sinf(phi);
+  float c = hmq_cosf(phi), s = hmq_sinf(phi);
   p[0] = r * c;
   p[1] = r * s;
   v[0] = -r * s * dphi;
@@ -150,9 +150,9 @@ void hmq_traj_eval(const struct hmq_traj *t, float time, struct hmq_reference *o
       if (t->kind == HMQ_TRAJ_HELIX) {
         float amp = 0.5f * (t->z_max - t->z_min), w = 2.0f * HMQ_PI / t->period_z;
         float phi = phase(rho.s, t->period_z), dphi = w * rho.ds, ddphi = w * rho.dds;
-        out->pos.z = t->z_min + amp * (1.0f - cosf(phi));
-        out->vel.z = amp * sinf(phi) * dphi;
-        out->acc.z = amp * (cosf(phi) * dphi * dphi + sinf(phi) * ddphi);
+        out->pos.z = t->z_min + amp * (1.0f - hmq_cosf(phi));
+        out->vel.z = amp * hmq_sinf(phi) * dphi;
+        out->acc.z = amp * (hmq_cosf(phi) * dphi * dphi + hmq_sinf(phi) * ddphi);
       }
       break;
     case HMQ_TRAJ_RECTANGLE:
