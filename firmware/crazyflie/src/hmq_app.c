@@ -22,6 +22,12 @@
  * each step; a log packet may mix two consecutive snapshots (32-bit reads are
  * atomic on the M4), never a torn value.
  *
+ * The firmware's supervisor stops the motors when no setpoint has come for 2 s
+ * (COMMANDER_WDT_TIMEOUT_SHUTDOWN). The module runtime, not the commander,
+ * drives the motors here and has its own host timeout (a silent host makes it
+ * land), so the app task posts a setpoint the controller ignores every 100 ms
+ * at the highest priority, unconditionally, to keep that watchdog quiet.
+ *
  * Frames and units: sensorData_t gyro is deg/s and acc is in g, both in the
  * body frame (x forward, y left, z up), which is the core's module frame; the
  * core wants rad/s and specific force in m/s^2. The firmware's state_t and the
@@ -39,6 +45,7 @@
 
 #include "app.h"
 #include "app_channel.h"
+#include "commander.h"
 #include "controller.h"
 #include "log.h"
 #include "param.h"
@@ -51,6 +58,7 @@
 #define DEG_TO_RAD 0.017453292519943295f
 #define G_TO_M_S2 9.81f
 #define RX_TIMEOUT_MS 10
+#define KEEPALIVE_MS 100
 
 static struct hmq_module module;          /* ~15 KB: the whole on-board program's state */
 static SemaphoreHandle_t lock;
@@ -107,8 +115,14 @@ void appMain(void) {
   static uint8_t rx[APPCHANNEL_MTU];
   static uint8_t out[HMQ_TX_QUEUE][HMQ_PROTO_MTU];
   static size_t outLen[HMQ_TX_QUEUE];
+  static setpoint_t keepAlive; /* never read by controllerOutOfTree */
+  TickType_t lastKeepAlive = 0;
   while (lock == NULL) vTaskDelay(M2T(10)); /* the stabilizer initialises the controller */
   for (;;) {
+    if (xTaskGetTickCount() - lastKeepAlive >= M2T(KEEPALIVE_MS)) {
+      commanderSetSetpoint(&keepAlive, COMMANDER_PRIORITY_EXTRX);
+      lastKeepAlive = xTaskGetTickCount();
+    }
     size_t n = appchannelReceiveDataPacket(rx, sizeof(rx), RX_TIMEOUT_MS);
     uint64_t receivedUs = usecTimestamp();
     int count = 0;
