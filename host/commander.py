@@ -127,8 +127,11 @@ class Commander:
         s = self._streams
         if now >= s.next_beacon_us:
             s.beacon_seq = (s.beacon_seq + 1) & 0xFFFF
-            flags = P.BEACON_BROADCAST if self.transport.supports_broadcast else 0
-            self._send_all(P.SyncBeacon(s.beacon_seq, now, flags).encode())
+            if self.transport.supports_broadcast:
+                self.transport.broadcast(P.SyncBeacon(s.beacon_seq, now, P.BEACON_BROADCAST).encode())
+            else:  # each stamped as it leaves: sending to the others first must not age it
+                for i in range(self.n):
+                    self.transport.send(i, P.SyncBeacon(s.beacon_seq, self.transport.now_us(), 0).encode())
             s.next_beacon_us = now + s.beacon_period_us
         if self.mocap is not None and now >= s.next_mocap_us:
             pose = self.mocap(now)
@@ -327,7 +330,7 @@ class Commander:
             self._sync_requests()
             self.pump(min(period, end - self.transport.now_us()) / 1e6)
         # keep the clocks locked: 20 Hz broadcast, 10 Hz to each module without broadcast
-        streams.beacon_period_us = 50_000 if self.transport.supports_broadcast else 100_000
+        streams.beacon_period_us = 50_000 if self.transport.supports_broadcast else 20_000
         self.refresh_status()
         report = self.sync_report(window_s=seconds)
         for i, ok in enumerate(report.synced):

@@ -53,6 +53,7 @@ class BridgeStats:
     mocap_sent: int = 0
     to_unknown_peer: int = 0  # module packets before any client talked to that endpoint
     clock_skew_us: list[float] = field(default_factory=list)  # the truth: modules' structure clocks at one step
+    flight_clock_skew_us: list[float] = field(default_factory=list)  # ... while they are armed, flying or landing
 
     def summary(self) -> dict[str, float]:
         late = np.array(self.late_us) if self.late_us else np.zeros(1)
@@ -65,6 +66,7 @@ class BridgeStats:
             "wall_s": self.wall_s,
             "mocap_sent": float(self.mocap_sent),
             **_percentiles("true_clock_skew_us", self.clock_skew_us),
+            **_percentiles("flight_clock_skew_us", self.flight_clock_skew_us),
         }
 
 
@@ -204,6 +206,8 @@ class Bridge:
         if all(s.synced for s in statuses):
             times = [s.structure_time_us for s in statuses]
             self.stats.clock_skew_us.append(float(max(times) - min(times)))
+            if any(s.mode in ("armed", "flying", "landing") for s in statuses):
+                self.stats.flight_clock_skew_us.append(float(max(times) - min(times)))
 
     def _advance(self, target_us: int) -> None:
         """Run the world to target_us; packets reaching the host on the way go out as they arrive."""
