@@ -329,7 +329,7 @@ class Commander:
         while self.transport.now_us() < end:
             self._sync_requests()
             self.pump(min(period, end - self.transport.now_us()) / 1e6)
-        # keep the clocks locked: 20 Hz broadcast, 10 Hz to each module without broadcast
+        # keep the clocks locked: 20 Hz broadcast; without, 50 Hz to each module (each has only its own)
         streams.beacon_period_us = 50_000 if self.transport.supports_broadcast else 20_000
         self.refresh_status()
         report = self.sync_report(window_s=seconds)
