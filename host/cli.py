@@ -136,7 +136,7 @@ class _StatusLine:
             return
         if self.tty:
             sys.stderr.write("\r\x1b[2K" + text)
-        elif time.monotonic() - self._last >= 2.0 or not text.startswith("t "):
+        elif time.monotonic() - self._last >= 2.0 or not text.startswith("t "):  # a log, not a flood
             sys.stderr.write(text + "\n")
             self._last = time.monotonic()
         sys.stderr.flush()
@@ -224,11 +224,13 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         raise CliError(str(e)) from e
     print(f"hmodquad bridge: {spec.name}, {len(spec.modules)} modules: {','.join(bridge.uris)}"
           + (f"; mocap to {args.mocap_out}" if args.mocap_out else ""), flush=True)  # fmt: skip
+    status = _StatusLine(not args.json)
     try:
         try:
-            bridge.serve(duration_s=args.duration)
+            bridge.serve(duration_s=args.duration, status=status)
         except KeyboardInterrupt:
             pass  # Ctrl-C: a clean stop, outputs still written
+        status.done()
         files = bridge.write_outputs(Path(args.out)) if args.out else []
     finally:
         bridge.close()

@@ -25,6 +25,7 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -155,12 +156,25 @@ class Bridge:
 
     # ---- the loop ----
 
-    def serve(self, duration_s: float | None = None, stop: threading.Event | None = None) -> BridgeStats:
-        """Run paced to the wall clock until duration_s (None: forever) or stop is set."""
+    def status_line(self) -> str:
+        """One line for a person watching: time, each module's mode, datagrams, the structure's height."""
+        modes = " ".join(m.status().mode for m in self.modules)
+        rx = sum(e.counters.received for e in self.endpoints)
+        dropped = sum(e.counters.dropped for e in self.endpoints)
+        return (f"t {self.stats.simulated_s:7.1f} s  modes {modes}  z {self.world._w.pos[2]:5.2f} m  "
+                f"datagrams {rx} ({dropped} dropped)  peers {sum(p is not None for p in self.peers)}/{len(self.peers)}")
+
+    def serve(
+        self,
+        duration_s: float | None = None,
+        stop: threading.Event | None = None,
+        status: Callable[[str], None] | None = None,
+    ) -> BridgeStats:
+        """Run paced to the wall clock until duration_s (None: forever) or stop is set; status() each second."""
         w = self.world._w
         wall0, sim0 = time.perf_counter(), int(w.now_us)
         self._wall0, self._sim0 = wall0, sim0
-        last_frame, next_heartbeat, next_drain, next_skew = -1, sim0, sim0 + 1_000_000, sim0
+        last_frame, next_heartbeat, next_drain, next_skew, next_status = -1, sim0, sim0 + 1_000_000, sim0, sim0
         try:
             while not (stop is not None and stop.is_set()):
                 elapsed = time.perf_counter() - wall0
@@ -189,6 +203,10 @@ class Bridge:
                 if now >= next_skew:
                     self._sample_clock_skew()
                     next_skew = now + 100_000
+                if status is not None and now >= next_status:
+                    self.stats.simulated_s = (now - sim0) / 1e6
+                    status(self.status_line())
+                    next_status = now + 1_000_000
                 self.stats.busy_s += time.perf_counter() - busy0
                 # sleep until the next step is due or a module's packet reaches the host, whichever is first
                 due = min(int(w.next_step_us), self._next_uplink_us())
