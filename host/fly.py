@@ -168,9 +168,9 @@ def fly(
         commander.sync(sync_s)
         if platform_arm is not None:
             platform_arm(True)
+        flying = True  # from here a failure lands (LAND disarms a module still waiting to start)
         commander.arm()
         start_us = commander.start(options.start_delay_s)
-        flying = True
         tracking = _Tracking(trajectory, start_us + int(options.takeoff_s * 1e6), options.duration_s)
         end_us = tracking.traj_start_us + int(options.duration_s * 1e6)
         t_flight0 = time.monotonic()
