@@ -70,58 +70,22 @@ def simulator_figures(seconds: float) -> dict[str, Any]:
 
 def bridge_figures(seconds: float) -> dict[str, Any]:
     """How late the bridge's control steps run against the wall clock, idle and serving a flight."""
-    import signal
-
     from .presets import preset_structure
     from .sim.bridge import Bridge
+    from .sim.bridge_session import free_port_base, run_session
 
-    idle = Bridge(preset_structure("rect6"), port=_free_port_base(4))
+    idle = Bridge(preset_structure("rect6"), port=free_port_base(4))
     try:
         idle.serve(duration_s=seconds)
     finally:
         idle.close()
-    base, mav = _free_port_base(4), _free_port_base(1)
-    cli = [sys.executable, "-m", "hmodquad.cli"]
-    bridge = subprocess.Popen([*cli, "bridge", "rect6", "--port", str(base), "--mocap-out", f"udpout:127.0.0.1:{mav}", "--json"],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    try:
-        assert bridge.stdout is not None
-        bridge.stdout.readline()  # serving
-        uris = ",".join(f"udp://127.0.0.1:{base + i}" for i in range(4))
-        fly = subprocess.run([*cli, "fly", "rect6", "--uris", uris, "--mocap", f"mavlink:udpin:127.0.0.1:{mav}",
-                              "--mocap-latency-ms", "10", "--duration", str(seconds), "--json"],
-                             capture_output=True, text=True, timeout=300)  # fmt: skip
-    finally:
-        bridge.send_signal(signal.SIGINT)
-        out, _ = bridge.communicate(timeout=60)
-    flight = json.loads(fly.stdout) if fly.returncode == 0 else {"error": fly.stderr.strip()[-300:]}
+    session = run_session("rect6", 4, seconds)
     return {
         "what": "lateness of each batch's first control step against its wall-clock time; headroom = simulated / busy time",
         "idle_rect6": idle.stats.summary(),
-        "serving_a_flight_rect6": json.loads(out.strip().splitlines()[-1]),
-        "flight": {k: flight.get(k) for k in ("outcome", "pos_rmse_m", "clock_skew_ms", "error") if k in flight},
+        "serving_a_flight_rect6": session.bridge,
+        "flight": {k: session.flight.get(k) for k in ("outcome", "pos_rmse_m", "clock_skew_ms", "error") if k in session.flight},
     }
-
-
-def _free_port_base(n: int) -> int:
-    import random
-    import socket
-
-    for _ in range(100):
-        base = random.randint(20000, 60000)
-        socks = []
-        try:
-            for i in range(n):
-                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(sock)
-                sock.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for sock in socks:
-                sock.close()
-    raise RuntimeError("no free UDP ports")
 
 
 def m4_figures(elf: str) -> dict[str, Any]:

@@ -39,6 +39,27 @@ def main(out: str = "build/demo") -> int:
     print("\n(metrics after the first second; default imperfections; the paper's bounds: position RMSE <= 3 cm)")
     for title, _, folder in rows:
         print(f"plots of {title}: {folder}/{{path3d,position_error,attitude,thrusts}}.png, log {folder}/log.csv")
+    return bridge_demo(Path(out) / "bridge_rect6")
+
+
+def bridge_demo(out: Path, seconds: float = 12.0) -> int:
+    """rect6 once more, now the way a lab flies it: hmodquad fly over stock cflib to the bridge."""
+    from .sim.bridge_session import run_session
+
+    print(f"\nflying rect6 through the bridge: hmodquad bridge + hmodquad fly over udp:// (stock cflib), "
+          f"MAVLink mocap, {seconds:g} s of trajectory ...", flush=True)  # fmt: skip
+    s = run_session("rect6", 4, seconds, out)
+    f, b = s.flight, s.bridge
+    if s.fly_returncode != 0 or f.get("outcome") != "landed":
+        print(f"the flight did not complete: {f.get('outcome') or f.get('error')}")
+        return 1
+    print(f"  {f['outcome']}: position RMSE {f['pos_rmse_m'] * 1e3:.1f} mm (mocap against the reference), "
+          f"clock skew {f['clock_skew_ms']:.2f} ms as the modules report it, "
+          f"{b.get('flight_clock_skew_us_p99', float('nan')):.0f} us p99 as the simulator knows it")  # fmt: skip
+    print(f"  bridge: steps late p50 {b['late_p50_us']:.0f} us, p99 {b['late_p99_us']:.0f} us; "
+          f"{b['datagrams_received']:.0f} datagrams, {b['datagrams_dropped']:.0f} dropped")  # fmt: skip
+    print(f"  flight: {out}/flight/{{flight.json,flight.csv,position_error.png}}; "
+          f"bridge: {out}/bridge/{{log.csv,metrics.json,*.png}}")  # fmt: skip
     return 0
 
 

@@ -108,13 +108,13 @@ class _Tracking:
         for pose in poses:
             self.last_t_us = pose.t_us
             tau = (pose.t_us - self.traj_start_us) / 1e6
-            if tau < 0.0:
+            if not 0.0 <= tau <= self.duration_s:  # the take-off before, the landing after
                 continue
-            ref = self.trajectory.evaluate(min(tau, self.duration_s)).pos
+            ref = self.trajectory.evaluate(tau).pos
             e = float(np.linalg.norm(pose.pos - ref))
             self.latest_error_m = e
             self.rows.append((tau, *pose.pos, *ref))
-            if METRICS_AFTER_S <= tau <= self.duration_s:
+            if tau >= METRICS_AFTER_S:
                 self.errors.append(e)
 
 

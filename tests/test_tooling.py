@@ -76,12 +76,18 @@ def test_demo_flies_the_three_experiments_and_prints_the_table(
 ) -> None:
     from hmodquad import demo
 
+    import functools
+
     monkeypatch.setattr(demo, "EXPERIMENTS", (("helix4", 0.0, 2.0), ("rect5", -5.0, 2.0), ("rect6", 0.0, 2.0)))
+    monkeypatch.setattr(demo, "bridge_demo", functools.partial(demo.bridge_demo, seconds=3.0))
     assert demo.main(str(tmp_path)) == 0
     out = capsys.readouterr().out
     for title, folder in (("helix4", "helix4"), ("rect5 pitch -5 deg", "rect5_pitch-5"), ("rect6", "rect6")):
         assert any(line.startswith(title) and "mm" in line for line in out.splitlines())
         assert (tmp_path / folder / "attitude.png").exists() and (tmp_path / folder / "log.csv").exists()
+    assert "landed: position RMSE" in out  # the same rect6, flown through the bridge by hmodquad fly
+    assert (tmp_path / "bridge_rect6" / "flight" / "flight.csv").exists()
+    assert (tmp_path / "bridge_rect6" / "bridge" / "log.csv").exists()
 
 
 def _stack_depth(tmp_path: Path, source: str, *limits: str) -> subprocess.CompletedProcess[str]:

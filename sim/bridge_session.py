@@ -1,0 +1,72 @@
+"""A whole no-hardware session in two processes: ``hmodquad bridge`` serving, ``hmodquad fly`` flying.
+
+What a user would type in two terminals, run from Python for ``make demo`` and
+``make bench``: the bridge on free UDP ports with MAVLink mocap out, ``fly`` over
+``udp://`` reading that mocap, then Ctrl-C (SIGINT) to the bridge so it writes
+its outputs and prints its summary.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import signal
+import socket
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+CLI = [sys.executable, "-m", "hmodquad.cli"]
+
+
+def free_port_base(n: int) -> int:
+    """A base port with n free UDP ports after it, on 127.0.0.1."""
+    for _ in range(100):
+        base = random.randint(20000, 60000)
+        socks = []
+        try:
+            for i in range(n):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(sock)
+                sock.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+    raise RuntimeError("no free UDP ports on 127.0.0.1")
+
+
+@dataclass
+class SessionResult:
+    fly_returncode: int
+    flight: dict[str, Any]  # fly's --json report, or {"error": ...}
+    bridge: dict[str, Any]  # the bridge's --json summary
+    fly_stderr: str
+
+
+def run_session(structure: str, n_modules: int, duration_s: float, out: Path | None = None) -> SessionResult:
+    base, mav = free_port_base(n_modules), free_port_base(1)
+    bridge_cmd = [*CLI, "bridge", structure, "--port", str(base), "--mocap-out", f"udpout:127.0.0.1:{mav}", "--json"]
+    fly_cmd = [*CLI, "fly", structure, "--uris", ",".join(f"udp://127.0.0.1:{base + i}" for i in range(n_modules)),
+               "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--mocap-latency-ms", "10", "--duration", str(duration_s),
+               "--json"]  # fmt: skip
+    if out is not None:
+        bridge_cmd += ["--out", str(out / "bridge")]
+        fly_cmd += ["--out", str(out / "flight")]
+    bridge = subprocess.Popen(bridge_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert bridge.stdout is not None
+        first = bridge.stdout.readline()  # printed once its sockets are bound
+        if not first.startswith("hmodquad bridge:"):
+            raise RuntimeError(f"the bridge did not start: {first}{bridge.stderr.read() if bridge.stderr else ''}")
+        fly = subprocess.run(fly_cmd, capture_output=True, text=True, timeout=600)
+    finally:
+        bridge.send_signal(signal.SIGINT)  # Ctrl-C: a clean stop
+        out_text, _ = bridge.communicate(timeout=120)
+    flight = json.loads(fly.stdout) if fly.returncode in (0, 1) and fly.stdout.strip() else {"error": fly.stderr[-400:]}
+    summary = json.loads(out_text.strip().splitlines()[-1]) if out_text.strip() else {}
+    return SessionResult(fly.returncode, flight, summary, fly.stderr)
