@@ -19,8 +19,9 @@
  * hmqCnt.lock_skip, the last forces staying applied) only while a commit runs
  * with the motors off. No pose, configuration or program is ever read half
  * written. Logs read a status snapshot the stabilizer copies under the lock
- * each step; a log packet may mix two consecutive snapshots (32-bit reads are
- * atomic on the M4), never a torn value.
+ * each step (through a second buffer, so no field passes through zero); a log
+ * packet may mix two consecutive snapshots (32-bit reads are atomic on the
+ * M4), never a torn value.
  *
  * The firmware's supervisor stops the motors when no setpoint has come for 2 s
  * (COMMANDER_WDT_TIMEOUT_SHUTDOWN). The module runtime, not the commander,
@@ -64,8 +65,10 @@ static struct hmq_module module;          /* ~15 KB: the whole on-board program'
 static SemaphoreHandle_t lock;
 static StaticSemaphore_t lockBuffer;
 
-/* what the logs read: a copy taken under the lock, and values derived from it */
-static struct hmq_module_status status;
+/* what the logs read: a copy taken under the lock, and values derived from it.
+ * The core fills `fresh` (clearing it first); `status` then changes word by
+ * word from one step's value to the next, never through zero. */
+static struct hmq_module_status status, fresh;
 static uint32_t timeMs;
 static float clockOffsetMs;
 static uint32_t lockSkips, rxOverflows;
@@ -101,8 +104,9 @@ void controllerOutOfTree(control_t *control, const setpoint_t *setpoint, const s
   }
   float forces[HMQ_ROTORS_PER_MODULE];
   hmq_module_step(&module, usecTimestamp(), gyro, accel, forces);
-  hmq_module_get_status(&module, &status);
+  hmq_module_get_status(&module, &fresh);
   xSemaphoreGive(lock);
+  status = fresh;
   timeMs = (uint32_t)(status.structure_time_us / 1000u);
   clockOffsetMs = (float)status.clock_offset_us / 1000.0f;
   control->controlMode = controlModeForce;
@@ -138,12 +142,14 @@ void appMain(void) {
 /* ---- parameters: applied through the core; a refused value is put back ---- */
 
 static void applyGains(void) {
+  if (lock == NULL) return; /* not initialised yet: the shadow is applied by nobody, read back at init */
   xSemaphoreTake(lock, portMAX_DELAY);
   if (hmq_module_set_gains(&module, &gainsParam) != HMQ_OK) hmq_module_get_gains(&module, &gainsParam);
   xSemaphoreGive(lock);
 }
 
 static void applyLimits(void) {
+  if (lock == NULL) return;
   xSemaphoreTake(lock, portMAX_DELAY);
   if (hmq_module_set_limits(&module, &limitsParam) != HMQ_OK) hmq_module_get_limits(&module, &limitsParam);
   xSemaphoreGive(lock);
