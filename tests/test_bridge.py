@@ -20,28 +20,14 @@ import pytest
 from hmodquad.presets import preset_structure
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.sim.bridge import Bridge
+from hmodquad.sim.bridge_session import free_port_base
 from hmodquad.sim.endpoint import PARAM, CrazyflieEndpoint, packet
 from hmodquad.sim.module_vars import LOGS, NAME_LIMIT, PARAMS
 from hmodquad.sim.world import Imperfections
 
 
 def _free_ports(n: int) -> int:
-    """A base port with n free UDP ports after it."""
-    for _ in range(50):
-        base = random.randint(20000, 60000)
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                s.bind(("127.0.0.1", base + i))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP ports")
+    return free_port_base(n)
 
 
 @pytest.fixture
