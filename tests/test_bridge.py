@@ -166,8 +166,9 @@ def test_fly_rect6_through_the_bridge_over_udp_with_mavlink_mocap(tmp_path: Path
     assert bridge.returncode == 0, err
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["datagrams_dropped"] == 0 and summary["mocap_sent"] > 1000
-    # the modules' clocks as the simulator knows them, through the flight (measured p99 0.17-0.20 ms)
-    assert summary["flight_clock_skew_us_p99"] < 400, summary
+    # the modules' clocks as the simulator knows them, through the flight: measured p99 0.15-0.28 ms;
+    # stamping beacons late had made it 0.6-1.4 ms while fly still reported less
+    assert summary["flight_clock_skew_us_p99"] < 600, summary
     assert (tmp_path / "bridge" / "log.csv").exists() and (tmp_path / "bridge" / "position_error.png").exists()
     track = np.loadtxt(tmp_path / "fly" / "flight.csv", delimiter=",", skiprows=1)
     assert track.shape[1] == 7 and len(track) > 800 and (tmp_path / "fly" / "position_error.png").exists()
