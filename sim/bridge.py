@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import ctypes as C
 import json
-import random
 import select
 import socket
 import threading
@@ -32,14 +31,14 @@ from pathlib import Path
 import numpy as np
 
 from hmodquad.frames import enu_to_ned
-from hmodquad.loopback import CONTROL_PERIOD_US, Link
+from hmodquad.loopback import CONTROL_PERIOD_US
 from hmodquad.protocol import MODES
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.structure import StructureSpec, build
 
 from .cworld import CWorld
 from .endpoint import PLATFORM, CrazyflieEndpoint, packet
-from .world import Imperfections
+from .world import Imperfections, radio_links
 
 DEFAULT_PORT = 19850
 FLYING = MODES.index("flying")
@@ -98,17 +97,7 @@ class Bridge:
         w.held, w.has_ground, w.on_ground, w.ground_z = False, True, True, 0.0
         for c in range(len(self.structure.max_thrust)):
             w.thrust[c] = 0.0
-        rng = random.Random(seed)
-        links = [
-            Link(
-                latency_us=imp.radio_latency_us,
-                jitter_us=imp.radio_jitter_us,
-                loss=imp.radio_loss,
-                drift_ppm=rng.uniform(-1, 1) * imp.clock_drift_ppm,
-                boot_offset_us=rng.randint(0, 10**9),
-            )
-            for _ in spec.modules
-        ]
+        links = radio_links(imp, len(spec.modules), seed)
         self.modules = [ModuleRuntime() for _ in spec.modules]
         self.world.attach(self.modules, links)
         self._lib, self._wp = self.world._lib, C.byref(w)

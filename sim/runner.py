@@ -9,7 +9,6 @@ The log has one row per control step (500 Hz) from the start time on.
 
 from __future__ import annotations
 
-import random
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -18,7 +17,7 @@ import numpy as np
 
 from hmodquad.commander import Commander
 from hmodquad.control import Controller, Gains, State
-from hmodquad.loopback import CONTROL_PERIOD_US, Link
+from hmodquad.loopback import CONTROL_PERIOD_US
 from hmodquad.protocol import MODES
 from hmodquad.runtime import RuntimeStatus
 from hmodquad.structure import Structure, StructureSpec, build
@@ -27,7 +26,7 @@ from hmodquad.trajectory import Trajectory
 from .physics import matrix_to_quat, quat_to_matrix
 from .cworld import CWorld, reference_positions
 from .transport import SimTransport
-from .world import Imperfections
+from .world import Imperfections, radio_links
 
 METRICS_AFTER_S = 1.0  # metrics ignore the first second (the start's transient)
 START_DELAY_S = 0.3
@@ -74,17 +73,7 @@ def run(
     r0 = trajectory.evaluate(0.0)
     _, out0 = Controller(structure).thrusts(State.at_rest(r0.pos), r0)
     world = CWorld(structure, r0.pos, matrix_to_quat(out0.R_des @ structure.R_SF.T), imperfections=imp, seed=seed)
-    rng = random.Random(seed)
-    links = [
-        Link(
-            latency_us=imp.radio_latency_us,
-            jitter_us=imp.radio_jitter_us,
-            loss=imp.radio_loss,
-            drift_ppm=rng.uniform(-1, 1) * imp.clock_drift_ppm,
-            boot_offset_us=rng.randint(0, 10**9),
-        )
-        for _ in spec.modules
-    ]
+    links = radio_links(imp, len(spec.modules), seed)
     transport = SimTransport(world, links)
     if gains is not None:  # the firmware takes them as parameters; here straight into each runtime
         for module in transport.modules:

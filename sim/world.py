@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import bisect
 import math
+import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
 
 from hmodquad.commander import Pose
+from hmodquad.loopback import Link
 from hmodquad.structure import Structure
 
 from .physics import GRAVITY, StructurePhysics, quat_to_matrix
@@ -55,6 +57,22 @@ class Imperfections:
     def ideal(cls) -> Imperfections:
         """Every imperfection off: exact sensors, instant lossless radio, perfect clocks."""
         return cls(**{f.name: 0 for f in fields(cls)})
+
+
+def radio_links(imperfections: Imperfections, n_modules: int, seed: int) -> list[Link]:
+    """Each module's simulated link and clock: the imperfections' radio, a drift and a boot offset drawn per module."""
+    rng = random.Random(seed)
+    imp = imperfections
+    return [
+        Link(
+            latency_us=imp.radio_latency_us,
+            jitter_us=imp.radio_jitter_us,
+            loss=imp.radio_loss,
+            drift_ppm=rng.uniform(-1, 1) * imp.clock_drift_ppm,
+            boot_offset_us=rng.randint(0, 10**9),
+        )
+        for _ in range(n_modules)
+    ]
 
 
 @dataclass(frozen=True)
