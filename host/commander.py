@@ -21,6 +21,9 @@ from .trajectory import Trajectory
 from .transport import Transport
 
 
+DOWN_MODES = ("idle", "configured", "synced", "emergency")  # motors off, or never on
+
+
 class CommanderError(RuntimeError):
     """A step failed; ``module`` is 0-based, or None for the whole structure."""
 
@@ -384,7 +387,8 @@ class Commander:
         return start_us
 
     def land(self, wait_s: float = 10.0) -> None:
-        """Land every module; waits (streaming poses) until all are down, up to wait_s."""
+        """Land every module; waits (streaming poses) until all are down, up to wait_s (a module in failsafe
+        ignores the landing and comes down on its own; it is disarmed once its motors stop)."""
         for i in range(self.n):
             try:
                 self._command(i, P.Land(), "land")
@@ -396,8 +400,11 @@ class Commander:
         while self.transport.now_us() < end:
             self.pump(0.2)
             self.refresh_status()
-            if all(m in ("idle", "configured", "synced", "emergency") for m in self.modes()):
+            modes = self.modes()
+            if all(m in DOWN_MODES for m in modes):
                 return
+            if "failsafe" in modes:  # it comes down on its own; DISARM, refused while its motors run, ends it
+                self.disarm(strict=False)
         raise self._fail("land", f"not all modules landed within {wait_s:g} s: modes {self.modes()}")
 
     def disarm(self, strict: bool = True) -> None:

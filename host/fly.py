@@ -222,30 +222,16 @@ def fly(
     return report
 
 
-DOWN = ("idle", "configured", "synced", "emergency")  # motors off, or never on
-
-
 def _stop_safely(commander: Commander, wait_s: float, say: StatusLine) -> None:
-    """Land; wait until every module is down, then cut whatever is not.
-
-    A module in failsafe (its mocap gone) ignores the landing and comes down on
-    its own; DISARM, refused while its motors run, takes it out once they stop.
-    """
+    """Land and wait until every module is down (a failsafe module comes down on its own); else cut the motors."""
     say("stopping: landing")
     try:
-        commander.land(wait_s=0.0)
-        end = commander.transport.now_us() + int(wait_s * 1e6)
-        while commander.transport.now_us() < end:
-            commander.pump(0.2)
-            commander.refresh_status()
-            modes = commander.modes()
-            if all(m in DOWN for m in modes):
-                return
-            if "failsafe" in modes:
-                commander.disarm(strict=False)  # refused by each module until its motors are off
-        say(f"stopping: not down after {wait_s:g} s ({' '.join(commander.modes())}): cutting the motors")
-    except (CommanderError, KeyboardInterrupt):
-        say("stopping: landing failed, cutting the motors")
+        commander.land(wait_s=wait_s)
+        return
+    except CommanderError as e:
+        say(f"stopping: {e}: cutting the motors")
+    except KeyboardInterrupt:
+        say("stopping: landing interrupted, cutting the motors")
     commander.emergency()
 
 
