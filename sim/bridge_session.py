@@ -46,9 +46,14 @@ class SessionResult:
     flight: dict[str, Any]  # fly's --json report, or {"error": ...}
     bridge: dict[str, Any]  # the bridge's --json summary
     fly_stderr: str
+    bridge_returncode: int
+    bridge_stderr: str
 
 
-def run_session(structure: str, n_modules: int, duration_s: float, out: Path | None = None) -> SessionResult:
+def run_session(
+    structure: str, n_modules: int, duration_s: float, out: Path | None = None, env: dict[str, str] | None = None
+) -> SessionResult:
+    """out: folders out/bridge and out/flight for their outputs; env: the processes' environment."""
     base, mav = free_port_base(n_modules), free_port_base(1)
     bridge_cmd = [*CLI, "bridge", structure, "--port", str(base), "--mocap-out", f"udpout:127.0.0.1:{mav}", "--json"]
     fly_cmd = [*CLI, "fly", structure, "--uris", ",".join(f"udp://127.0.0.1:{base + i}" for i in range(n_modules)),
@@ -57,16 +62,16 @@ def run_session(structure: str, n_modules: int, duration_s: float, out: Path | N
     if out is not None:
         bridge_cmd += ["--out", str(out / "bridge")]
         fly_cmd += ["--out", str(out / "flight")]
-    bridge = subprocess.Popen(bridge_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    bridge = subprocess.Popen(bridge_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert bridge.stdout is not None
         first = bridge.stdout.readline()  # printed once its sockets are bound
         if not first.startswith("hmodquad bridge:"):
             raise RuntimeError(f"the bridge did not start: {first}{bridge.stderr.read() if bridge.stderr else ''}")
-        fly = subprocess.run(fly_cmd, capture_output=True, text=True, timeout=600)
+        fly = subprocess.run(fly_cmd, capture_output=True, text=True, timeout=600, env=env)
     finally:
         bridge.send_signal(signal.SIGINT)  # Ctrl-C: a clean stop
-        out_text, _ = bridge.communicate(timeout=120)
+        out_text, bridge_err = bridge.communicate(timeout=120)
     flight = json.loads(fly.stdout) if fly.returncode in (0, 1) and fly.stdout.strip() else {"error": fly.stderr[-400:]}
     summary = json.loads(out_text.strip().splitlines()[-1]) if out_text.strip() else {}
-    return SessionResult(fly.returncode, flight, summary, fly.stderr)
+    return SessionResult(fly.returncode, flight, summary, fly.stderr, bridge.returncode, bridge_err)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import random
 import signal
@@ -20,19 +19,15 @@ import pytest
 from hmodquad.presets import preset_structure
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.sim.bridge import Bridge
-from hmodquad.sim.bridge_session import free_port_base
+from hmodquad.sim.bridge_session import free_port_base, run_session
 from hmodquad.sim.endpoint import PARAM, CrazyflieEndpoint, packet
 from hmodquad.sim.module_vars import LOGS, NAME_LIMIT, PARAMS
 from hmodquad.sim.world import Imperfections
 
 
-def _free_ports(n: int) -> int:
-    return free_port_base(n)
-
-
 @pytest.fixture
 def bridge(tmp_path: Path) -> Iterator[Bridge]:
-    b = Bridge(preset_structure("rect5"), port=_free_ports(4), imperfections=Imperfections.ideal())
+    b = Bridge(preset_structure("rect5"), port=free_port_base(4), imperfections=Imperfections.ideal())
     stop = threading.Event()
     thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
     thread.start()
@@ -119,7 +114,7 @@ def test_names_fit_the_firmware_limit_and_are_unique() -> None:
 
 
 def test_platform_arming_gates_the_motors_and_the_floor_holds_the_structure() -> None:
-    b = Bridge(preset_structure("rect5"), port=_free_ports(2), imperfections=Imperfections.ideal())
+    b = Bridge(preset_structure("rect5"), port=free_port_base(2), imperfections=Imperfections.ideal())
     try:
         w = b.world._w
         assert all(w.motors_locked[i] for i in range(len(b.modules)))  # like a Bolt: locked until armed
@@ -131,47 +126,26 @@ def test_platform_arming_gates_the_motors_and_the_floor_holds_the_structure() ->
         b.close()
 
 
-def _bridge_process(tmp_path: Path, base: int, mav_port: int) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-m", "hmodquad.cli", "bridge", "rect6", "--port", str(base),
-           "--mocap-out", f"udpout:127.0.0.1:{mav_port}", "--out", str(tmp_path / "bridge"), "--json"]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert proc.stdout is not None
-    line = proc.stdout.readline()  # the bridge says where it serves once its sockets are bound
-    assert line.startswith("hmodquad bridge: rect6"), line + proc.stderr.read() if proc.stderr else ""
-    return proc
-
-
 def test_fly_rect6_through_the_bridge_over_udp_with_mavlink_mocap(tmp_path: Path) -> None:
     """The done-when test: hmodquad bridge rect6 + hmodquad fly rect6, two processes, stock cflib in between."""
-    base, mav_port = _free_ports(4), _free_ports(1)
-    bridge = _bridge_process(tmp_path, base, mav_port)
-    try:
-        uris = ",".join(f"udp://127.0.0.1:{base + i}" for i in range(4))
-        env = {**os.environ, "HOME": str(tmp_path)}  # a fresh TOC cache
-        fly = subprocess.run(
-            [sys.executable, "-m", "hmodquad.cli", "fly", "rect6", "--uris", uris, "--mocap",
-             f"mavlink:udpin:127.0.0.1:{mav_port}", "--mocap-latency-ms", "10", "--duration", "10", "--json", "--out", str(tmp_path / "fly")],
-            capture_output=True, text=True, timeout=120, env=env,
-        )  # fmt: skip
-    finally:
-        bridge.send_signal(signal.SIGINT)  # Ctrl-C: the bridge stops cleanly and writes its outputs
-        out, err = bridge.communicate(timeout=60)
-    assert fly.returncode == 0, fly.stderr
-    report = json.loads(fly.stdout)
+    env = {**os.environ, "HOME": str(tmp_path)}  # a fresh TOC cache
+    session = run_session("rect6", 4, 10.0, out=tmp_path, env=env)  # ends with Ctrl-C to the bridge
+    assert session.fly_returncode == 0, session.fly_stderr
+    report = session.flight
     assert report["outcome"] == "landed"
     assert report["pos_rmse_m"] < 0.05, report
     assert report["clock_skew_ms"] < 1.0, report
     assert report["poses"] > 800  # 9 s of the trajectory at 120 Hz, give or take the dropouts
     assert all(m["mode"] in ("synced", "configured") and m["last_error"] == 0 for m in report["modules"])
-    assert bridge.returncode == 0, err
-    summary = json.loads(out.strip().splitlines()[-1])
+    assert session.bridge_returncode == 0, session.bridge_stderr
+    summary = session.bridge
     assert summary["datagrams_dropped"] == 0 and summary["mocap_sent"] > 1000
     # the modules' clocks as the simulator knows them, through the flight: measured p99 0.15-0.28 ms;
     # stamping beacons late had made it 0.6-1.4 ms while fly still reported less
     assert summary["flight_clock_skew_us_p99"] < 600, summary
     assert (tmp_path / "bridge" / "log.csv").exists() and (tmp_path / "bridge" / "position_error.png").exists()
-    track = np.loadtxt(tmp_path / "fly" / "flight.csv", delimiter=",", skiprows=1)
-    assert track.shape[1] == 7 and len(track) > 800 and (tmp_path / "fly" / "position_error.png").exists()
+    track = np.loadtxt(tmp_path / "flight" / "flight.csv", delimiter=",", skiprows=1)
+    assert track.shape[1] == 7 and len(track) > 800 and (tmp_path / "flight" / "position_error.png").exists()
 
 
 def test_a_mocap_stall_in_flight_brings_every_module_down_and_disarms(tmp_path: Path) -> None:
@@ -182,8 +156,8 @@ def test_a_mocap_stall_in_flight_brings_every_module_down_and_disarms(tmp_path: 
     from hmodquad.mocap import open_source
     from hmodquad.presets import preset_trajectory
 
-    mav = _free_ports(1)
-    b = Bridge(preset_structure("rect5"), port=_free_ports(2), mocap_out=f"udpout:127.0.0.1:{mav}")
+    mav = free_port_base(1)
+    b = Bridge(preset_structure("rect5"), port=free_port_base(2), mocap_out=f"udpout:127.0.0.1:{mav}")
     stop = threading.Event()
     thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
     thread.start()
@@ -216,8 +190,8 @@ def test_a_mocap_stall_in_flight_brings_every_module_down_and_disarms(tmp_path: 
 
 
 def test_ctrl_c_in_flight_lands_disarms_and_exits_130(tmp_path: Path) -> None:
-    mav = _free_ports(1)
-    b = Bridge(preset_structure("rect5"), port=_free_ports(2), mocap_out=f"udpout:127.0.0.1:{mav}")
+    mav = free_port_base(1)
+    b = Bridge(preset_structure("rect5"), port=free_port_base(2), mocap_out=f"udpout:127.0.0.1:{mav}")
     stop = threading.Event()
     thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
     thread.start()
@@ -265,7 +239,7 @@ def test_fly_refuses_bad_arguments_with_exit_2(extra: list[str], message: str) -
 
 
 def test_fly_names_the_module_that_does_not_answer(tmp_path: Path) -> None:
-    base, mav = _free_ports(2), _free_ports(1)
+    base, mav = free_port_base(2), free_port_base(1)
     b = Bridge(preset_structure("rect5"), port=base)  # only module 1 is served: module 2's port is silent
     b.sockets[1].close()
     stop = threading.Event()
