@@ -8,6 +8,7 @@ import re
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .commander import CommanderError
 from .design import design_report, format_report
@@ -18,6 +19,9 @@ from .trajectory import Trajectory, TrajectoryError
 from .trajectory_spec import parse_trajectory_spec, require_dof
 
 EXPERIMENT_SECONDS = {"helix4": 20.0, "rect5": 22.0, "rect6": 22.0}  # a helix's z period and more; a rectangle loop
+
+if TYPE_CHECKING:
+    from .sim.world import Imperfections
 
 EXIT_USAGE = 2
 METRICS_AFTER_FLY_S = 1.0  # the flight's metrics leave out the trajectory's first second
@@ -72,7 +76,6 @@ class _Progress:
 def cmd_sim(args: argparse.Namespace) -> int:
     from .sim.report import write_outputs  # matplotlib only when a run writes files
     from .sim.runner import run
-    from .sim.world import Imperfections
 
     if args.experiment and (args.structure or args.trajectory):
         raise CliError("give an experiment, or --structure and --trajectory, not both")
@@ -97,7 +100,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if not seconds > 1.0:
         raise CliError(f"--duration must be more than 1 s (metrics start after 1 s), got {seconds:g}")
     progress = _Progress(f"sim {title}", seconds, not args.json)
-    result = run(spec, trajectory, seconds, imperfections=Imperfections.ideal() if args.ideal else Imperfections(),
+    result = run(spec, trajectory, seconds, imperfections=_imperfections(args),
                  seed=args.seed, progress=progress)
     progress.done()
     files = write_outputs(result, Path(args.out), title) if args.out else []
@@ -211,14 +214,13 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 def cmd_bridge(args: argparse.Namespace) -> int:
     from .sim.bridge import Bridge
-    from .sim.world import Imperfections
 
     spec, source = resolve_structure(args.structure)
     build_from_spec(spec, source)  # a clear error for a structure that cannot fly
     if not 1 <= args.port <= 65535 - len(spec.modules):
         raise CliError(f"--port {args.port}: ports {args.port}..{args.port + len(spec.modules) - 1} must be valid")
     try:
-        bridge = Bridge(spec, imperfections=Imperfections.ideal() if args.ideal else Imperfections(), seed=args.seed,
+        bridge = Bridge(spec, imperfections=_imperfections(args), seed=args.seed,
                         host=args.host, port=args.port, mocap_out=args.mocap_out, requires_arming=not args.no_arming)  # fmt: skip
     except OSError as e:
         raise CliError(str(e)) from e
@@ -249,6 +251,18 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_world_options(p: argparse.ArgumentParser) -> None:
+    """The simulated world's options, the same for hmodquad sim and hmodquad bridge."""
+    p.add_argument("--seed", type=int, default=0, help="random seed of the imperfections (default 0)")
+    p.add_argument("--ideal", action="store_true", help="turn every imperfection off")
+
+
+def _imperfections(args: argparse.Namespace) -> Imperfections:
+    from .sim.world import Imperfections  # numpy and the simulator only for the commands that simulate
+
+    return Imperfections.ideal() if args.ideal else Imperfections()
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hmodquad", description="H-ModQuad modular multi-rotors")
     sub = p.add_subparsers(dest="command", required=True)
@@ -262,8 +276,7 @@ def parser() -> argparse.ArgumentParser:
     sm.add_argument("--trajectory", help="NAME:key=value,... e.g. circle:z=1,radius=0.5,period=8 (angles in deg)")
     sm.add_argument("--pitch", type=float, default=0.0, help="rect5's pitch reference, deg (the paper flies 0 and -5)")
     sm.add_argument("--duration", type=float, help="seconds of flight after the start (default: the experiment's, else 20)")
-    sm.add_argument("--seed", type=int, default=0, help="random seed of the imperfections (default 0)")
-    sm.add_argument("--ideal", action="store_true", help="turn every imperfection off")
+    _add_world_options(sm)
     sm.add_argument("--out", help="folder for log.csv, metrics.json and the plots")
     sm.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     sm.set_defaults(func=cmd_sim)
@@ -274,8 +287,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--mocap-out", help="publish the simulated motion capture as MAVLink ATT_POS_MOCAP, e.g. udpout:127.0.0.1:14550")
     b.add_argument("--no-arming", action="store_true", help="motors spin without platform arming (a CF2; default: the Bolt's arming)")
     b.add_argument("--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
-    b.add_argument("--seed", type=int, default=0, help="random seed of the imperfections (default 0)")
-    b.add_argument("--ideal", action="store_true", help="turn every imperfection off")
+    _add_world_options(b)
     b.add_argument("--out", help="folder for log.csv, metrics.json and the plots, written when it stops")
     b.add_argument("--json", action="store_true", help="print the timing summary as one JSON object")
     b.set_defaults(func=cmd_bridge)
