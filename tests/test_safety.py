@@ -611,3 +611,99 @@ def test_an_imu_that_keeps_failing_is_a_fault_with_its_reason_and_arming_needs_a
     d.pose((0.0, 0.0, 1.0))
     d.step()
     assert d.ack(P.Arm()).code == 0
+
+
+# ---- rules the tests above never exercised (each found by a mutation of the core that they let pass) ----
+
+
+def test_one_pose_changes_the_velocity_by_at_most_0_1_m_s() -> None:
+    d = Driven()
+    d.take_off()
+    d.run(0.2, hover_at())
+    v0 = d.status().vel.copy()
+    d.pose((0.049, 0.0, 1.0))  # inside the 5 cm gate, 8 ms after the last: unbounded it would add 0.19 m/s
+    dv = np.linalg.norm(d.status().vel - v0)
+    assert 0.09 < dv <= 0.1 + 1e-4, dv
+
+
+def test_a_reacquisition_takes_the_velocity_the_run_of_poses_shows() -> None:
+    d = Driven()
+    d.rt.set_limits(replace(Limits.default(), max_pos_error=5.0))  # it moves off; not lost control here
+    d.take_off()
+    d.run(1.0, lambda t: ((0.5 * t, 0.0, 1.0), LEVEL))  # moving at 0.5 m/s: the estimate follows
+    x0 = 0.5
+    d.run(0.04, lambda t: ((x0 + 0.1 + 0.5 * t, 0.0, 1.0), LEVEL))  # 10 cm further, still at 0.5 m/s
+    s = d.status()
+    assert s.mocap_reacquired == 1, s
+    assert abs(s.vel[0] - 0.5) < 0.05, s.vel
+
+
+def test_a_blind_descent_that_never_touches_down_stops_the_motors_at_hold_plus_descent() -> None:
+    d = Driven()
+    d.take_off()
+    d.run(0.1, None)
+    assert d.mode == "failsafe"
+    limits, k = Limits.default(), 0
+    d.run(limits.failsafe_hold_us / 1e6 + 0.05, None)
+    d.accel = np.array([0.0, 0.0, 9.81 - 1.0])  # the IMU: sinking ...
+    d.run(0.3, None)
+    d.accel = None  # ... then descending at 0.3 m/s for good: never still, never down
+    while d.status().failsafe_phase == 1 and k < 5000:
+        d.step()
+        k += 1
+    t = 0.1 + limits.failsafe_hold_us / 1e6 + 0.05 + 0.3 + k * STEP_US / 1e6  # s since the last pose
+    # the last pose was 10 ms old when it arrived (module_driver): its age passes the timeout 10 ms sooner
+    total = (limits.mocap_timeout_us + limits.failsafe_hold_us + limits.blind_descent_us) / 1e6 - 0.010
+    assert d.status().failsafe_phase == 2 and np.all(d.forces == 0)
+    assert abs(t - total) <= 2 * STEP_US / 1e6, (t, total)  # to the step
+
+
+def test_the_board_clock_jumping_forward_in_failsafe_does_not_skip_the_hold() -> None:
+    d = Driven()
+    d.take_off()
+    d.run(0.12, None)
+    assert d.mode == "failsafe"
+    d.local_us += 10_000_000  # the board's clock jumps 10 s ahead (the host's does not)
+    d.host_offset_us += 10_000_000
+    held = [d.step() for _ in range(200)]  # 0.4 s more
+    assert d.mode == "failsafe" and d.status().failsafe_phase == 0
+    assert all(f.min() > 0.2 for f in held), "the hold is not skipped: motors keep hovering"
+
+
+def test_an_armed_module_that_loses_its_poses_disarms_before_the_start() -> None:
+    d = Driven()
+    d.configure()
+    d.sync()
+    d.pose((0.0, 0.0, 1.0))
+    d.step()
+    assert d.ack(P.Arm()).code == 0
+    assert d.ack(P.Start(d.host_us() + 2_000_000)).code == 0
+    d.run(0.2, None)
+    s = d.status()
+    assert s.mode == "synced" and s.safety_reason == HMQ_ERR_NO_MOCAP
+    d.run(2.0, hover_at())
+    assert d.mode == "synced" and np.all(d.forces == 0)  # it never takes off blind, nor later
+
+
+def test_arming_needs_a_fresh_pose() -> None:
+    d = Driven()
+    d.configure()
+    d.sync()
+    d.pose((0.0, 0.0, 1.0))
+    d.step(60)  # 120 ms: older than arm_mocap_age_us
+    assert d.ack(P.Arm()).code == HMQ_ERR_NO_MOCAP
+    d.pose((0.0, 0.0, 1.0))
+    d.step()
+    assert d.ack(P.Arm()).code == 0
+
+
+def test_a_structure_held_still_in_the_air_below_its_landing_reference_is_not_touched_down() -> None:
+    """Touch-down needs both: not descending, and asking for less lift than hover. Here the structure
+    stays 0.5 m below where the landing's reference still is, so the controller asks for more than hover."""
+    d = Driven()
+    d.take_off()
+    assert d.ack(P.Land()).code == 0
+    d.run(1.2, hover_at((0.0, 0.0, 0.5)))  # the reference passes 0.55 m only after 1.5 s
+    assert d.mode == "landing", d.mode
+    d.run(1.5, hover_at((0.0, 0.0, 0.5)))  # then below it, asking for less: it is on something
+    assert d.mode == "synced"
