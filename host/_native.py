@@ -299,6 +299,7 @@ class ModuleStatus(C.Structure):
         ("rotor_effectiveness", C.c_float * 4),
         ("bounded_steps", C.c_uint32),
         ("short_steps", C.c_uint32),
+        ("imu_rejected", C.c_uint32),
         ("structure_time_us", C.c_uint64),
         ("pos", Vec),
         ("vel", Vec),

@@ -33,7 +33,7 @@ from module_driver import STEP_US, Driven
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 HMQ_ERR_GAIN, HMQ_ERR_NONFINITE, HMQ_ERR_LIMIT = -17, -2, -59
 HMQ_ERR_NOT_SYNCED, HMQ_ERR_NO_MOCAP, HMQ_ERR_START_LATE, HMQ_ERR_MOTORS_STOPPED = -49, -51, -53, -54
-HMQ_ERR_LOST_CONTROL, HMQ_ERR_LANDING_TIMEOUT = -55, -58
+HMQ_ERR_LOST_CONTROL, HMQ_ERR_LANDING_TIMEOUT, HMQ_ERR_SENSOR = -55, -58, -61
 
 
 def hover_at(pos=(0.0, 0.0, 1.0), quat=LEVEL):  # type: ignore[no-untyped-def]
@@ -43,7 +43,7 @@ def hover_at(pos=(0.0, 0.0, 1.0), quat=LEVEL):  # type: ignore[no-untyped-def]
 def test_error_codes_are_the_cores() -> None:
     for code, words in ((HMQ_ERR_START_LATE, "start"), (HMQ_ERR_MOTORS_STOPPED, "motors"),
                         (HMQ_ERR_LOST_CONTROL, "lost control"), (HMQ_ERR_LANDING_TIMEOUT, "landing"),
-                        (HMQ_ERR_LIMIT, "limit"), (HMQ_ERR_GAIN, "gain")):  # fmt: skip
+                        (HMQ_ERR_LIMIT, "limit"), (HMQ_ERR_GAIN, "gain"), (HMQ_ERR_SENSOR, "imu")):  # fmt: skip
         assert words in N.strerror(code).lower(), (code, N.strerror(code))
 
 
@@ -503,3 +503,207 @@ def test_a_trajectory_beyond_the_structure_is_noticed_and_landed_in_place() -> N
     tilt = np.degrees(np.arccos(np.clip(1 - 2 * (c["qx"] ** 2 + c["qy"] ** 2), -1, 1)))
     assert np.hypot(c["x"], c["y"])[on].max() < 1.5 and tilt[on].max() < 30 and c["z"][on].max() < 2.0
     assert not on[-1], "it landed: motors off at the end"
+
+
+# ---- found in review: each a behaviour the rules above promise (docs/runtime.md) ----
+
+
+def test_a_nan_imu_sample_in_flight_is_refused_and_the_module_keeps_flying() -> None:
+    """One bad sample (a NaN, or beyond what any board's IMU can read) must not poison the estimate:
+    before, a single NaN gyro sample made the estimate NaN for good and the module an EMERGENCY in the air."""
+    for gyro, accel in (((math.nan, 0.0, 0.0), None), (None, (0.0, 0.0, math.inf)), ((1e30, 0.0, 0.0), None),
+                        (None, (0.0, 0.0, 3e38))):  # fmt: skip
+        d = Driven()
+        d.take_off()
+        d.gyro = None if gyro is None else np.array(gyro)
+        d.accel = None if accel is None else np.array(accel)
+        d.step()
+        d.gyro = d.accel = None
+        d.run(0.3, hover_at())
+        s = d.status()
+        assert s.mode == "flying" and s.emergencies == 0 and s.mocap_reacquired == 0, (gyro, accel, s.mode, s.safety_reason)
+        assert np.isfinite(s.pos).all() and np.isfinite(s.vel).all() and np.isfinite(s.quat).all()
+        assert abs(s.pos[2] - 1.0) < 0.01 and np.linalg.norm(s.vel) < 0.05, (gyro, accel, s.pos, s.vel)
+
+
+def test_the_board_clock_standing_still_in_flight_fails_safe_and_the_failsafe_still_ends() -> None:
+    """The step keeps being called but the board's clock does not move (a stuck timer, a glue that
+    passes a stale time): before, no timer ran, the last pose stayed fresh, and it flew on forever."""
+    d = Driven()
+    d.take_off()
+    for _ in range(500):  # 1 s of steps at one local time, no poses
+        d.forces = d.rt.step(d.local_us)
+    s = d.status()
+    assert s.mode == "failsafe" and s.safety_reason == HMQ_ERR_NOT_SYNCED, (s.mode, s.safety_reason)
+    limits = Limits.default()
+    steps = 0
+    while steps < 10 * (limits.failsafe_hold_us + limits.blind_descent_us) // STEP_US and d.status().failsafe_phase != 2:
+        d.forces = d.rt.step(d.local_us)
+        steps += 1
+    assert d.status().failsafe_phase == 2 and np.all(d.forces == 0), "the failsafe never ended: motors still on"
+
+
+def test_a_burst_of_poses_reacquires_no_faster_than_any_trajectory_moves() -> None:
+    """Five gated poses microseconds apart, 5 cm from each other: before, the estimate restarted at 49 km/s."""
+    d = Driven()
+    d.take_off()
+    d.run(0.1, hover_at())
+    for i in range(5):
+        d.send(P.Mocap.from_pose(d.host_us() - 10_000 + i, (0.1 + 0.049 * i, 0.0, 1.0), LEVEL))
+    s = d.status()
+    assert s.mocap_reacquired == 1
+    assert np.linalg.norm(s.vel) <= 10.0 + 1e-3, s.vel  # HMQ_TRAJ_MAX_SPEED: no reference moves faster
+
+
+def test_a_second_start_at_another_time_is_refused() -> None:
+    """One structure, one start: a START for another time (delayed from an earlier attempt, or forged)
+    must not move this module's start. Before, it replaced it: this module took off 0.3 s before the rest."""
+    d = Driven()
+    d.configure()
+    d.sync()
+    d.pose((0.0, 0.0, 1.0))
+    d.step()
+    assert d.ack(P.Arm()).code == 0
+    start = d.host_us() + 500_000
+    assert d.ack(P.Start(start)).code == 0
+    assert d.ack(P.Start(start)).code == 0  # a retry of the same START is fine
+    assert d.ack(P.Start(start - 300_000)).code != 0
+    d.run(0.3, hover_at())
+    assert d.mode == "armed"
+    d.run(0.25, hover_at())
+    assert d.mode == "flying"
+
+
+def test_after_the_board_clock_jumps_back_an_hour_the_failsafe_still_integrates_the_imu() -> None:
+    """Structure time is held never to run backwards; read from the clock's line at a local time an hour
+    back it stood still for the whole failsafe: the blind descent flew on a frozen estimate and its
+    touch-down detector, seeing no motion, stopped the motors in the air 0.5 s into the descent."""
+    d = Driven(local_us=10 * 3_600_000_000)  # the board has been up for 10 h
+    d.take_off()
+    d.local_us -= 3_600_000_000
+    d.host_offset_us -= 3_600_000_000  # the host's clock goes on as it was
+    d.run(1.05, None)
+    s = d.status()
+    assert s.mode == "failsafe" and s.safety_reason == HMQ_ERR_NOT_SYNCED and s.failsafe_phase == 1
+    d.accel = np.array([0.0, 0.0, 9.81 - 1.0])  # the IMU feels it sinking at 1 m/s^2 for 0.3 s ...
+    d.run(0.3, None)
+    d.accel = None  # ... then descending steadily
+    assert d.status().vel[2] < -0.25, d.status().vel  # the estimate follows the IMU
+    d.run(0.4, None)
+    assert d.status().failsafe_phase == 1 and d.forces.min() > 0.2, "descending, motors on: not a touch-down"
+
+
+def test_an_imu_that_keeps_failing_is_a_fault_with_its_reason_and_arming_needs_a_good_sample() -> None:
+    """Bad samples are ridden through for 20 ms on the last good one; beyond that there is nothing to fly on."""
+    d = Driven()
+    d.take_off()
+    d.gyro = np.array([math.nan, 0.0, 0.0])
+    d.step(10)
+    assert d.mode == "flying" and d.status().imu_rejected == 10  # 20 ms on the last good sample
+    d.step()
+    s = d.status()
+    assert s.mode == "emergency" and s.safety_reason == HMQ_ERR_SENSOR and np.all(d.forces == 0)
+    assert d.ack(P.Disarm()).code == 0
+    d.pose((0.0, 0.0, 1.0))
+    d.step()
+    assert d.ack(P.Arm()).code == HMQ_ERR_SENSOR  # the IMU still gives NaN: no arming
+    d.gyro = None
+    d.pose((0.0, 0.0, 1.0))
+    d.step()
+    assert d.ack(P.Arm()).code == 0
+
+
+# ---- rules the tests above never exercised (each found by a mutation of the core that they let pass) ----
+
+
+def test_one_pose_changes_the_velocity_by_at_most_0_1_m_s() -> None:
+    d = Driven()
+    d.take_off()
+    d.run(0.2, hover_at())
+    v0 = d.status().vel.copy()
+    d.pose((0.049, 0.0, 1.0))  # inside the 5 cm gate, 8 ms after the last: unbounded it would add 0.19 m/s
+    dv = np.linalg.norm(d.status().vel - v0)
+    assert 0.09 < dv <= 0.1 + 1e-4, dv
+
+
+def test_a_reacquisition_takes_the_velocity_the_run_of_poses_shows() -> None:
+    d = Driven()
+    d.rt.set_limits(replace(Limits.default(), max_pos_error=5.0))  # it moves off; not lost control here
+    d.take_off()
+    d.run(1.0, lambda t: ((0.5 * t, 0.0, 1.0), LEVEL))  # moving at 0.5 m/s: the estimate follows
+    x0 = 0.5
+    d.run(0.04, lambda t: ((x0 + 0.1 + 0.5 * t, 0.0, 1.0), LEVEL))  # 10 cm further, still at 0.5 m/s
+    s = d.status()
+    assert s.mocap_reacquired == 1, s
+    assert abs(s.vel[0] - 0.5) < 0.05, s.vel
+
+
+def test_a_blind_descent_that_never_touches_down_stops_the_motors_at_hold_plus_descent() -> None:
+    d = Driven()
+    d.take_off()
+    d.run(0.1, None)
+    assert d.mode == "failsafe"
+    limits, k = Limits.default(), 0
+    d.run(limits.failsafe_hold_us / 1e6 + 0.05, None)
+    d.accel = np.array([0.0, 0.0, 9.81 - 1.0])  # the IMU: sinking ...
+    d.run(0.3, None)
+    d.accel = None  # ... then descending at 0.3 m/s for good: never still, never down
+    while d.status().failsafe_phase == 1 and k < 5000:
+        d.step()
+        k += 1
+    t = 0.1 + limits.failsafe_hold_us / 1e6 + 0.05 + 0.3 + k * STEP_US / 1e6  # s since the last pose
+    # the last pose was 10 ms old when it arrived (module_driver): its age passes the timeout 10 ms sooner
+    total = (limits.mocap_timeout_us + limits.failsafe_hold_us + limits.blind_descent_us) / 1e6 - 0.010
+    assert d.status().failsafe_phase == 2 and np.all(d.forces == 0)
+    assert abs(t - total) <= 2 * STEP_US / 1e6, (t, total)  # to the step
+
+
+def test_the_board_clock_jumping_forward_in_failsafe_does_not_skip_the_hold() -> None:
+    d = Driven()
+    d.take_off()
+    d.run(0.12, None)
+    assert d.mode == "failsafe"
+    d.local_us += 10_000_000  # the board's clock jumps 10 s ahead (the host's does not)
+    d.host_offset_us += 10_000_000
+    held = [d.step() for _ in range(200)]  # 0.4 s more
+    assert d.mode == "failsafe" and d.status().failsafe_phase == 0
+    assert all(f.min() > 0.2 for f in held), "the hold is not skipped: motors keep hovering"
+
+
+def test_an_armed_module_that_loses_its_poses_disarms_before_the_start() -> None:
+    d = Driven()
+    d.configure()
+    d.sync()
+    d.pose((0.0, 0.0, 1.0))
+    d.step()
+    assert d.ack(P.Arm()).code == 0
+    assert d.ack(P.Start(d.host_us() + 2_000_000)).code == 0
+    d.run(0.2, None)
+    s = d.status()
+    assert s.mode == "synced" and s.safety_reason == HMQ_ERR_NO_MOCAP
+    d.run(2.0, hover_at())
+    assert d.mode == "synced" and np.all(d.forces == 0)  # it never takes off blind, nor later
+
+
+def test_arming_needs_a_fresh_pose() -> None:
+    d = Driven()
+    d.configure()
+    d.sync()
+    d.pose((0.0, 0.0, 1.0))
+    d.step(60)  # 120 ms: older than arm_mocap_age_us
+    assert d.ack(P.Arm()).code == HMQ_ERR_NO_MOCAP
+    d.pose((0.0, 0.0, 1.0))
+    d.step()
+    assert d.ack(P.Arm()).code == 0
+
+
+def test_a_structure_held_still_in_the_air_below_its_landing_reference_is_not_touched_down() -> None:
+    """Touch-down needs both: not descending, and asking for less lift than hover. Here the structure
+    stays 0.5 m below where the landing's reference still is, so the controller asks for more than hover."""
+    d = Driven()
+    d.take_off()
+    assert d.ack(P.Land()).code == 0
+    d.run(1.2, hover_at((0.0, 0.0, 0.5)))  # the reference passes 0.55 m only after 1.5 s
+    assert d.mode == "landing", d.mode
+    d.run(1.5, hover_at((0.0, 0.0, 0.5)))  # then below it, asking for less: it is on something
+    assert d.mode == "synced"

@@ -27,7 +27,10 @@
  *       hmq_structure_build).
  * Timers (failsafe, landing, watchdogs, host timeout) run on the module's own
  * monotonic time: local time that never runs backwards and advances at most
- * HMQ_MAX_STEP_US per step, so a clock that jumps cannot skip a failsafe.
+ * HMQ_MAX_STEP_US per step, so a clock that jumps cannot skip a failsafe; while
+ * busy, a step whose local clock stood still or ran back is a clock fault and
+ * counts HMQ_NOMINAL_STEP_US, so a clock that stops cannot hold one off, and
+ * structure time then advances with module time until the module is at rest.
  * Armed or flying, the structure clock is held (hmq_clock.h): no resets,
  * outliers refused, corrections slewed.
  *
@@ -37,6 +40,10 @@
  * or landing each module watches its own rotors (hmq_detect.h) and sends
  * ROTOR_REPORT when one stops, repeated every HMQ_ROTOR_REPORT_US until the
  * host announces it.
+ * An IMU sample that no board can give (not finite, beyond HMQ_IMU_MAX_GYRO or
+ * HMQ_IMU_MAX_ACCEL) is replaced by the last good one and counted, so one glitch
+ * never reaches the estimate; more than HMQ_IMU_BAD_STEPS in a row while busy is
+ * a fault (EMERGENCY, HMQ_ERR_SENSOR), and arming needs a good sample.
  *
  * Every packet is validated before anything changes; a bad one increments
  * rx_errors, sets last_error and, for requests, gets an error reply.
@@ -90,6 +97,12 @@ struct hmq_limits {
 };
 
 #define HMQ_MAX_STEP_US 20000u /* the most the module's own time advances in one step */
+#define HMQ_NOMINAL_STEP_US 2000u /* 500 Hz: what a step counts when the board's clock stands still or runs back while busy */
+
+/* IMU samples beyond these (or not finite) are no board's reading: replaced by the last good one */
+#define HMQ_IMU_MAX_GYRO 50.0f   /* rad/s: every board's full scale is below (BMI088, MPU-9250: 2000 deg/s = 34.9 rad/s) */
+#define HMQ_IMU_MAX_ACCEL 300.0f /* m/s^2: ... (BMI088: 24 g = 235 m/s^2) */
+#define HMQ_IMU_BAD_STEPS 10     /* consecutive refused samples (20 ms) after which, busy, the IMU is a fault */
 
 #define HMQ_TX_QUEUE 8
 #define HMQ_ROTOR_REPORT_US 200000 /* a detected rotor not yet announced is reported again this often */
@@ -130,7 +143,7 @@ struct hmq_module {
   /* the module's own time: local time that never runs backwards (see above) */
   uint64_t mono_us, last_local_us, now_local_us;
   bool stepped;                    /* last_local_us is valid */
-  bool local_went_back;            /* armed or flying, the board's clock ran backwards: not a time to fly on */
+  bool local_went_back;            /* armed or flying, the board's clock ran backwards or stood still: not a time to fly on */
   uint64_t structure_us;           /* structure time at the last step; never backwards while busy */
   uint64_t mode_since_us;          /* mono time the current mode (or failsafe phase) began */
   uint64_t land_deadline_us;       /* mono time a landing gives up and stops the motors */
@@ -140,6 +153,8 @@ struct hmq_module {
   bool beacons_broadcast;          /* the last beacon said it was broadcast */
   uint64_t last_rx_us, last_status_us; /* mono */
   struct hmq_monitor monitor;      /* touch-down detector and loss-of-control watchdog */
+  struct hmq_vec imu_gyro, imu_accel; /* the last IMU sample within range (used in place of one that is not) */
+  uint8_t imu_bad_steps;           /* consecutive steps whose sample was refused */
   /* counters */
   uint32_t rx_ok, rx_errors, saturated_steps, steps, tx_dropped, mocap_dropped;
   uint32_t failsafes, emergencies; /* times each was entered */
@@ -153,6 +168,7 @@ struct hmq_module {
   struct hmq_vec accel_m;          /* m/s^2, the last step's specific force, module frame */
   uint64_t last_report_us;         /* module time of the last ROTOR_REPORT (repeated until announced) */
   uint64_t detect_last_us;         /* structure time of the detector's last step */
+  uint32_t imu_rejected;           /* IMU samples refused (not finite, beyond full scale) */
   /* the last step's outputs, for telemetry and logs */
   float forces[HMQ_ROTORS_PER_MODULE];
   struct hmq_reference ref;
@@ -185,6 +201,7 @@ struct hmq_module_status {
   uint8_t rotors_detected;         /* bit j: own rotor M(j+1) found stopped by this module */
   float rotor_effectiveness[HMQ_ROTORS_PER_MODULE]; /* 1 - the detector's deficit estimate */
   uint32_t bounded_steps, short_steps; /* see struct hmq_module */
+  uint32_t imu_rejected;           /* IMU samples not finite or beyond full scale, replaced by the last good one */
   uint64_t structure_time_us;      /* at the last step */
   struct hmq_vec pos, vel;         /* estimate */
   struct hmq_quat quat;
