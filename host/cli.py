@@ -18,6 +18,7 @@ from .design import design_report, format_report
 from .presets import preset_names, preset_structure, preset_trajectory
 from .structure import Structure, StructureSpec
 from .structure_file import StructureFileError, build_from_spec, load_structure_file
+from .termination import EXIT_INTERRUPTED, EXIT_TERMINATED, exit_code, sigterm_as_interrupt, stopped_by
 from .trajectory import Trajectory, TrajectoryError
 from .trajectory_spec import parse_trajectory_spec, require_dof
 from .transport import TransportError
@@ -80,7 +81,7 @@ class _Progress:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from .sim.report import write_outputs  # matplotlib only when a run writes files
-    from .sim.runner import run
+    from .sim.runner import SimInterrupted, run
 
     if args.experiment and (args.structure or args.trajectory):
         raise CliError("give an experiment, or --structure and --trajectory, not both")
@@ -110,8 +111,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
     progress = _Progress(f"sim {title}", seconds, not args.json)
     link = _sim_link(args)
     imperfections, gains = _imperfections(args), _gains(args)
-    result = run(spec, trajectory, seconds, imperfections=imperfections,
-                 seed=args.seed, progress=progress, gains=gains, fail_rotors=failures, **link)
+    interrupted: BaseException | None = None
+    try:
+        result = run(spec, trajectory, seconds, imperfections=imperfections,
+                     seed=args.seed, progress=progress, gains=gains, fail_rotors=failures, **link)
+    except SimInterrupted as e:  # Ctrl-C or SIGTERM in flight: what was flown is written like a whole run
+        result, interrupted = e.result, e.__cause__
+        seconds = result.metrics["flown_s"]
     progress.done()
     files = write_outputs(result, Path(args.out), title) if args.out else []
     if args.json:
@@ -120,7 +126,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     else:
         m = result.metrics
         settings = "".join(f", {t}" for t in [*args.set, *args.gain])
-        print(f"{title}: {seconds:g} s flown, {'ideal' if args.ideal else 'default imperfections'}{settings}, seed {args.seed}")
+        stop = f" (stopped by {stopped_by(interrupted)})" if interrupted is not None else ""
+        print(f"{title}: {seconds:g} s flown{stop}, {'ideal' if args.ideal else 'default imperfections'}{settings}, seed {args.seed}")
         print(f"  position RMSE {m['pos_rmse_m'] * 1e3:.1f} mm, max {m['pos_max_m'] * 1e3:.1f} mm (after 1 s)")
         print(f"  F attitude RMSE {m['att_rmse_deg']:.2f} deg, saturated {100 * m['saturation_fraction']:.2f} % of rotor steps")
         print(f"  real-time factor {m['realtime_factor']:.1f}, modules ended {', '.join(result.modes)}")
@@ -131,7 +138,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                   f"{m.get('detect_latency_s', float('nan')) * 1e3:.0f} ms later")  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
-    return 0
+    return exit_code(interrupted) if interrupted is not None else 0
 
 
 def _check_feasible(structure: Structure, segments: list[tuple[float, Trajectory]], horizon_s: float) -> None:
@@ -245,7 +252,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         for f in files:
             print(f"  wrote {f}")
     if report.outcome.startswith("interrupted"):
-        return 130
+        return EXIT_TERMINATED if "SIGTERM" in report.outcome else EXIT_INTERRUPTED
     return 0 if report.outcome == "landed" else 1
 
 
@@ -269,7 +276,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         try:
             bridge.serve(duration_s=args.duration, status=status)
         except KeyboardInterrupt:
-            pass  # Ctrl-C: a clean stop, outputs still written
+            pass  # Ctrl-C or SIGTERM: a clean stop, outputs still written
         status.done()
         files = bridge.write_outputs(Path(args.out)) if args.out else []
     finally:
@@ -443,7 +450,8 @@ def _gains(args: argparse.Namespace) -> Gains | None:
 
 UNITS = "Units: lengths m, masses kg, angles deg (rad inside), times s unless the option says ms or us."
 EPILOG = f"""{UNITS}
-Exit codes: 0 done, 1 a flight stopped early, 2 bad arguments or input (one line says which), 130 Ctrl-C.
+Exit codes: 0 done, 1 a flight stopped early, 2 bad arguments or input (one line says which), 130 Ctrl-C,
+143 SIGTERM (which stops every command the way Ctrl-C does).
 
 Reference (in the repository's docs/ folder):
   docs/structure-files.md   structure files, every key, unit and check; design
@@ -474,7 +482,8 @@ def parser() -> argparse.ArgumentParser:
     d.set_defaults(func=cmd_design)
     sm = sub.add_parser("sim", help="fly a structure in simulation with its compiled modules and the commander",
                         **_page("Fly a whole session in simulation: configure, sync, arm, start and land the compiled modules over "
-                                "simulated radio and motion capture, with the default imperfections unless --ideal.",
+                                "simulated radio and motion capture, with the default imperfections unless --ideal. Ctrl-C or SIGTERM in flight "
+                                "writes what was flown (exit 130, 143).",
                                 "docs/simulator.md"))  # fmt: skip
     sm.add_argument("experiment", nargs="?", choices=("helix4", "rect5", "rect6"), help="one of the paper's experiments")
     sm.add_argument("--structure", help="a preset or a YAML structure file (with --trajectory; docs/structure-files.md)")
@@ -493,14 +502,14 @@ def parser() -> argparse.ArgumentParser:
     sm.set_defaults(func=cmd_sim)
     b = sub.add_parser("bridge", help="serve simulated modules as Crazyflie endpoints on UDP, paced to the wall clock",
                        **_page("Serve the simulated structure's modules as Crazyflie endpoints on UDP that stock cflib (and hmodquad fly) "
-                               "connects to, paced to the wall clock; Ctrl-C stops it and writes --out.",
+                               "connects to, paced to the wall clock; Ctrl-C or SIGTERM stops it and writes --out.",
                                "docs/flying.md#without-hardware-hmodquad-bridge"))  # fmt: skip
     b.add_argument("structure", help="a preset or a YAML structure file")
     b.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     b.add_argument("--port", type=int, default=19850, help="module i listens on PORT + i (default 19850, cflib's UDP scan)")
     b.add_argument("--mocap-out", help="publish the simulated motion capture as MAVLink ATT_POS_MOCAP, e.g. udpout:127.0.0.1:14550")
     b.add_argument("--no-arming", action="store_true", help="motors spin without platform arming (a CF2; default: the Bolt's arming)")
-    b.add_argument("--duration", type=float, metavar="S", help="stop after this many s of wall-clock time (default: run until Ctrl-C)")
+    b.add_argument("--duration", type=float, metavar="S", help="stop after this many s of wall-clock time (default: run until Ctrl-C or SIGTERM)")
     _add_world_options(b)
     b.add_argument("--out", help="folder for log.csv, metrics.json and the plots, written when it stops")
     b.add_argument("--json", action="store_true", help="print the timing summary as one JSON object")
@@ -508,7 +517,8 @@ def parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fly", help="fly a structure of real (or bridged) modules under motion capture",
                        **_page("Fly a structure of real (or bridged) modules running the app: connect, configure, take off, fly the "
                                "trajectory, land, disarm; on any failure land and disarm. Exit 0 landed, 1 stopped early, "
-                               "2 bad arguments, a module that does not connect or a CAN bus-off, 130 Ctrl-C.",
+                               "2 bad arguments, a module that does not connect or a CAN bus-off, 130 Ctrl-C, "
+                               "143 SIGTERM (both land first).",
                                "docs/flying.md"))  # fmt: skip
     f.add_argument("structure", help="a preset or a YAML structure file")
     f.add_argument("--uris", required=True, help="one cflib URI per module, in module order, comma-separated; or one can://INTERFACE/CHANNEL for the whole structure (docs/can.md)")
@@ -537,13 +547,14 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
-        return int(args.func(args))
+        with sigterm_as_interrupt():  # a process manager's SIGTERM stops every command the way Ctrl-C does
+            return int(args.func(args))
     except (CliError, StructureFileError, TrajectoryError, CommanderError, TransportError, CanLogError) as e:
         print(f"hmodquad: error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("hmodquad: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        print(f"hmodquad: interrupted ({stopped_by(e)})", file=sys.stderr)
+        return exit_code(e)
     except BrokenPipeError:
         # the reader (`| head`) went away: not an error of ours
         sys.stderr.close()

@@ -39,6 +39,14 @@ START_DELAY_S = 0.3
 FLYING = MODES.index("flying")
 
 
+class SimInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM during the flight: what was flown until then, as a SimResult (the cause is the interrupt)."""
+
+    def __init__(self, result: SimResult) -> None:
+        super().__init__()
+        self.result = result
+
+
 @dataclass
 class SimResult:
     structure: Structure
@@ -81,7 +89,9 @@ def run(
     first (hmodquad sim does it itself, before building the world); fail_rotors: (module, rotor,
     t) with 0-based module and rotor (M1..M4 = 0..3) and t in the log's time (s from the start): the
     rotor stops in the simulated world then; announce: the commander announces what the modules
-    report (else they fly on with the rotor in their allocation, as the paper's law would).
+    report (else they fly on with the rotor in their allocation, as the paper's law would). Ctrl-C or SIGTERM during the flight raises
+    SimInterrupted with what was flown (its metrics gain flown_s) once more than the first second is in
+    the log; before that, the interrupt itself.
     """
     imp = Imperfections() if imperfections is None else imperfections
     structure = build(spec)
@@ -125,15 +135,23 @@ def run(
 
     flight_wall0, flight_sim0 = time.perf_counter(), transport.now_us()
     clocks: list[list[int]] = []  # each module's structure time at one step, and that step's host time
-    while transport.now_us() < end_us:
-        commander.pump(min(0.1, (end_us - transport.now_us()) / 1e6))
-        collect()
-        clocks.append([m.status().structure_time_us for m in modules] + [world.next_step_us - CONTROL_PERIOD_US])
-        t_flown = (transport.now_us() - start_us) / 1e6
-        if during is not None:
-            during(t_flown, world)
-        if progress is not None:
-            progress(min(1.0, max(0.0, t_flown / duration_s)))
+    interrupted: KeyboardInterrupt | None = None
+    try:
+        while transport.now_us() < end_us:
+            commander.pump(min(0.1, (end_us - transport.now_us()) / 1e6))
+            collect()
+            clocks.append([m.status().structure_time_us for m in modules] + [world.next_step_us - CONTROL_PERIOD_US])
+            t_flown = (transport.now_us() - start_us) / 1e6
+            if during is not None:
+                during(t_flown, world)
+            if progress is not None:
+                progress(min(1.0, max(0.0, t_flown / duration_s)))
+    except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM: keep what was flown, if there is enough for metrics
+        interrupted = e
+        if not chunks or chunks[-1][-1, 0] <= METRICS_AFTER_S:
+            if network is not None:
+                network.close()
+            raise
     simulated_s = transport.now_us() / 1e6
     wall_s = time.perf_counter() - wall0
     flight_rtf = (transport.now_us() - flight_sim0) / 1e6 / (time.perf_counter() - flight_wall0)
@@ -156,6 +174,9 @@ def run(
     for module, rotor, t_fail in fail_rotors:  # how long the owner took to report it
         heard = [t for i, bits, t in result.rotor_reports if i == module and bits >> rotor & 1 and t >= t_fail]
         result.metrics.setdefault("detect_latency_s", float(heard[0] - t_fail) if heard else float("nan"))
+    if interrupted is not None:
+        result.metrics["flown_s"] = float(columns["t"][-1])
+        raise SimInterrupted(result) from interrupted
     return result
 
 
