@@ -26,16 +26,26 @@ static struct hmq_mat33 inverse(struct hmq_mat33 a) {
 
 static float lowpass(float y, float x, float dt, float tau) { return y + (dt / (tau + dt)) * (x - y); }
 
-/* rotor c's signature per newton, scaled by the noise: [A_f e_c / M; I^-1 A_tau e_c] ./ noise */
-static void signature(const struct hmq_structure *s, const struct hmq_mat33 *I_inv, int c, float out[6]) {
+/* rotor c's signature per newton, scaled by the noise: [A_f e_c / M + alpha_c x b; alpha_c] ./ noise with
+ * alpha_c = I^-1 A_tau e_c and b the board's place in S (its accelerometer reads the lever arm too) */
+static void signature(const struct hmq_structure *s, const struct hmq_mat33 *I_inv, struct hmq_vec board, int c,
+                      float out[6]) {
   struct hmq_vec tau = hmq_mkvec(s->A[3][c], s->A[4][c], s->A[5][c]);
   struct hmq_vec alpha = hmq_mvmul(*I_inv, tau);
-  out[0] = s->A[0][c] / s->mass / HMQ_DETECT_NOISE_ACCEL;
-  out[1] = s->A[1][c] / s->mass / HMQ_DETECT_NOISE_ACCEL;
-  out[2] = s->A[2][c] / s->mass / HMQ_DETECT_NOISE_ACCEL;
+  struct hmq_vec lever = hmq_vcross(alpha, board);
+  out[0] = (s->A[0][c] / s->mass + lever.x) / HMQ_DETECT_NOISE_ACCEL;
+  out[1] = (s->A[1][c] / s->mass + lever.y) / HMQ_DETECT_NOISE_ACCEL;
+  out[2] = (s->A[2][c] / s->mass + lever.z) / HMQ_DETECT_NOISE_ACCEL;
   out[3] = alpha.x / HMQ_DETECT_NOISE_ALPHA;
   out[4] = alpha.y / HMQ_DETECT_NOISE_ALPHA;
   out[5] = alpha.z / HMQ_DETECT_NOISE_ALPHA;
+}
+
+/* the module's board (its centre, where its IMU is) in S: the mean of its four rotors (at (+-d, +-d, 0)) */
+static struct hmq_vec board_in_S(const struct hmq_structure *s, int module) {
+  struct hmq_vec sum = hmq_vzero();
+  for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) sum = hmq_vadd(sum, s->rotor_pos[HMQ_ROTORS_PER_MODULE * module + j]);
+  return hmq_vscl(1.0f / HMQ_ROTORS_PER_MODULE, sum);
 }
 
 uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int module, uint32_t failed,
@@ -46,7 +56,8 @@ uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int
     hmq_detect_reset(d);
     d->running = true;
     d->I_inv = inverse(s->inertia);
-    for (int c = 0; c < n; c++) signature(s, &d->I_inv, c, d->sig[c]);
+    d->board = board_in_S(s, module);
+    for (int c = 0; c < n; c++) signature(s, &d->I_inv, d->board, c, d->sig[c]);
     for (int c = 0; c < n; c++) d->u_lag[c] = u[c];
     d->prev_omega = omega;
     return 0;
@@ -62,7 +73,10 @@ uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int
   struct hmq_vec Iw = hmq_mvmul(s->inertia, omega);
   struct hmq_vec tau = hmq_vsub(hmq_mkvec(w[3], w[4], w[5]), hmq_vcross(omega, Iw));
   struct hmq_vec alpha_p = hmq_mvmul(d->I_inv, tau);
-  float pred[6] = {w[0] / s->mass, w[1] / s->mass, w[2] / s->mass, alpha_p.x, alpha_p.y, alpha_p.z};
+  /* at the board b: a_com + alpha x b + omega x (omega x b) */
+  struct hmq_vec lever = hmq_vadd(hmq_vcross(alpha_p, d->board), hmq_vcross(omega, hmq_vcross(omega, d->board)));
+  float pred[6] = {w[0] / s->mass + lever.x, w[1] / s->mass + lever.y, w[2] / s->mass + lever.z,
+                   alpha_p.x, alpha_p.y, alpha_p.z};
   /* measured */
   struct hmq_vec alpha_m = hmq_vscl(1.0f / dt_s, hmq_vsub(omega, d->prev_omega));
   d->prev_omega = omega;

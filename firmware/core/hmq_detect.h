@@ -4,15 +4,16 @@
  *
  *   measured   y = [specific force (accelerometer, in S); angular acceleration
  *                   (the gyro's rate in S, differenced)]
- *   predicted  y_p = [A_f u_l / M; I^-1 (A_tau u_l - w x I w)]
+ *   predicted  y_p = [A_f u_l / M + alpha x b + w x (w x b); alpha = I^-1 (A_tau u_l - w x I w)]
  *
- * with u_l the commanded thrusts of every rotor of the structure (the module
+ * with b the module's board (its IMU, the module's centre) in S, and u_l the
+ * commanded thrusts of every rotor of the structure (the module
  * solves the whole allocation, so it knows them) through a first-order lag of
  * HMQ_DETECT_ROTOR_TAU. Both go through the same low-pass (HMQ_DETECT_FAST_TAU),
  * and the residual r = y - y_p is taken against its own slow average
  * (HMQ_DETECT_SLOW_TAU), so a steady mismatch (sensor bias, a mass or thrust
  * error) never looks like a failure; a rotor that stops makes r jump to -s_k,
- * s_k = [A_f e_k / M; I^-1 A_tau e_k] u_l,k, what rotor k was giving.
+ * s_k = [A_f e_k / M + alpha_k x b; alpha_k = I^-1 A_tau e_k] u_l,k, what rotor k was giving.
  *
  * For every rotor k still in the allocation the deficit d_k = -(s_k . r) /
  * (s_k . s_k) (weighted by the noise scales) and how much of r it explains are
@@ -47,6 +48,7 @@ struct hmq_detect {
   bool running;
   float time_s;                          /* since the detector started */
   struct hmq_mat33 I_inv;                /* 1/(kg m^2): the structure's inverse inertia, in S */
+  struct hmq_vec board;                  /* m: the module's board (its IMU) in S */
   float sig[HMQ_MAX_ROTORS][6];          /* each rotor's signature per newton, over the noise scales */
   struct hmq_vec prev_omega;             /* rad/s, S */
   float u_lag[HMQ_MAX_ROTORS];           /* N: the model of what each rotor gives */
