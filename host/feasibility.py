@@ -48,19 +48,43 @@ def _vee(m: np.ndarray) -> np.ndarray:
     return np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]) / 2.0
 
 
+def repeats_after(traj: Trajectory) -> float | None:
+    """The segment-local time (s) from which the reference repeats itself with traj.period, or None.
+
+    What repeats is the whole reference (position, velocity, acceleration, attitude), so its wrench
+    does too: one period past that time holds every wrench the segment will ever ask for. A turning
+    yaw changes the wrench in the structure's frame, so yaw_rate != 0 repeats nothing here.
+    """
+    if traj.yaw_rate != 0.0:
+        return None
+    if traj.kind == "rectangle":
+        return traj.period  # the first loop has no previous loop's last side running into it
+    if traj.kind == "circle" or (traj.kind == "helix" and traj.period_z == traj.period):
+        return traj.ramp  # after the ramp the phase runs at 2 pi / period (hmq_traj.c)
+    if traj.kind == "goto":
+        return traj.period  # at rest at its target from then on
+    return None
+
+
 def sample_times(segments: Sequence[tuple[float, Trajectory]], horizon_s: float | None) -> list[tuple[float, int, float]]:
-    """(program time, segment, segment-local time) every SAMPLE_S over the program's whole length."""
+    """(program time, segment, segment-local time) every SAMPLE_S over the program's whole length.
+
+    A segment whose reference repeats (repeats_after) is sampled to one period past that time only:
+    the rest asks for nothing new, and a 3000 s circle is checked as fast as a 30 s one.
+    """
     out: list[tuple[float, int, float]] = []
     start = 0.0
     for k, (duration, traj) in enumerate(segments):
         last = k == len(segments) - 1
         # an open-ended segment (duration 0) runs to the horizon, counted from the program's start
         length = duration if duration > 0 else max(SAMPLE_S, (OPEN_ENDED_S if horizon_s is None else horizon_s) - start)
-        n = max(1, int(math.ceil(length / SAMPLE_S - 1e-9)))
+        repeat = repeats_after(traj)
+        sampled = length if repeat is None else min(length, repeat + traj.period)
+        n = max(1, int(math.ceil(sampled / SAMPLE_S - 1e-9)))
         if traj.kind == "hover" and traj.yaw_rate == 0.0:
             n = 2  # a still reference: its wrench is the same all along
-        for i in range(n + (1 if last else 0)):  # evenly spaced, the segment's end once
-            local = length * i / n
+        for i in range(n + (1 if last or sampled < length else 0)):  # evenly spaced, the sampled span's end once
+            local = (sampled if sampled < length else length) * i / n
             out.append((start + local, k, local))
         start += length
     return out

@@ -94,3 +94,45 @@ def test_rect6_at_period_6_tracks_under_4_cm() -> None:
     report(f"rect6 period 6, 22 s: {1e3 * r.metrics['pos_rmse_m']:.1f} mm RMSE, rotors at a bound "
            f"{100 * r.metrics['saturation_fraction']:.1f} % of rotor steps; module 1 flew {m.bounded_steps} steps on "
            f"the bounded allocation, {m.short_steps} short of the wrench")  # fmt: skip
+
+
+REPEATING = [
+    "circle:z=1,radius=0.4,period=5,ramp=2",
+    "rectangle:length=1.2,width=0.8,period=6,z=1,corner=0.3",
+    "helix:radius=0.3,period_xy=7,period_z=7,z_min=0.6,z_max=1.2,ramp=1.5",
+    "goto",  # not a spec of its own: a program's move between segments
+]
+GOTO = Trajectory(kind="goto", x=1.0, y=0.5, z=1.2, x0=0.0, y0=0.0, z0=1.0, period=4.0)
+
+
+@pytest.mark.parametrize("spec", REPEATING)
+def test_a_reference_said_to_repeat_repeats(spec: str) -> None:
+    """The premise of sampling one period only (feasibility.repeats_after), held to the C trajectories."""
+    from hmodquad.feasibility import repeats_after
+
+    traj = GOTO if spec == "goto" else parse_trajectory_spec(spec)
+    start = repeats_after(traj)
+    assert start is not None
+    rng = np.random.default_rng(1)
+    times = start + rng.uniform(0.0, 12 * traj.period, 200)
+    folded = start + np.mod(times - start, traj.period)
+    a, b = traj.sample(times), traj.sample(folded)
+    # float32 time near 100 s is good to 2^-24 * 100 = 6e-6 s; times the references' derivatives here
+    # (speed < 2 m/s, acceleration < 5 m/s^2, jerk < 30 m/s^3) that is below 2e-4 in every field
+    for key in ("pos", "vel", "acc"):
+        np.testing.assert_allclose(a[key], b[key], atol=2e-4, err_msg=key)
+    assert not np.allclose(traj.sample(times + 0.3 * traj.period)["pos"], a["pos"], atol=1e-2) or traj.kind == "goto"
+
+
+def test_a_long_program_is_judged_on_one_period_with_the_same_verdict() -> None:
+    s = build(preset_structure("rect6"))
+    for period, feasible in ((6, True), (4, False)):
+        traj = parse_trajectory_spec(RECT.format(period))
+        short = check_program(s, [(0.0, traj)], horizon_s=22.0)
+        long = check_program(s, [(0.0, traj)], horizon_s=3000.0)
+        assert short.feasible == long.feasible == feasible
+        assert (long.time_s, long.axis) == (short.time_s, short.axis)
+        assert long.samples <= 2 * period / 0.01 + 2  # one period past the first loop, not 300,000 samples
+    turning = parse_trajectory_spec("circle:z=1,radius=0.3,period=8,yaw_rate=40,ramp=2")
+    t, _ = required_wrenches(s, [(0.0, turning)], horizon_s=40.0)
+    assert len(t) == 4001  # a turning yaw repeats nothing: every sample is checked
