@@ -150,10 +150,22 @@ $(FUZZ_PRELUDES): firmware/fuzz/make_seeds.py $(VENV)/.installed $(LIB)
 	@mkdir -p $(dir $@) $(FUZZ_CORPUS)
 	$(VPY) firmware/fuzz/make_seeds.py $(FUZZ_CORPUS) $@
 
-$(FUZZ_BIN): firmware/fuzz/fuzz_module.c $(FUZZ_PRELUDES) $(CORE_SRC) $(CORE_HDR) Makefile | clang
+# The numerical files are built without libFuzzer's comparison tracing: it took 45 % of the time
+# there (every float loop's 64-bit compares) and guides nothing the coverage counters do not; the
+# packet, upload and mode files keep it, so the fuzzer still learns message types and lengths.
+FUZZ_NO_CMP := hmq_alloc hmq_control hmq_detect hmq_estimator hmq_fframe hmq_linalg hmq_monitor \
+               hmq_structure hmq_traj hmq_wls
+FUZZ_CFLAGS := -std=gnu11 -g -O1 -fsanitize=address,undefined -fno-sanitize-recover=undefined -I$(CORE_DIR)
+FUZZ_OBJS := $(patsubst $(CORE_DIR)/%.c,$(BUILD)/fuzz/obj/%.o,$(CORE_SRC))
+
+$(BUILD)/fuzz/obj/%.o: $(CORE_DIR)/%.c $(CORE_HDR) Makefile | clang
 	@mkdir -p $(dir $@)
-	clang -std=gnu11 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined \
-	  -I$(CORE_DIR) -I$(dir $(FUZZ_PRELUDES)) -o $@ firmware/fuzz/fuzz_module.c $(CORE_SRC) -lm
+	clang $(FUZZ_CFLAGS) -fsanitize=fuzzer-no-link \
+	  $(if $(filter $*,$(FUZZ_NO_CMP)),-fno-sanitize-coverage=trace-cmp) -c $< -o $@
+
+$(FUZZ_BIN): firmware/fuzz/fuzz_module.c $(FUZZ_PRELUDES) $(FUZZ_OBJS) $(CORE_HDR) Makefile | clang
+	@mkdir -p $(dir $@)
+	clang $(FUZZ_CFLAGS) -fsanitize=fuzzer -I$(dir $(FUZZ_PRELUDES)) -o $@ firmware/fuzz/fuzz_module.c $(FUZZ_OBJS) -lm
 
 fuzz: setup $(FUZZ_BIN)
 	$(FUZZ_BIN) -max_total_time=$(FUZZ_SECONDS) -print_final_stats=1 -max_len=4096 -artifact_prefix=$(BUILD)/fuzz/ $(FUZZ_CORPUS)

@@ -11,17 +11,19 @@
  *   0 PACKET  [len u8][len bytes]         one raw packet (anything at all)
  *   1 UPLOAD  [kind u8][len u16][bytes]   a whole upload, CRC fixed by the harness, so
  *                                         mutations reach the decoded configuration and program
- *   2 STEPS   [n u8][gyro 3 x i16][acc 3 x i16]  n % 32 + 1 control steps with those sensors
+ *   2 STEPS   [n u8][gyro 3 x i16][acc 3 x i16]  n % 8 + 1 control steps with those sensors
  *                                         (0.01 rad/s and 0.01 m/s^2 units: up to +-327)
  *   3 JUMP    [delta i32]                 the local clock jumps (backwards too)
  *   4 GAINS   [sizeof(struct hmq_gains) bytes]   raw bits: NaN, huge, negative
  *   5 LIMITS  [sizeof(struct hmq_limits) bytes]
  *   6 MOTORS  [u8]                        the platform allows the motors or not
- *   7 BEACONS [n u8][skew i16][flags u8]  n % 32 + 1 beacons 10 ms apart (and an RTT), host time
+ *   7 BEACONS [n u8][skew i16][flags u8]  n % 8 + 1 beacons 10 ms apart (and an RTT), host time
  *                                         = local - offset + skew: how a host reaches sync
  *   8 POSE    [x y z i16 mm][quat u32][age u16 (10 us)]  a mocap packet stamped in the
  *                                         module's own structure time minus age
  *   9 START   [delta i32 us]              START at the module's structure time plus delta
+ * Operations are short (HMQ_FUZZ_OP_MAX steps or beacons at most) so that one
+ * execution is quick; longer runs are sequences of them, and the preludes.
  * Invariants (a trap on violation):
  *   - every output finite and in [0, 1]; zero unless the mode runs the motors;
  *   - FLYING or LANDING only with a synchronised clock and a fresh pose;
@@ -80,6 +82,8 @@ static bool runs_motors(const struct hmq_module *m) {
   return m->mode == HMQ_MODE_FLYING || m->mode == HMQ_MODE_LANDING ||
          (m->mode == HMQ_MODE_FAILSAFE && m->failsafe_phase != HMQ_FAILSAFE_DOWN);
 }
+
+#define HMQ_FUZZ_OP_MAX 8u /* make_seeds.py's OP_MAX */
 
 static void check_state(struct harness *h, bool after_step) {
   const struct hmq_module *m = &module;
@@ -215,7 +219,7 @@ static void run_ops(struct harness *hp, struct cursor c) {
         break;
       }
       case 2: {
-        unsigned n = u8(&c) % 32u + 1u;
+        unsigned n = u8(&c) % HMQ_FUZZ_OP_MAX + 1u;
         float v[6];
         for (int k = 0; k < 6; k++) v[k] = 0.01f * (float)(int16_t)u16(&c);
         steps(&h, n, hmq_mkvec(v[0], v[1], v[2]), hmq_mkvec(v[3], v[4], v[5]));
@@ -242,7 +246,7 @@ static void run_ops(struct harness *hp, struct cursor c) {
         hmq_module_set_motors_allowed(&module, u8(&c) & 1u);
         break;
       case 7: {
-        unsigned n = u8(&c) % 32u + 1u;
+        unsigned n = u8(&c) % HMQ_FUZZ_OP_MAX + 1u;
         int16_t skew = (int16_t)u16(&c);
         beacons(&h, n, skew, u8(&c));
         break;

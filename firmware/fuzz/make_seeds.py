@@ -25,8 +25,15 @@ def upload(kind: int, data: bytes) -> bytes:
     return bytes([UPLOAD, kind]) + struct.pack("<H", len(data)) + data
 
 
+OP_MAX = 8  # the most steps or beacons one operation runs (fuzz_module.c: n % 8 + 1)
+
+
+def _chunks(n: int) -> list[int]:
+    return [min(OP_MAX, n - k) for k in range(0, n, OP_MAX)]
+
+
 def steps(n: int, sensors: bytes = REST) -> bytes:
-    return bytes([STEPS, n - 1]) + sensors
+    return b"".join(bytes([STEPS, k - 1]) + sensors for k in _chunks(n))
 
 
 def pose(x_mm: int, y_mm: int, z_mm: int, age_10us: int = 1000, quat: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0)) -> bytes:
@@ -34,7 +41,7 @@ def pose(x_mm: int, y_mm: int, z_mm: int, age_10us: int = 1000, quat: tuple[floa
 
 
 def beacons(n: int, skew_us: int = 0, flags: int = P.BEACON_BROADCAST) -> bytes:
-    return bytes([BEACONS, n - 1]) + struct.pack("<hB", skew_us, flags)
+    return b"".join(bytes([BEACONS, k - 1]) + struct.pack("<hB", skew_us, flags) for k in _chunks(n))
 
 
 def gains(g: Gains) -> bytes:
