@@ -48,6 +48,10 @@ class Tilt(C.Structure):
     _fields_ = [("roll", C.c_float), ("pitch", C.c_float)]
 
 
+class Motor(C.Structure):
+    _fields_ = [("curve", C.c_float * 3), ("idle", C.c_float)]
+
+
 class ModuleParams(C.Structure):
     _fields_ = [
         ("mass", C.c_float),
@@ -57,6 +61,8 @@ class ModuleParams(C.Structure):
         ("km_over_kf", C.c_float),
         ("has_inertia", C.c_bool),
         ("inertia", Mat33),
+        ("has_motor", C.c_bool),
+        ("motor", Motor * ROTORS_PER_MODULE),
     ]
 
 
@@ -88,6 +94,7 @@ class Structure(C.Structure):
         ("min_thrust", C.c_float * MAX_ROTORS),
         ("km_over_kf", C.c_float * MAX_ROTORS),
         ("A", (C.c_float * LA_MAX_COLS) * LA_MAX_ROWS),
+        ("motor", Motor * MAX_ROTORS),
     ]
 
 
@@ -342,6 +349,10 @@ _SIGNATURES: dict[str, tuple[object, list[object]]] = {
     "hmq_svd_rank": (C.c_int, [_P(Svd), C.c_float]),
     "hmq_svd_pinv": (None, [_P(Svd), C.c_float, _P((C.c_float * LA_MAX_ROWS) * LA_MAX_COLS)]),
     "hmq_config_build": (C.c_int, [_P(StructureSpec), _P(Config), _P(C.c_int)]),
+    "hmq_motor_linear": (None, [_P(Motor), C.c_float]),
+    "hmq_motor_validate": (C.c_int, [_P(Motor)]),
+    "hmq_motor_thrust": (C.c_float, [_P(Motor), C.c_float]),
+    "hmq_motor_command": (C.c_float, [_P(Motor), C.c_float]),
     "hmq_module_balance": (C.c_int, [_P(ModuleSpec), _P(Balance)]),
     "hmq_rmodule_tilt": (C.c_int, [Vec, _P(Tilt)]),
     "hmq_gains_default": (None, [_P(Gains)]),

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from .allocation import F_AXES, margins
+from .motor import command
 from .structure import Structure, module_balance
 
 
@@ -21,6 +22,21 @@ def euler_zyx_deg(R: np.ndarray) -> tuple[float, float, float]:
 
 def _rows(a: np.ndarray, digits: int = 6) -> list[list[float]]:
     return [[round(float(v), digits) + 0.0 for v in row] for row in np.atleast_2d(a)]
+
+
+def _motor_report(s: Structure, module: int) -> dict[str, Any]:
+    """The module's rotors as the mixer's last stage sees them (the linear model when the file gives none)."""
+    rotors = range(4 * module, 4 * module + 4)
+    curves = [_rows(s.thrust_curves[c])[0] for c in rotors]
+    hover = [round(float(command(s.thrust_curves[c], s.hover.thrusts[c])), 6) for c in rotors]
+    return {
+        "model": "curve" if s.spec.modules[module].params.motor is not None else "linear",
+        "thrust_curve": curves,  # M1..M4, N: [c0, c1, c2]
+        "idle": round(float(s.idle[4 * module]), 6),
+        "max_thrust": [round(float(s.max_thrust[c]), 6) for c in rotors],
+        "min_thrust": [round(float(s.min_thrust[c]), 6) for c in rotors],
+        "hover_command": hover,  # the board's command u at hover
+    }
 
 
 def design_report(s: Structure) -> dict[str, Any]:
@@ -40,6 +56,8 @@ def design_report(s: Structure) -> dict[str, Any]:
                 "torque_at_unit_thrust": _rows(b.torque)[0],
                 "thrust_axis": _rows(axis)[0],
                 "hover_thrust_n": _rows(s.hover.thrusts[4 * i : 4 * i + 4])[0],
+                "board": m.params.board,
+                "motor": _motor_report(s, i),
             }
         )
     return {
@@ -119,4 +137,25 @@ def format_report(r: dict[str, Any]) -> str:
             f"    {m['name']:<{width}}  at {vec(m['position'])} m, yaw {m['yaw_deg']:+.0f} deg, "
             f"thrust axis {vec(m['thrust_axis'], '{:+.3f}')}: {state}"
         )
+        if m["motor"]["model"] != "linear" or m["board"]:  # files without motors print as they always did
+            lines.append(f"    {'':<{width}}  {_motor_line(m)}")
     return "\n".join(lines)
+
+
+def _curve_text(c: list[float]) -> str:
+    return f"T(u) = {c[0]:.4g} + {c[1]:.4g} u + {c[2]:.4g} u^2 N"
+
+
+def _motor_line(m: dict[str, Any]) -> str:
+    mo = m["motor"]
+    board = f"{m['board']}, " if m["board"] else ""
+    curves = mo["thrust_curve"]
+    if all(c == curves[0] for c in curves):
+        curve = _curve_text(curves[0])
+    else:
+        curve = "; ".join(f"M{j + 1} {_curve_text(c)}" for j, c in enumerate(curves))
+    if mo["model"] == "linear":
+        curve += " (linear: no motor model)"
+    hover = mo["hover_command"]
+    return (f"motor {board}{curve}, idle {mo['idle']:.4f} (T {min(mo['min_thrust']):.4g} N), "
+            f"hover at u = {min(hover):.3f}..{max(hover):.3f}")  # fmt: skip

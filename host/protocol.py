@@ -23,7 +23,8 @@ VERSION = 1
 MTU = 30
 HEADER = 2
 CHUNK_DATA = 25
-UPLOAD_FORMAT = 1
+UPLOAD_FORMAT = 1  # the program's format, and the configuration's without motor models
+CONFIG_FORMAT_LINEAR, CONFIG_FORMAT = 1, 2  # 2: a has_motor byte per module (hmq_upload.h)
 UPLOAD_CONFIG, UPLOAD_PROGRAM = 1, 2
 PROGRAM_MAX = 8
 MOCAP_RANGE_M = 32.767  # int16 millimetres
@@ -407,13 +408,17 @@ def _f32(*values: float) -> bytes:
 
 
 def encode_config(spec: StructureSpec, module_index: int) -> bytes:
-    """The configuration upload for one module (hmq_upload.h's layout)."""
+    """The configuration upload for one module (hmq_upload.h's layout).
+
+    Format 1 when no module has a motor model (what modules without motor models take), else 2.
+    """
     n = len(spec.modules)
     if not 1 <= n <= 8:
         raise ProtocolError(f"a structure has 1 to 8 modules, got {n}")
     if not 0 <= module_index < n:
         raise ProtocolError(f"module index {module_index} outside 0..{n - 1}")
-    out = bytearray((UPLOAD_FORMAT, module_index, n))
+    fmt = CONFIG_FORMAT if any(m.params.motor is not None for m in spec.modules) else CONFIG_FORMAT_LINEAR
+    out = bytearray((fmt, module_index, n))
     for m in spec.modules:
         p = m.params
         out += _f32(m.position[0], m.position[1], m.yaw)
@@ -426,6 +431,14 @@ def encode_config(spec: StructureSpec, module_index: int) -> bytes:
             I = p.inertia
             out.append(1)
             out += _f32(I[0][0], I[1][1], I[2][2], I[0][1], I[0][2], I[1][2])
+        if fmt == CONFIG_FORMAT:
+            if p.motor is None:
+                out.append(0)
+            else:
+                out.append(1)
+                out += _f32(p.motor.idle)
+                for curve in p.motor.curves:
+                    out += _f32(*curve)
     return bytes(out)
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import _native as N
+from .motor import MotorModel
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
@@ -38,6 +39,8 @@ class ModuleParams:
     max_thrust: tuple[float, float, float, float]  # N per rotor, M1..M4
     km_over_kf: float  # m, drag torque per newton of thrust
     inertia: tuple[Vec3, Vec3, Vec3] | None = None  # kg m^2 about the module COM; None: solid cuboid
+    motor: MotorModel | None = None  # None: linear rotors, T(u) = max_thrust u, idle 0; else max_thrust = T(1)
+    board: str | None = None  # a hmodquad.boards name ("bolt", "cf2", ...); None: the simulator's ideal actuator
 
     @classmethod
     def default(cls) -> ModuleParams:
@@ -80,6 +83,10 @@ class ModuleSpec:
     def from_c(cls, name: str, m: N.ModuleSpec) -> ModuleSpec:
         p = m.params
         inertia = _mat(p.inertia) if p.has_inertia else None
+        motor = None
+        if p.has_motor:
+            curves = tuple(tuple(float(v) for v in p.motor[j].curve) for j in range(4))
+            motor = MotorModel(curves, float(p.motor[0].idle))  # type: ignore[arg-type]
         params = ModuleParams(
             mass=float(p.mass),
             size=(float(p.size[0]), float(p.size[1]), float(p.size[2])),
@@ -87,6 +94,7 @@ class ModuleSpec:
             max_thrust=tuple(float(v) for v in p.max_thrust),  # type: ignore[arg-type]
             km_over_kf=float(p.km_over_kf),
             inertia=None if inertia is None else tuple(tuple(float(v) for v in row) for row in inertia),  # type: ignore[arg-type]
+            motor=motor,
         )
         tilts = tuple((float(t.roll), float(t.pitch)) for t in m.tilt)
         return cls(name, (float(m.x), float(m.y)), float(m.yaw), tilts, params)  # type: ignore[arg-type]
@@ -110,6 +118,12 @@ class ModuleSpec:
             for r in range(3):
                 for c in range(3):
                     m.params.inertia.m[r][c] = p.inertia[r][c]
+        m.params.has_motor = p.motor is not None
+        if p.motor is not None:
+            for j, curve in enumerate(p.motor.curves):
+                for k in range(3):
+                    m.params.motor[j].curve[k] = curve[k]
+                m.params.motor[j].idle = p.motor.idle
         return m
 
 
@@ -182,8 +196,10 @@ class Structure:
     A: np.ndarray  # 6 x 4n design matrix
     rotor_positions: np.ndarray  # m, 4n x 3, in S
     rotor_axes: np.ndarray  # 4n x 3, unit thrust directions in S
-    max_thrust: np.ndarray  # N, 4n
-    min_thrust: np.ndarray  # N, 4n: the least an armed rotor gives (0 without a motor model)
+    max_thrust: np.ndarray  # N, 4n: T(1)
+    min_thrust: np.ndarray  # N, 4n: T(idle), the least an armed rotor gives (0 without a motor model)
+    thrust_curves: np.ndarray  # N, 4n x 3: each rotor's (c0, c1, c2), T(u) = c0 + c1 u + c2 u^2
+    idle: np.ndarray  # 4n: each rotor's idle command
     sigma_force: np.ndarray  # singular values of A_f
     sigma: np.ndarray  # singular values of A
     rank_force: int
@@ -247,6 +263,8 @@ def build(spec: StructureSpec) -> Structure:
         rotor_axes=np.array([[a.x, a.y, a.z] for a in s.rotor_axis[:n]]),
         max_thrust=np.array(s.max_thrust[:n], dtype=np.float64),
         min_thrust=np.array(s.min_thrust[:n], dtype=np.float64),
+        thrust_curves=np.array([list(s.motor[c].curve) for c in range(n)], dtype=np.float64),
+        idle=np.array([s.motor[c].idle for c in range(n)], dtype=np.float64),
         sigma_force=np.array(cfg.f.sigma[:], dtype=np.float64),
         sigma=np.array(cfg.sigma[:], dtype=np.float64),
         rank_force=int(cfg.f.rank_force),

@@ -75,7 +75,7 @@ static size_t put_f32s(uint8_t *p, const float *v, int n) {
 /* the configuration upload of a spec for one module (hmq_upload.h's layout) */
 static size_t encode_config(const struct hmq_structure_spec *spec, uint8_t index, uint8_t *out) {
   size_t k = 0;
-  out[k++] = HMQ_UPLOAD_FORMAT;
+  out[k++] = HMQ_CONFIG_FORMAT_LINEAR;
   out[k++] = index;
   out[k++] = spec->n_modules;
   for (int i = 0; i < spec->n_modules; i++) {
@@ -98,7 +98,7 @@ static size_t encode_config(const struct hmq_structure_spec *spec, uint8_t index
 /* a one-segment hover program at z = 1 m */
 static size_t encode_hover_program(uint8_t *out) {
   size_t k = 0;
-  out[k++] = HMQ_UPLOAD_FORMAT;
+  out[k++] = HMQ_PROGRAM_FORMAT;
   out[k++] = 1;
   float duration = 0.0f;
   k += put_f32s(out + k, &duration, 1);

@@ -188,9 +188,12 @@ int hmq_control_module(const struct hmq_config *c, const struct hmq_gains *g, co
     int r = first + j;
     float u = work->u[r];
     if (work->bounded && (u <= work->lo[r] || u >= work->hi[r])) mask |= (uint8_t)(1u << j);
-    /* the allocation keeps u within the rotor's range; the clip only guards the board's [0, 1] */
-    forces[j] = hmq_clampf(u / c->s.max_thrust[r], 0.0f, 1.0f);
   }
+  /* the last stage (contract 1): each rotor's thrust (N), which the allocation keeps within
+   * [min_thrust, max_thrust] = [T(idle), T(1)], to the board's command u in [0, 1] through its
+   * motor curve; without a motor model u = thrust / max_thrust clipped to [0, 1], as before */
+  for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++)
+    forces[j] = hmq_motor_command(&c->s.motor[first + j], work->u[first + j]);
   if (saturated) *saturated = mask;
   return HMQ_OK;
 }

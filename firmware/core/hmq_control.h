@@ -39,10 +39,13 @@
  *
  * Two entry points with the same law: hmq_control_structure() gives all 4n
  * rotor thrusts (N) of the pseudo-inverse, unbounded (the paper's equations),
- * hmq_control_module() one module's four, as normalised forces (thrust / max
- * thrust) for the firmware's force mode: the decentralized mixer. Each module
- * allocates the whole structure's wrench within every rotor's range (the same
- * problem on every module, from its own wrench) and applies its own four.
+ * hmq_control_module() one module's four, as the board's commands u in [0, 1]
+ * for the firmware's force mode: the decentralized mixer. Its two stages:
+ * each module allocates the whole structure's wrench within every rotor's
+ * range [min_thrust, max_thrust] (= [T(idle), T(1)]; [0, max_thrust] without
+ * a motor model), the same problem on every module from its own wrench, and
+ * applies its own four; each thrust then becomes u through the rotor's motor
+ * curve (hmq_motor_command: without a model u = thrust / max_thrust).
  */
 #ifndef HMQ_CONTROL_H
 #define HMQ_CONTROL_H
@@ -106,11 +109,11 @@ int hmq_control_structure(const struct hmq_config *c, const struct hmq_gains *g,
                           float u[HMQ_MAX_ROTORS]);
 
 /*
- * One module's four normalised forces (M1..M4) in [0, 1] from the bounded
- * allocation; work (required) holds the failed rotors and the solver's state
- * and gets every rotor's thrust; saturated (may be NULL) gets bit j set when
- * the pseudo-inverse left a range and rotor j ends at a bound of its own;
- * out may be NULL.
+ * One module's four board commands (M1..M4) in [0, 1] from the bounded
+ * allocation, through each rotor's motor curve; work (required) holds the
+ * failed rotors and the solver's state and gets every rotor's thrust (N);
+ * saturated (may be NULL) gets bit j set when the pseudo-inverse left a range
+ * and rotor j ends at a bound of its own; out may be NULL.
  */
 int hmq_control_module(const struct hmq_config *c, const struct hmq_gains *g, const struct hmq_state *x,
                        const struct hmq_reference *ref, int module, struct hmq_alloc_work *work,

@@ -29,6 +29,8 @@ const char *hmq_strerror(int err) {
     case HMQ_ERR_HOVER: return "the structure cannot hover within its rotors' thrust limits";
     case HMQ_ERR_GATED: return "a pose too far from the prediction: gated";
     case HMQ_ERR_STALE: return "measurement older than the previous one or than the history kept";
+    case HMQ_ERR_MOTOR_CURVE: return "thrust curve must have T(0) >= 0 N, increase on [0, 1] and end at max_thrust";
+    case HMQ_ERR_MOTOR_IDLE: return "motor idle command must lie in [0, 1)";
     case HMQ_ERR_PACKET_LENGTH: return "packet length wrong for its type";
     case HMQ_ERR_PACKET_VERSION: return "packet of another protocol version";
     case HMQ_ERR_PACKET_TYPE: return "unknown packet type";

@@ -34,6 +34,9 @@ enum hmq_error {
   HMQ_ERR_HOVER = -24,           /* the structure cannot hover within its rotors' limits */
   HMQ_ERR_STALE = -25,           /* a measurement older than the last one or than the history */
   HMQ_ERR_GATED = -26,           /* a pose too far from the prediction: not used */
+  /* the motor model (hmq_motor.h) */
+  HMQ_ERR_MOTOR_CURVE = -30,     /* a thrust curve with T(0) < 0, decreasing on [0, 1], or T(1) not its max_thrust */
+  HMQ_ERR_MOTOR_IDLE = -31,      /* an idle command outside [0, 1) */
   /* the module runtime and its protocol */
   HMQ_ERR_PACKET_LENGTH = -40,   /* too short, too long, or not this type's size */
   HMQ_ERR_PACKET_VERSION = -41,  /* another protocol version */

@@ -57,6 +57,14 @@ static int validate_module(const struct hmq_module_spec *m) {
   if (p->has_inertia)
     for (int k = 0; k < 3; k++)
       if (p->inertia.m[k][k] > HMQ_MODULE_MAX_INERTIA) return HMQ_ERR_INERTIA;
+  if (p->has_motor) {
+    for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
+      int err = hmq_motor_validate(&p->motor[j]);
+      if (err) return err;
+      float t1 = hmq_motor_thrust(&p->motor[j], 1.0f); /* the model and max_thrust must say the same */
+      if (fabsf(t1 - p->max_thrust[j]) > HMQ_MOTOR_MAX_TOL * p->max_thrust[j]) return HMQ_ERR_MOTOR_CURVE;
+    }
+  }
   const float half_pi = 0.5f * HMQ_PI + 1e-6f;
   for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++)
     if (fabsf(m->tilt[j].roll) > half_pi || fabsf(m->tilt[j].pitch) > half_pi) return HMQ_ERR_TILT;
@@ -193,7 +201,9 @@ int hmq_structure_build(const struct hmq_structure_spec *spec, struct hmq_struct
       s->rotor_axis[c] = axis;
       s->rotor_kappa[c] = kappa;
       s->max_thrust[c] = p->max_thrust[j];
-      s->min_thrust[c] = 0.0f; /* no motor model: a rotor can give anything down to nothing */
+      if (p->has_motor) s->motor[c] = p->motor[j];
+      else hmq_motor_linear(&s->motor[c], p->max_thrust[j]);
+      s->min_thrust[c] = hmq_motor_thrust(&s->motor[c], s->motor[c].idle);
       s->km_over_kf[c] = p->km_over_kf;
       /* eqs. (fstructure)-(Acomponents): column c is [axis; p x axis + kappa km/kf axis] */
       struct hmq_vec tau = hmq_vadd(hmq_vcross(pos, axis), hmq_vscl(kappa * p->km_over_kf, axis));

@@ -29,6 +29,7 @@
 
 #include "hmq_linalg.h"
 #include "hmq_math.h"
+#include "hmq_motor.h"
 
 #define HMQ_MAX_MODULES 8
 #define HMQ_ROTORS_PER_MODULE 4
@@ -45,6 +46,8 @@
 
 /* a module is balanced when its torque at u = 1 is below this (N m per N of thrust) */
 #define HMQ_BALANCE_TOL 1e-4f
+/* a motor model's T(1) and the module's max_thrust agree within this, relative (float32 round-off of a sum) */
+#define HMQ_MOTOR_MAX_TOL 1e-5f
 
 #if HMQ_MAX_ROTORS > HMQ_LA_MAX_COLS
 #error "HMQ_MAX_ROTORS exceeds the linear algebra capacity"
@@ -62,6 +65,10 @@ struct hmq_module_params {
   float km_over_kf;                  /* m, drag torque per thrust */
   bool has_inertia;                  /* else a solid cuboid */
   struct hmq_mat33 inertia;          /* kg m^2, about the module's COM, in M_i */
+  /* else every rotor is linear, T(u) = max_thrust u, idle 0; with a model each
+   * rotor's max_thrust must be its curve's T(1) (within HMQ_MOTOR_MAX_TOL) */
+  bool has_motor;
+  struct hmq_motor motor[HMQ_ROTORS_PER_MODULE]; /* M1..M4 */
 };
 
 struct hmq_module_spec {
@@ -88,6 +95,7 @@ struct hmq_structure {
   float min_thrust[HMQ_MAX_ROTORS];        /* N, T(idle): an armed rotor never gives less */
   float km_over_kf[HMQ_MAX_ROTORS];        /* m */
   float A[HMQ_LA_MAX_ROWS][HMQ_LA_MAX_COLS]; /* design matrix, columns 0..n_rotors-1 */
+  struct hmq_motor motor[HMQ_MAX_ROTORS];  /* each rotor's curve: the mixer's last stage (hmq_motor.h) */
 };
 
 /* the Crazyflie's drag torque sign of rotor j (0-based, M1..M4) */

@@ -37,7 +37,7 @@ int hmq_decode_config(const uint8_t *data, size_t len, struct hmq_structure_spec
   if (!data || !spec || !module_index) return HMQ_ERR_NULL;
   struct reader r = {data, len, true};
   uint8_t format = rd_u8(&r), index = rd_u8(&r), n = rd_u8(&r);
-  if (!r.ok || format != HMQ_UPLOAD_FORMAT) return HMQ_ERR_UPLOAD_FORMAT;
+  if (!r.ok || (format != HMQ_CONFIG_FORMAT_LINEAR && format != HMQ_CONFIG_FORMAT)) return HMQ_ERR_UPLOAD_FORMAT;
   if (n < 1 || n > HMQ_MAX_MODULES || index >= n) return HMQ_ERR_UPLOAD_FORMAT;
   memset(spec, 0, sizeof(*spec));
   spec->n_modules = n;
@@ -64,6 +64,16 @@ int hmq_decode_config(const uint8_t *data, size_t len, struct hmq_structure_spec
       struct hmq_mat33 I = {{{xx, xy, xz}, {xy, yy, yz}, {xz, yz, zz}}};
       p->inertia = I;
     }
+    uint8_t has_motor = format == HMQ_CONFIG_FORMAT ? rd_u8(&r) : 0;
+    if (has_motor > 1) r.ok = false;
+    p->has_motor = has_motor == 1;
+    if (p->has_motor) {
+      float idle = rd_f32(&r);
+      for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
+        for (int k = 0; k < 3; k++) p->motor[j].curve[k] = rd_f32(&r);
+        p->motor[j].idle = idle; /* one board, one idle */
+      }
+    }
     if (!r.ok) return HMQ_ERR_UPLOAD_FORMAT;
   }
   if (r.left != 0) return HMQ_ERR_UPLOAD_FORMAT;
@@ -75,7 +85,7 @@ int hmq_decode_program(const uint8_t *data, size_t len, struct hmq_program *prog
   if (!data || !program) return HMQ_ERR_NULL;
   struct reader r = {data, len, true};
   uint8_t format = rd_u8(&r), n = rd_u8(&r);
-  if (!r.ok || format != HMQ_UPLOAD_FORMAT || n < 1 || n > HMQ_PROGRAM_MAX) return HMQ_ERR_UPLOAD_FORMAT;
+  if (!r.ok || format != HMQ_PROGRAM_FORMAT || n < 1 || n > HMQ_PROGRAM_MAX) return HMQ_ERR_UPLOAD_FORMAT;
   struct hmq_program p;
   memset(&p, 0, sizeof(p));
   p.n = n;
@@ -111,5 +121,10 @@ uint32_t hmq_config_digest(const struct hmq_config *c) {
     for (int k = 0; k < c->s.n_rotors; k++) crc = digest_value(crc, c->s.A[r][k]);
   for (int k = 0; k < c->s.n_rotors; k++)
     for (int r = 0; r < c->dof; r++) crc = digest_value(crc, c->alloc.pinv[k][r]);
+  for (int k = 0; k < c->s.n_rotors; k++) { /* the actuators: what the mixer's last stage uses */
+    const struct hmq_motor *mo = &c->s.motor[k];
+    crc = digest_value(digest_value(crc, c->s.max_thrust[k]), c->s.min_thrust[k]);
+    crc = digest_value(digest_value(digest_value(digest_value(crc, mo->curve[0]), mo->curve[1]), mo->curve[2]), mo->idle);
+  }
   return crc;
 }
