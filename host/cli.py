@@ -110,7 +110,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     failures = _rotor_failures(args, len(spec.modules))
     progress = _Progress(f"sim {title}", seconds, not args.json)
     link = _sim_link(args)
-    imperfections, gains = _imperfections(args), _gains(args)
+    imperfections, gains = _imperfections(args, spec), _gains(args)
     interrupted: BaseException | None = None
     try:
         result = run(spec, trajectory, seconds, imperfections=imperfections,
@@ -136,6 +136,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
         for module, rotor, t in failures:
             print(f"  module {module + 1} M{rotor + 1} stopped at {t:g} s; its module reported it "
                   f"{m.get('detect_latency_s', float('nan')) * 1e3:.0f} ms later")  # fmt: skip
+        if imperfections.battery_charge is not None or imperfections.true_thrust_curve is not None:
+            c = result.columns
+            vbat = [c[k] for k in c if k.startswith("vbat")]
+            print(f"  actuators: true thrust curve {imperfections.true_thrust_curve or 'as configured'}; battery "
+                  + (f"from {100 * imperfections.battery_charge:.0f} %: {min(v[0] for v in vbat):.2f} V at the start, "
+                     f"{min(v.min() for v in vbat):.2f} V lowest" if imperfections.battery_charge is not None else "ideal"))  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
     return exit_code(interrupted) if interrupted is not None else 0
@@ -264,8 +270,9 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     if not 1 <= args.port <= 65535 - len(spec.modules):
         raise CliError(f"--port {args.port}: ports {args.port}..{args.port + len(spec.modules) - 1} must be valid")
     try:
-        bridge = Bridge(spec, imperfections=_imperfections(args), seed=args.seed,
-                        host=args.host, port=args.port, mocap_out=args.mocap_out, requires_arming=not args.no_arming,
+        bridge = Bridge(spec, imperfections=_imperfections(args, spec), seed=args.seed,
+                        host=args.host, port=args.port, mocap_out=args.mocap_out,
+                        requires_arming=False if args.no_arming else None,
                         fail_rotors=_rotor_failures(args, len(spec.modules)))  # fmt: skip
     except OSError as e:
         raise CliError(str(e)) from e
@@ -400,12 +407,19 @@ def _add_decode_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore
 def _add_world_options(p: argparse.ArgumentParser) -> None:
     """The simulated world's options, the same for hmodquad sim and hmodquad bridge."""
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the imperfections (default 0)")
-    p.add_argument("--ideal", action="store_true", help="turn every imperfection off")
+    p.add_argument("--ideal", action="store_true",
+                   help="turn every imperfection off (--true-thrust-curve and --battery still apply)")  # fmt: skip
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="one Imperfections field, after --ideal, e.g. mass_error=0.1 (repeatable; docs/campaigns.md)")  # fmt: skip
     p.add_argument("--fail-rotor", action="append", default=[], metavar="MODULE:ROTOR@T",
                    help="stop a rotor in the simulated world: 1-based module, rotor 1-4 (M1-M4), at T s of the "
                         "log's time (repeatable)")  # fmt: skip
+    p.add_argument("--true-thrust-curve", metavar="C0,C1,C2",
+                   help="every rotor's true thrust, N at the command u: c0 + c1 u + c2 u^2 (default: the configured "
+                        "curve; not for a CF2); docs/actuators.md")  # fmt: skip
+    p.add_argument("--battery", type=float, metavar="CHARGE",
+                   help="fly on a LiPo charged to this fraction (0..1] that sags with charge and current "
+                        "(default: an ideal supply); needs a board in the structure file; docs/actuators.md")  # fmt: skip
 
 
 def _rotor_failures(args: argparse.Namespace, n_modules: int) -> list[tuple[int, int, float]]:
@@ -426,14 +440,48 @@ def _rotor_failures(args: argparse.Namespace, n_modules: int) -> list[tuple[int,
     return out
 
 
-def _imperfections(args: argparse.Namespace) -> Imperfections:
+def _imperfections(args: argparse.Namespace, spec: StructureSpec) -> Imperfections:
+    from dataclasses import replace
+
     from .sim.overrides import OverrideError, apply_imperfections, parse_assignments
     from .sim.world import Imperfections  # numpy and the simulator only for the commands that simulate
 
     try:
-        return apply_imperfections(Imperfections.ideal() if args.ideal else Imperfections(), parse_assignments(args.set, gains=False))
+        imp = apply_imperfections(Imperfections.ideal() if args.ideal else Imperfections(), parse_assignments(args.set, gains=False))
     except OverrideError as e:
         raise CliError(f"--set {e}") from None
+    curve = _true_thrust_curve(args.true_thrust_curve, spec)
+    if args.battery is not None:
+        if not 0.0 < args.battery <= 1.0:
+            raise CliError(f"--battery: a state of charge in (0, 1], got {args.battery:g}")
+        boardless = [m.name for m in spec.modules if m.params.board is None]
+        if boardless:
+            raise CliError(f"--battery: module {boardless[0]!r} has no board (give board: bolt or cf2 in the structure "
+                           "file); the ideal actuator has no battery")  # fmt: skip
+    return replace(imp, true_thrust_curve=curve if curve is not None else imp.true_thrust_curve,
+                   battery_charge=args.battery if args.battery is not None else imp.battery_charge)  # fmt: skip
+
+
+def _true_thrust_curve(text: str | None, spec: StructureSpec) -> tuple[float, float, float] | None:
+    from .boards import BOARDS
+    from .motor import curve_problem
+
+    if text is None:
+        return None
+    try:
+        curve = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise CliError(f"--true-thrust-curve: {text!r} is not three numbers c0,c1,c2 (N)") from None
+    if len(curve) != 3:
+        raise CliError(f"--true-thrust-curve: {text!r} is not three numbers c0,c1,c2 (N)")
+    problem = curve_problem(curve)
+    if problem is not None:
+        raise CliError(f"--true-thrust-curve: {problem}")
+    for m in spec.modules:
+        if m.params.board is not None and BOARDS[m.params.board].compensated:
+            raise CliError(f"--true-thrust-curve: module {m.name!r} is a {m.params.board}, whose thrust is its "
+                           "firmware's motor-voltage fit (battery compensation), not a curve in u")  # fmt: skip
+    return curve  # type: ignore[return-value]
 
 
 def _gains(args: argparse.Namespace) -> Gains | None:
@@ -460,6 +508,7 @@ Reference (in the repository's docs/ folder):
   docs/flying.md            bridge and fly: the real-flight runbook, motion capture
   docs/runtime.md           what each module does: modes, limits, failsafes
   docs/can.md               a CAN bus: fly over can://, sim --link can, decode, joining a board
+  docs/actuators.md         motor curves, boards, the battery, motor-fit and calibration
   docs/README.md            every page"""
 
 

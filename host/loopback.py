@@ -82,6 +82,8 @@ class LoopbackTransport:
             world.attach(self.modules, links)  # it steps them itself
         elif world is not None:
             self._sensors = world.sensors
+            if hasattr(world, "watch"):
+                world.watch(self.modules)  # the platform arms with its module (the simulated actuators' idle)
         self._now = 0
         self._next_step = 0
         self._events: list[_Event] = []

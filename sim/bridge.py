@@ -36,8 +36,11 @@ from hmodquad.protocol import MODES
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.structure import StructureSpec, build
 
+from hmodquad.boards import BOARDS
+
 from .cworld import CWorld
 from .endpoint import PLATFORM, CrazyflieEndpoint, packet
+from .module_vars import Power
 from .world import Imperfections, radio_links
 
 DEFAULT_PORT = 19850
@@ -87,9 +90,10 @@ class Bridge:
         host: str = "127.0.0.1",
         port: int = DEFAULT_PORT,
         mocap_out: str | None = None,
-        requires_arming: bool = True,
+        requires_arming: bool | None = None,
         fail_rotors: Sequence[tuple[int, int, float]] = (),
     ) -> None:
+        """requires_arming None: each module as its board (a CF2 has no arming; a Bolt, or no board, has)."""
         self.spec = spec
         self.structure = build(spec)
         imp = Imperfections() if imperfections is None else imperfections
@@ -98,18 +102,26 @@ class Bridge:
         w.held, w.has_ground, w.on_ground, w.ground_z = False, True, True, 0.0
         for module, rotor, t_s in fail_rotors:  # (0-based module, rotor M1..M4 = 0..3, s of the log's time)
             self.world.fail_rotor(4 * module + rotor, int(t_s * 1e6))
+        w.arm_with_mode = 0  # the platform is armed when its endpoint is (cflib's arming request)
         for c in range(len(self.structure.max_thrust)):
             w.thrust[c] = 0.0
         links = radio_links(imp, len(spec.modules), seed)
         self.modules = [ModuleRuntime() for _ in spec.modules]
         self.world.attach(self.modules, links)
         self._lib, self._wp = self.world._lib, C.byref(w)
+        def arming(i: int) -> bool:
+            if requires_arming is not None:
+                return requires_arming
+            board = spec.modules[i].params.board
+            return board is None or BOARDS[board].requires_arming
+
         self.endpoints = [
             CrazyflieEndpoint(
                 m,
                 (lambda data, i=i: self._lib.hmq_world_send(self._wp, i, data, len(data), self._arrival_us)),
-                requires_arming=requires_arming,
+                requires_arming=arming(i),
                 on_arming=(lambda armed, i=i: self._lock_motors(i, not armed)),
+                power=(lambda i=i: Power(self.world.battery_voltage(i), self.world.pm_state(i))),
             )
             for i, m in enumerate(self.modules)
         ]
@@ -294,6 +306,8 @@ class Bridge:
             cols[name] = steps["att_ref"][:, k].astype(np.float64)
         for c in range(n_rotors):
             cols[f"u{c // 4 + 1}_{c % 4 + 1}"] = steps["command"][:, c].astype(np.float64)
+        for i in range(len(self.spec.modules)):
+            cols[f"vbat{i + 1}"] = steps["vbat"][:, i].astype(np.float64)
         cols["mode1"] = steps["mode0"].astype(np.float64)
         return cols
 

@@ -20,6 +20,7 @@ from hmodquad.structure import Structure
 from hmodquad.trajectory import Trajectory
 
 from .vibration import ROTOR_HZ_AT_FULL_THRUST, rotor_disks, rotor_phases
+from .actuators import VOLTAGE_EXPONENT, ModuleActuators, module_actuators
 from .world import Imperfections, MocapFrames, TrueModel, WithMocap, _rot_z
 
 MAX_M, MAX_R, HISTORY = N.MAX_MODULES, N.MAX_ROTORS, 16384
@@ -34,20 +35,80 @@ class _Step(C.Structure):
         ("att_ref", C.c_float * 4),
         ("ref_pos", C.c_float * 3),
         ("mode0", C.c_uint8),
+        ("vbat", C.c_float * MAX_M),
     ]
 
 
 _M3 = (C.c_double * 3) * 3
 
 # the same record as numpy sees it, at the offsets ctypes computed
+_STEP_NAMES = ("t_us", "pos", "quat", "command", "att_ref", "ref_pos", "mode0", "vbat")
 _STEP_DTYPE = np.dtype(
     {
-        "names": ["t_us", "pos", "quat", "command", "att_ref", "ref_pos", "mode0"],
-        "formats": ["<u8", ("<f8", 3), ("<f8", 4), ("<f4", MAX_R), ("<f4", 4), ("<f4", 3), "u1"],
-        "offsets": [getattr(_Step, n).offset for n in ("t_us", "pos", "quat", "command", "att_ref", "ref_pos", "mode0")],
+        "names": list(_STEP_NAMES),
+        "formats": ["<u8", ("<f8", 3), ("<f8", 4), ("<f4", MAX_R), ("<f4", 4), ("<f4", 3), "u1", ("<f4", MAX_M)],
+        "offsets": [getattr(_Step, n).offset for n in _STEP_NAMES],
         "itemsize": C.sizeof(_Step),
     }
 )
+
+
+class _Battery(C.Structure):
+    _fields_ = [
+        ("enabled", C.c_bool),
+        ("cells", C.c_uint8),
+        ("pm_state", C.c_uint8),
+        ("capacity_c", C.c_double),
+        ("charge", C.c_double),
+        ("r_ohm", C.c_double),
+        ("avionics_a", C.c_double),
+        ("v_ref", C.c_double),
+        ("low_voltage", C.c_double),
+        ("voltage", C.c_double),
+        ("current", C.c_double),
+        ("above_low_us", C.c_uint64),
+    ]
+
+
+class _Actuator(C.Structure):
+    _fields_ = [
+        ("board", C.c_uint8),
+        ("idle_thrust", C.c_uint16),
+        ("cfg_curve", (C.c_double * 3) * 4),
+        ("true_curve", (C.c_double * 3) * 4),
+        ("voltage_exponent", C.c_double),
+        ("power_per_thrust", C.c_double),
+        ("thrust_max", C.c_float),
+        ("thrust_min", C.c_float),
+        ("vmotor2thrust", C.c_float * 4),
+        ("supply_filtered", C.c_float),
+        ("battery", _Battery),
+        ("ratio", C.c_uint16 * 4),
+    ]
+
+
+def fill_actuator(a: _Actuator, setup: ModuleActuators) -> None:
+    """The C chain set up as the Python one is (sim/actuators.py); the state as a board starts."""
+    a.board = setup.kind
+    a.idle_thrust = setup.idle_thrust
+    for j in range(4):
+        _set(a.cfg_curve[j], setup.cfg_curves[j])
+        _set(a.true_curve[j], setup.true_curves[j])
+    a.voltage_exponent = VOLTAGE_EXPONENT
+    b = setup.board
+    bat = a.battery
+    bat.enabled = setup.battery_charge is not None
+    bat.cells = b.cells if b is not None else 1
+    bat.v_ref = setup.v_ref
+    bat.low_voltage = b.low_voltage if b is not None else 3.2
+    if b is not None:
+        a.power_per_thrust = b.power_per_thrust
+        bat.capacity_c, bat.r_ohm, bat.avionics_a = b.capacity_mah * 3.6, b.resistance_ohm, b.avionics_a
+        if b.compensated:
+            assert b.thrust_max is not None and b.thrust_min is not None and b.vmotor2thrust is not None
+            a.thrust_max, a.thrust_min = b.thrust_max, b.thrust_min
+            _set(a.vmotor2thrust, b.vmotor2thrust)
+    _lib().hmq_actuator_reset(C.byref(a), 1.0 if setup.battery_charge is None else setup.battery_charge, 0)
 
 
 class _Packet(C.Structure):
@@ -129,6 +190,10 @@ class _World(C.Structure):
         ("rotor_fail_us", C.c_uint64 * MAX_R),
         ("board_S", (C.c_double * 3) * MAX_M),
         ("vibration", _Vibration),
+        ("act", _Actuator * MAX_M),
+        ("u", C.c_float * MAX_R),
+        ("arm_with_mode", C.c_uint8),
+        ("armed", C.c_uint8 * MAX_M),
     ]
 
 
@@ -154,6 +219,13 @@ def _lib() -> C.CDLL:
     dll.hmq_world_sense.argtypes = [C.POINTER(_World), C.c_int, C.POINTER(C.c_double), C.POINTER(C.c_double)]
     dll.hmq_vibration_sample.argtypes = [C.POINTER(_Vibration), C.c_int, C.POINTER(C.c_double), C.POINTER(C.c_double),
                                          C.c_double]
+    dll.hmq_actuator_reset.argtypes = [C.POINTER(_Actuator), C.c_double, C.c_uint64]
+    dll.hmq_actuator_targets.argtypes = [C.POINTER(_Actuator), C.POINTER(C.c_float), C.c_bool, C.c_bool, C.POINTER(C.c_double)]
+    dll.hmq_battery_step.argtypes = [C.POINTER(_Actuator), C.POINTER(C.c_double), C.c_double, C.c_uint64]
+    dll.hmq_cf2_compensate.argtypes = [C.POINTER(_Actuator), C.c_float, C.c_float]
+    dll.hmq_cf2_compensate.restype = C.c_float
+    dll.hmq_lipo_cell_voltage.argtypes = [C.c_double]
+    dll.hmq_lipo_cell_voltage.restype = C.c_double
     if dll.hmq_world_sizeof() != C.sizeof(_World):
         raise RuntimeError(f"{path}: struct hmq_world is {dll.hmq_world_sizeof()} bytes, the mirror {C.sizeof(_World)}")
     return dll
@@ -201,7 +273,12 @@ class CWorld(WithMocap):
         for r in range(3):
             _set(w.inertia[r], true.inertia[r])
             _set(w.inertia_inv[r], np.linalg.inv(true.inertia)[r])
-        _set(w.max_thrust, structure.max_thrust)
+        self.actuators = module_actuators(structure, imp.true_thrust_curve, imp.battery_charge)
+        for i, setup in enumerate(self.actuators):
+            fill_actuator(w.act[i], setup)
+        w.arm_with_mode = 1  # hmodquad sim has no platform arming: the platform is armed with the module
+        # the ideal board's limit: the true curve's T(1) (the configured max_thrust unless told otherwise)
+        _set(w.max_thrust, np.concatenate([a.true_curves.sum(axis=1) for a in self.actuators]))
         _set(w.thrust_gain, true.thrust_gain)
         for i, m in enumerate(structure.spec.modules):
             for r in range(3):
@@ -255,10 +332,21 @@ class CWorld(WithMocap):
         return np.array(g[:]), np.array(a[:])
 
     def last_forces(self) -> np.ndarray:
-        if self._w.hist_count == 0:
-            return np.zeros((self._w.n_modules, 4))
-        h = self._w.hist[(self._w.hist_head - 1) % HISTORY]
-        return (np.array(h.command[: self._w.n_rotors]) / self.max_thrust).reshape(-1, 4)
+        """The modules' last commands u (n x 4), 0 for a module whose motors are locked."""
+        w = self._w
+        if w.hist_count == 0:
+            return np.zeros((w.n_modules, 4))
+        u = np.array(w.u[: w.n_rotors], dtype=np.float64).reshape(-1, 4)
+        u[np.array(w.motors_locked[: w.n_modules], dtype=bool)] = 0.0
+        return u
+
+    def battery_voltage(self, module: int) -> float:
+        """V at the module's battery terminals (pm.vbat)."""
+        return float(self._w.act[module].battery.voltage)
+
+    def pm_state(self, module: int) -> int:
+        """The firmware's pm.state for the module: 0 battery, 3 low power."""
+        return int(self._w.act[module].battery.pm_state)
 
     def fail_rotor(self, rotor: int, at_us: int) -> None:
         """Stop rotor 4 i + j for good from host time at_us on (it spins down with the rotor lag)."""

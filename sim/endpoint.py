@@ -23,7 +23,11 @@ from dataclasses import dataclass, field
 from hmodquad._native import CoreError
 from hmodquad.runtime import ModuleRuntime
 
-from .module_vars import LOG_TYPES, LOGS, PARAM_READ_ONLY, PARAM_TYPES, PARAMS, STRUCT_CODES, LogVar
+from .module_vars import (
+    FIRMWARE_LOGS, LOG_TYPES, LOGS, PARAM_READ_ONLY, PARAM_TYPES, PARAMS, STRUCT_CODES, FirmwareLogVar, LogVar, Power,
+)
+
+ALL_LOGS: tuple[LogVar | FirmwareLogVar, ...] = LOGS + FIRMWARE_LOGS
 
 PROTOCOL_VERSION = 12  # >= 12: cflib uses the supervisor port for arming
 MAX_PAYLOAD = 30
@@ -52,7 +56,7 @@ def _toc_crc(entries: list[tuple[int, str, str]]) -> int:
 @dataclass
 class _LogBlock:
     period_ms: int = 100
-    variables: list[tuple[LogVar, str]] = field(default_factory=list)  # with the type fetched as
+    variables: list[tuple[LogVar | FirmwareLogVar, str]] = field(default_factory=list)  # with the type fetched as
     running: bool = False
     next_ms: float = 0.0
 
@@ -80,15 +84,18 @@ class CrazyflieEndpoint:
         *,
         requires_arming: bool = True,
         on_arming: Callable[[bool], None] | None = None,
+        power: Callable[[], Power] | None = None,
     ) -> None:
+        """power: the battery's readings for pm.vbat and pm.state (default: a full 1S cell)."""
         self.runtime = runtime
+        self._power = power or Power
         self.to_module = to_module
         self.requires_arming = requires_arming
         self.platform_armed = not requires_arming
         self._on_arming = on_arming
         self.counters = EndpointCounters()
         self._blocks: dict[int, _LogBlock] = {}
-        self._log_toc = [(LOG_TYPES[v.ctype], v.group, v.name) for v in LOGS]
+        self._log_toc = [(LOG_TYPES[v.ctype], v.group, v.name) for v in ALL_LOGS]
         self._param_toc = [
             (PARAM_TYPES[p.ctype] | (PARAM_READ_ONLY if p.write is None else 0), p.group, p.name) for p in PARAMS
         ]
@@ -228,12 +235,12 @@ class CrazyflieEndpoint:
                 return ENOENT
             block = existing
         fetch_names = {code: name for name, code in LOG_TYPES.items()}
-        added: list[tuple[LogVar, str]] = []
+        added: list[tuple[LogVar | FirmwareLogVar, str]] = []
         for k in range(0, len(items), 3):
             type_byte, ident = items[k], struct.unpack("<H", items[k + 1 : k + 3])[0]
-            if ident >= len(LOGS) or (type_byte & 0x0F) not in fetch_names:
+            if ident >= len(ALL_LOGS) or (type_byte & 0x0F) not in fetch_names:
                 return ENOENT
-            added.append((LOGS[ident], fetch_names[type_byte & 0x0F]))
+            added.append((ALL_LOGS[ident], fetch_names[type_byte & 0x0F]))
         candidate = _LogBlock(block.period_ms, block.variables + added, block.running, block.next_ms)
         if candidate.size() > LOG_PAYLOAD_MAX:
             return E2BIG
@@ -245,11 +252,13 @@ class CrazyflieEndpoint:
         due = [(i, b) for i, b in self._blocks.items() if b.running and now_ms >= b.next_ms]
         if not due:
             return []
-        status = self.runtime.status()
+        status, power = self.runtime.status(), self._power()
         out = []
         for block_id, block in due:
             block.next_ms = max(block.next_ms + block.period_ms, now_ms - block.period_ms)
-            body = b"".join(_pack(fetch, var.read(status)) for var, fetch in block.variables)
+            body = b"".join(
+                _pack(fetch, var.read(status) if isinstance(var, LogVar) else var.read(power)) for var, fetch in block.variables
+            )
             ts = timestamp_ms & 0xFFFFFF
             out.append(packet(LOGGING, 2, bytes([block_id, ts & 0xFF, ts >> 8 & 0xFF, ts >> 16]) + body))
         self.counters.log_packets += len(out)

@@ -140,3 +140,34 @@ LOGS: tuple[LogVar, ...] = (
     LogVar("hmqCnt", "emergencies", "uint32_t", lambda s: s.emergencies),
     LogVar("hmqCnt", "imu_reject", "uint32_t", lambda s: s.imu_rejected),
 )
+
+
+@dataclass(frozen=True)
+class Power:
+    """What the firmware's power management reports (pm_stm32f4.c): the hook the bridge fills from its battery."""
+
+    vbat: float = 4.2  # V at the battery's terminals
+    state: int = 0  # pm.state: 0 battery, 1 charging, 2 charged, 3 low power, 4 shutdown
+
+
+@dataclass(frozen=True)
+class FirmwareLogVar:
+    """A log variable of the firmware itself (not the app's): read from the platform's readings."""
+
+    group: str
+    name: str
+    ctype: str
+    read: Callable[[Power], Number]
+
+    @property
+    def full_name(self) -> str:
+        return f"{self.group}.{self.name}"
+
+
+# the firmware's own groups a client reads (cfclient's battery bar: pm.vbat and pm.state), after LOGS in the TOC
+FIRMWARE_LOGS: tuple[FirmwareLogVar, ...] = (
+    FirmwareLogVar("pm", "vbat", "float", lambda p: p.vbat),
+    FirmwareLogVar("pm", "vbatMV", "uint16_t", lambda p: int(p.vbat * 1000)),
+    FirmwareLogVar("pm", "state", "int8_t", lambda p: p.state),
+)
+

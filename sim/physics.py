@@ -79,8 +79,11 @@ class StructurePhysics:
         return np.concatenate([v, acc, _quat_rate(q, w), dw])
 
     def step(self, command_n: np.ndarray, dt: float) -> None:
-        """Advance dt seconds with the rotors commanded to command_n (N each)."""
-        target = np.clip(command_n * self.thrust_gain, 0.0, self.max_thrust)
+        """Advance dt seconds with the rotors commanded to command_n (N each): an ideal actuator within [0, max_thrust]."""
+        self.step_toward(np.clip(command_n * self.thrust_gain, 0.0, self.max_thrust), dt)
+
+    def step_toward(self, target: np.ndarray, dt: float) -> None:
+        """Advance dt seconds with each rotor lagging toward its target thrust (N; sim/actuators.py's chain)."""
         # the rotors' first-order lag, exact over the step; thrust held over the RK4 stages
         self.thrust = target + (self.thrust - target) * np.exp(-dt / self.rotor_tau_s)
         wrench = self.A @ self.thrust

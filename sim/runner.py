@@ -118,6 +118,7 @@ def run(
     world.drain_log()  # the setup is not part of the log
     chunks: list[np.ndarray] = []
     n_rotors = len(structure.max_thrust)
+    n_modules = len(spec.modules)
 
     def collect() -> None:
         steps = world.drain_log()
@@ -131,7 +132,8 @@ def run(
         s = steps[keep]
         if len(s):
             t = (t_step[keep] - start_us) / 1e6
-            chunks.append(np.column_stack([t, s["pos"], s["quat"], s["att_ref"], s["command"][:, :n_rotors]]))
+            chunks.append(np.column_stack([t, s["pos"], s["quat"], s["att_ref"], s["command"][:, :n_rotors],
+                                           s["vbat"][:, :n_modules]]))  # fmt: skip
 
     flight_wall0, flight_sim0 = time.perf_counter(), transport.now_us()
     clocks: list[list[int]] = []  # each module's structure time at one step, and that step's host time
@@ -162,6 +164,7 @@ def run(
     data = np.column_stack([logged[:, :8], reference, logged[:, 8:]])
     names = ["t", "x", "y", "z", "qw", "qx", "qy", "qz", "x_ref", "y_ref", "z_ref", "qw_ref", "qx_ref", "qy_ref", "qz_ref"]
     names += [f"u{k // 4 + 1}_{k % 4 + 1}" for k in range(n_rotors)]  # module i, rotor M1..M4, N
+    names += [f"vbat{i + 1}" for i in range(n_modules)]  # V, module i's battery at its terminals
     columns = {name: data[:, k] for k, name in enumerate(names)}
     result = SimResult(structure, trajectory, columns, metrics(columns, structure, simulated_s, wall_s), commander.modes())
     result.metrics["flight_realtime_factor"] = float(flight_rtf)  # the flight alone, without set-up and sync
@@ -217,7 +220,7 @@ def metrics(columns: dict[str, np.ndarray], structure: Structure, simulated_s: f
     R_S, R_ref = np.moveaxis(R_S, -1, 0), np.moveaxis(R_ref, -1, 0)  # (n, 3, 3)
     att = _angle_deg(R_S @ structure.R_SF, R_ref)
     thrust = np.column_stack([v[m] for k, v in columns.items() if k.startswith("u")])
-    clipped = (thrust <= 1e-9) | (thrust >= structure.max_thrust * (1 - 1e-6))
+    clipped = (thrust <= structure.min_thrust * (1 + 1e-5) + 1e-9) | (thrust >= structure.max_thrust * (1 - 1e-6))
     return {
         "pos_rmse_m": float(np.sqrt(np.mean(err**2))),
         "pos_max_m": float(err.max()),

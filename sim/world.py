@@ -19,6 +19,7 @@ import math
 import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
@@ -26,6 +27,7 @@ from hmodquad.commander import Pose
 from hmodquad.loopback import Link
 from hmodquad.structure import Structure
 
+from .actuators import IDEAL, ActuatorChain, module_actuators
 from .physics import GRAVITY, StructurePhysics, quat_to_matrix
 from .vibration import BoardVibration
 
@@ -57,11 +59,14 @@ class Imperfections:
     mass_error: float = 0.0  # the true mass, relative
     inertia_error: float = 0.0  # the true inertia, relative (all axes together)
     com_offset_m: float = 0.0  # the true centre of mass, this far from the configured one, in S's xy plane
+    # the actuators (sim/actuators.py; off when None)
+    true_thrust_curve: tuple[float, float, float] | None = None  # every rotor's true T(u), N; None: as configured
+    battery_charge: float | None = None  # the LiPo's state of charge at the start, 0..1; None: an ideal supply
 
     @classmethod
     def ideal(cls) -> Imperfections:
-        """Every imperfection off: exact sensors, instant lossless radio, perfect clocks."""
-        return cls(**{f.name: 0 for f in fields(cls)})
+        """Every imperfection off: exact sensors, instant lossless radio, perfect clocks, the configured actuators."""
+        return cls(**{f.name: None if f.default is None else 0 for f in fields(cls)})
 
 
 def radio_links(imperfections: Imperfections, n_modules: int, seed: int) -> list[Link]:
@@ -192,6 +197,11 @@ class SimWorld(WithMocap):
         self.gyro_bias = self._rng.uniform(-1, 1, (n, 3)) * imp.gyro_bias_rad_s
         self.accel_bias = self._rng.uniform(-1, 1, (n, 3)) * imp.accel_bias_m_s2
         self.max_thrust = structure.max_thrust
+        self.actuators = module_actuators(structure, imp.true_thrust_curve, imp.battery_charge)
+        self.chains = [ActuatorChain(a) for a in self.actuators]
+        self._cfg_curves = np.concatenate([a.cfg_curves for a in self.actuators])
+        self._true_max = np.concatenate([a.true_curves.sum(axis=1) for a in self.actuators])
+        self._modules: Sequence[Any] = ()  # the runtimes, for their modes (the platform is armed with them)
         self._mocap = MocapFrames(imp, self._rng, self.pose_at, mocap_rate_hz)
         self._times: list[int] = [0]
         self._poses: list[tuple[np.ndarray, np.ndarray]] = [(self.physics.state.pos.copy(), self.physics.state.quat.copy())]
@@ -216,16 +226,36 @@ class SimWorld(WithMocap):
             accel = accel + self._rng.normal(0.0, imp.accel_noise_m_s2, 3)
         return gyro, accel
 
+    def watch(self, modules: Sequence[Any]) -> None:
+        """The module runtimes (the loopback passes them): the platform is armed while each one is."""
+        self._modules = modules
+
+    def _armed(self) -> list[bool]:
+        if not self._modules:
+            return [True] * len(self.chains)
+        return [m.status().mode in ("armed", "flying", "landing", "failsafe") for m in self._modules]
+
     def apply(self, forces: np.ndarray, now_us: int, dt_us: int) -> None:
-        """The modules' normalised rotor forces (n x 4) for the next dt_us."""
-        self.commands = np.asarray(forces).ravel() * self.max_thrust
-        if self.held and np.any(self.commands > 0):
+        """The modules' commands u (n x 4) for the next dt_us, through each board to its rotors."""
+        u = np.asarray(forces, dtype=np.float64).ravel()
+        k = self._cfg_curves
+        self.commands = k[:, 0] + u * (k[:, 1] + u * k[:, 2])  # N: what the modules ask for (the log)
+        if self.held and np.any(u > 0):
             self.held = False
         if not self.held:
+            armed = self._armed()
             steps = max(1, round(dt_us * 1e-6 / PHYSICS_DT_S))
-            for _ in range(steps):
-                self.physics.step(self.commands, dt_us * 1e-6 / steps)
-                self.vibration.sample(self.physics.thrust, dt_us * 1e-6 / steps)
+            dt = dt_us * 1e-6 / steps
+            for s in range(steps):
+                target = np.concatenate([c.targets(u[4 * i : 4 * i + 4], True, armed[i]) for i, c in enumerate(self.chains)])
+                target = target * self.physics.thrust_gain
+                ideal = np.repeat([a.kind == IDEAL for a in self.actuators], 4)
+                target = np.where(ideal, np.minimum(target, self._true_max), target)
+                self.physics.step_toward(np.maximum(target, 0.0), dt)
+                self.vibration.sample(self.physics.thrust, dt)
+                t_us = now_us + s * dt_us // steps
+                for i, c in enumerate(self.chains):
+                    c.battery_step(self.physics.thrust[4 * i : 4 * i + 4], dt, t_us)
         self._times.append(now_us + dt_us)
         self._poses.append((self.physics.state.pos.copy(), self.physics.state.quat.copy()))
         if len(self._times) > 4096:

@@ -87,19 +87,41 @@ def test_a_mocap_dropout_in_flight_holds_attitude_then_descends() -> None:
     assert z[descent][-1] < z[descent][0] - 0.2
 
 
-def test_the_c_world_flies_like_the_numpy_reference_world() -> None:
-    """The same ideal session with sim/world.py (numpy, stepped by Python) and sim/csrc (C, batched)."""
+BOARD_WORLDS = {
+    # a Bolt-like quadratic curve, the true one a little weaker, on a sagging battery
+    "bolt": ("board: bolt\n  motor: {thrust_curve: [0.0, 0.25, 0.75]}", {"true_thrust_curve": (0.0, 0.3, 0.65), "battery_charge": 0.6}),
+    # light CF2 modules: compensation, THRUST_MIN as idle, 8-bit PWM, on a battery
+    "cf2": ("board: cf2\n  mass: 0.025", {"battery_charge": 0.8}),
+}
+
+
+@pytest.mark.parametrize("board", [None, *BOARD_WORLDS])
+def test_the_c_world_flies_like_the_numpy_reference_world(board: str | None) -> None:
+    """The same ideal session with sim/world.py (numpy, stepped by Python) and sim/csrc (C, batched); with a
+    board, the actuator chains of both (sim/actuators.py, sim/csrc/hmq_actuator.c) drive the rotors."""
+    from dataclasses import replace
+
+    import yaml
+
     from hmodquad.commander import Commander
     from hmodquad.loopback import Link, LoopbackTransport
     from hmodquad.sim.cworld import CWorld
+    from hmodquad.structure_file import parse_structure
 
     spec = preset_structure("rect5")
+    imp = Imperfections.ideal()
+    if board is not None:
+        defaults, changes = BOARD_WORLDS[board]
+        text = f"defaults:\n  {defaults}\nmodules:\n  - {{position: [0, 0], tilt: {{pitch: -30}}}}\n  - {{position: [-0.12, 0], tilt: {{pitch: 30}}}}\n"
+        spec = parse_structure(yaml.safe_load(text), "rect5-board.yaml")
+        imp = replace(imp, **changes)
     s = build(spec)
     traj = preset_trajectory("rect5", -5.0)
     start = traj.evaluate(0.0).pos
     quat = np.array([np.cos(np.radians(-2.5)), 0.0, np.sin(np.radians(-2.5)), 0.0])
     finals = []
-    for world in (SimWorld(s, start, quat), CWorld(s, start, quat)):
+    voltages = []
+    for world in (SimWorld(s, start, quat, imperfections=imp), CWorld(s, start, quat, imperfections=imp)):
         links = [Link(latency_us=1000, jitter_us=2000, drift_ppm=d, boot_offset_us=o) for d, o in ((40, 123), (-70, 98765))]
         transport = LoopbackTransport(links, seed=7, world=world)
         c = Commander(transport, spec, mocap=world.mocap)
@@ -110,6 +132,8 @@ def test_the_c_world_flies_like_the_numpy_reference_world() -> None:
         c.start(0.2)
         c.pump(3.0)
         finals.append(np.array(world.pose_at(transport.now_us())[0]))
+        voltages.append([world.chains[i].voltage if isinstance(world, SimWorld) else world.battery_voltage(i) for i in range(2)])
         assert not world.held
     assert np.linalg.norm(finals[0] - start) > 0.05, "it flew somewhere"
     np.testing.assert_allclose(finals[0], finals[1], atol=1e-5)
+    np.testing.assert_allclose(voltages[0], voltages[1], rtol=1e-9)

@@ -112,15 +112,30 @@ static bool rotor_failed(const struct hmq_world *w, int c) {
   return w->rotor_fail_us[c] != 0 && w->now_us >= w->rotor_fail_us[c];
 }
 
-static void physics_step(struct hmq_world *w, const double command[HMQ_MAX_ROTORS], double dt) {
-  double decay = exp(-dt / w->rotor_tau_s), wrench[6] = {0};
-  for (int c = 0; c < w->n_rotors; c++) {
-    double target = command[c] * w->thrust_gain[c];
-    target = target < 0.0 ? 0.0 : (target > w->max_thrust[c] ? w->max_thrust[c] : target);
-    if (rotor_failed(w, c)) target = 0.0; /* stopped: it spins down with the rotor lag, whatever it is told */
-    w->thrust[c] = target + (w->thrust[c] - target) * decay;
-    for (int r = 0; r < 6; r++) wrench[r] += w->A[r][c] * w->thrust[c];
+/* each rotor's thrust: the boards' chains (1 kHz, as the firmware's stabilizer), then the rotor lag */
+static void rotor_step(struct hmq_world *w, double dt, uint64_t now_us) {
+  double decay = exp(-dt / w->rotor_tau_s);
+  for (int i = 0; i < w->n_modules; i++) {
+    struct hmq_actuator *a = &w->act[i];
+    double target[HMQ_ROTORS_PER_MODULE];
+    hmq_actuator_targets(a, &w->u[HMQ_ROTORS_PER_MODULE * i], !w->motors_locked[i], w->armed[i], target);
+    for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
+      int c = HMQ_ROTORS_PER_MODULE * i + j;
+      double t = target[j] * w->thrust_gain[c];
+      if (a->board == HMQ_BOARD_IDEAL) t = t > w->max_thrust[c] ? w->max_thrust[c] : t;
+      t = t < 0.0 ? 0.0 : t;
+      if (rotor_failed(w, c)) t = 0.0; /* stopped: it spins down with the rotor lag, whatever it is told */
+      w->thrust[c] = t + (w->thrust[c] - t) * decay;
+    }
+    hmq_battery_step(a, &w->thrust[HMQ_ROTORS_PER_MODULE * i], dt, now_us);
   }
+}
+
+static void physics_step(struct hmq_world *w, double dt, uint64_t now_us) {
+  double wrench[6] = {0};
+  rotor_step(w, dt, now_us);
+  for (int c = 0; c < w->n_rotors; c++)
+    for (int r = 0; r < 6; r++) wrench[r] += w->A[r][c] * w->thrust[c];
   w->on_ground = resting(w, wrench);
   if (w->on_ground) return;
   double x[13], k[4][13], tmp[13];
@@ -214,10 +229,15 @@ static bool control_step(struct hmq_world *w, struct hmq_module *const *modules)
     sense(w, i, &gyro, &accel);
     hmq_module_set_motors_allowed(modules[i], !w->motors_locked[i]); /* the platform's word, as a board's supervisor */
     hmq_module_step(modules[i], local_us(w, i, w->now_us), gyro, accel, forces);
+    uint8_t mode = modules[i]->mode;
+    w->armed[i] = w->arm_with_mode ? (mode >= HMQ_MODE_ARMED && mode <= HMQ_MODE_FAILSAFE) : !w->motors_locked[i];
     for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
       int c = HMQ_ROTORS_PER_MODULE * i + j;
-      command[c] = w->motors_locked[i] ? 0.0 : (double)forces[j] * w->max_thrust[c];
-      any_thrust |= command[c] > 0.0;
+      w->u[c] = forces[j];
+      /* the log's commanded thrust: what the module asks for, through the curve it was configured with */
+      const double *k = w->act[i].cfg_curve[j];
+      command[c] = w->motors_locked[i] ? 0.0 : k[0] + (double)forces[j] * (k[1] + (double)forces[j] * k[2]);
+      any_thrust |= w->motors_locked[i] ? false : forces[j] > 0.0f;
     }
     any_tx |= modules[i]->tx_count > 0;
   }
@@ -225,7 +245,7 @@ static bool control_step(struct hmq_world *w, struct hmq_module *const *modules)
   if (w->held && any_thrust) w->held = false;
   if (!w->held)
     for (int s = 0; s < PHYSICS_SUBSTEPS; s++) {
-      physics_step(w, command, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS);
+      physics_step(w, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS, w->now_us + (uint64_t)(s * CONTROL_US / PHYSICS_SUBSTEPS));
       hmq_vibration_sample(&w->vibration, w->n_rotors, w->thrust, w->max_thrust, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS);
     }
   w->next_step_us += CONTROL_US;
@@ -238,6 +258,7 @@ static bool control_step(struct hmq_world *w, struct hmq_module *const *modules)
   h->att_ref[0] = q->w, h->att_ref[1] = q->x, h->att_ref[2] = q->y, h->att_ref[3] = q->z;
   h->ref_pos[0] = modules[0]->ref.pos.x, h->ref_pos[1] = modules[0]->ref.pos.y, h->ref_pos[2] = modules[0]->ref.pos.z;
   h->mode0 = modules[0]->mode;
+  for (int i = 0; i < w->n_modules; i++) h->vbat[i] = (float)w->act[i].battery.voltage;
   w->hist_head = (w->hist_head + 1) % HMQ_WORLD_HISTORY;
   if (w->hist_count < HMQ_WORLD_HISTORY) w->hist_count++;
   w->total_steps++;

@@ -16,6 +16,7 @@
 #include <stdbool.h>
 #include <stdint.h>
 
+#include "hmq_actuator.h"
 #include "hmq_module.h"
 #include "hmq_vibration.h"
 
@@ -46,13 +47,15 @@ struct hmq_world_step {
   float att_ref[4];                 /* module 1's desired ^W q_F */
   float ref_pos[3];                 /* module 1's position reference */
   uint8_t mode0;                    /* module 1's mode */
+  float vbat[HMQ_MAX_MODULES];      /* V, each module's battery at its terminals */
 };
 
 struct hmq_world {
   int n_modules, n_rotors;
   double A[6][HMQ_MAX_ROTORS];
   double mass, inertia[3][3], inertia_inv[3][3];
-  double max_thrust[HMQ_MAX_ROTORS], thrust_gain[HMQ_MAX_ROTORS];
+  double max_thrust[HMQ_MAX_ROTORS];  /* N: the ideal board's limit, the true curve's T(1) */
+  double thrust_gain[HMQ_MAX_ROTORS]; /* each rotor's true thrust relative to its curve */
   double R_SM[HMQ_MAX_MODULES][3][3];
   double rotor_tau_s;
   double gyro_noise, accel_noise;   /* per sample, std */
@@ -84,6 +87,13 @@ struct hmq_world {
      centre of mass, in S, so it reads the lever arm's alpha x r + omega x (omega x r) too */
   double board_S[HMQ_MAX_MODULES][3];   /* m */
   struct hmq_vibration vibration;       /* the rotors' vibration reaching each board */
+  /* each module's board and battery between its commands and its rotors (hmq_actuator.h) */
+  struct hmq_actuator act[HMQ_MAX_MODULES];
+  float u[HMQ_MAX_ROTORS];          /* the modules' last commands, 0..1 */
+  /* the platform is armed (idle thrust): 1 = while the module runtime is armed or flying (hmodquad
+   * sim, which has no platform arming), 0 = whenever its motors are not locked (the bridge) */
+  uint8_t arm_with_mode;
+  uint8_t armed[HMQ_MAX_MODULES];   /* this step's platform arming */
 };
 
 /* sizeof(struct hmq_world), for the ctypes mirror's check */
