@@ -404,6 +404,28 @@ def _add_decode_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore
     dec.set_defaults(func=cmd_decode)
 
 
+def cmd_motor_fit(args: argparse.Namespace) -> int:
+    from .motor_fit import MotorFitError, fit, read_samples, report, to_json
+
+    if args.idle is not None and not 0.0 <= args.idle < 1.0:
+        raise CliError(f"--idle: the idle command lies in [0, 1), got {args.idle:g}")
+    if args.voltage_ref is not None and not args.voltage_ref > 0.0:
+        raise CliError(f"--voltage-ref must be > 0 V, got {args.voltage_ref:g}")
+    try:
+        samples = read_samples(args.csv)
+        if args.voltage_ref is not None and samples.voltage_v is None:
+            raise CliError(f"--voltage-ref: {args.csv} has no voltage_V column")
+        result = fit(samples, idle=args.idle, v_ref=args.voltage_ref, source=args.csv)
+    except MotorFitError as e:
+        raise CliError(str(e)) from e
+    if args.json:
+        json.dump(to_json(result), sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(report(result, args.csv))
+    return 0
+
+
 def _add_world_options(p: argparse.ArgumentParser) -> None:
     """The simulated world's options, the same for hmodquad sim and hmodquad bridge."""
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the imperfections (default 0)")
@@ -563,6 +585,18 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--out", help="folder for log.csv, metrics.json and the plots, written when it stops")
     b.add_argument("--json", action="store_true", help="print the timing summary as one JSON object")
     b.set_defaults(func=cmd_bridge)
+    mf = sub.add_parser("motor-fit", help="fit a rotor's thrust curve (N at the command u) from thrust-stand samples",
+                        **_page("Fit a rotor's thrust curve T(u) = c0 + c1 u + c2 u^2 (N at the board's command u in [0, 1]) "
+                                "from thrust-stand samples, with the residual and, given voltages (V), thrust's dependence on "
+                                "the battery; prints the structure file's motor block.",
+                                "docs/actuators.md#calibrating-a-bolt-module"))  # fmt: skip
+    mf.add_argument("csv", help="a CSV with a header: command (0..1), thrust_N (N), and optionally voltage_V (V)")
+    mf.add_argument("--idle", type=float, metavar="U",
+                    help="the board's idle command (0..1): samples below it are left out and it goes in the block")  # fmt: skip
+    mf.add_argument("--voltage-ref", type=float, metavar="V",
+                    help="with voltage_V: the voltage (V) whose curve is printed (default: the samples' median)")  # fmt: skip
+    mf.add_argument("--json", action="store_true", help="print the fit as one JSON object")
+    mf.set_defaults(func=cmd_motor_fit)
     f = sub.add_parser("fly", help="fly a structure of real (or bridged) modules under motion capture",
                        **_page("Fly a structure of real (or bridged) modules running the app: connect, configure, take off, fly the "
                                "trajectory, land, disarm; on any failure land and disarm. Exit 0 landed, 1 stopped early, "
