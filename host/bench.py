@@ -68,6 +68,48 @@ def simulator_figures(seconds: float) -> dict[str, Any]:
     return {"target_realtime_factor": 200, "cases": cases}
 
 
+def actuator_figures(quick: bool) -> dict[str, Any]:
+    """Bolt-like modules (examples/*-bolt.yaml) on a fresh LiPo that sags, with and without the integral."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from .control import Gains
+    from .presets import preset_trajectory
+    from .sim.runner import run
+    from .sim.world import Imperfections
+    from .structure_file import load_structure_file
+    from .trajectory_spec import parse_trajectory_spec
+
+    examples = Path(__file__).resolve().parent.parent / "examples"
+    flights = [("rect6-bolt", "hover:z=1", parse_trajectory_spec("hover:z=1"), 4.0 if quick else 60.0)]
+    if not quick:
+        flights += [("rect5-bolt", "rect5 rectangle, pitch -5 deg", preset_trajectory("rect5", -5.0), 22.0),
+                    ("rect6-bolt", "rect6 rectangle", preset_trajectory("rect6"), 22.0)]  # fmt: skip
+    cases = []
+    for name, what, traj, seconds in flights:
+        spec = load_structure_file(examples / f"{name}.yaml")
+        for battery in (None, 1.0):
+            for ki in (0.0, 3.0):
+                imp = replace(Imperfections(), battery_charge=battery)
+                gains = replace(Gains.default(), ki=(ki, ki, ki))
+                r = run(spec, traj, seconds, imperfections=imp, gains=gains, seed=1)
+                c = r.columns
+                ez = c["z"] - c["z_ref"]
+                after = c["t"] >= 1.0
+                cases.append({
+                    "structure": name, "trajectory": what, "flight_s": seconds,
+                    "battery": "ideal supply at 7.6 V" if battery is None else f"LiPo 2S 450 mAh from {100 * battery:.0f} %",
+                    "ki": ki, "pos_rmse_m": round(r.metrics["pos_rmse_m"], 4), "pos_max_m": round(r.metrics["pos_max_m"], 4),
+                    "z_error_mean_m": round(float(ez[after].mean()), 4),
+                    "z_error_first_5s_m": round(float(ez[after & (c["t"] < 6.0)].mean()), 4),
+                    "z_error_last_5s_m": round(float(ez[c["t"] > seconds - 5.0].mean()), 4),
+                    "vbat_start_v": round(float(c["vbat1"][0]), 3), "vbat_end_v": round(float(c["vbat1"][-1]), 3),
+                    "saturation_fraction": round(r.metrics["saturation_fraction"], 4),
+                })  # fmt: skip
+    return {"what": "default imperfections, seed 1; a Bolt's thrust ~ (V / 7.6 V)^2 at one command (docs/actuators.md)",
+            "cases": cases}  # fmt: skip
+
+
 def bridge_figures(seconds: float) -> dict[str, Any]:
     """How late the bridge's control steps run against the wall clock, idle and serving a flight."""
     from .presets import preset_structure
@@ -212,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
         "wall_s": round(time.perf_counter() - t0, 1),
     }
     out["simulator"] = simulator_figures(4.0 if args.quick else 10.0)
+    out["actuators"] = actuator_figures(args.quick)
     out["bridge"] = bridge_figures(3.0 if args.quick else 10.0)
     out["can_vs_radio"] = can_figures(3.0 if args.quick else 20.0, 1 if args.quick else 5)
     out["campaign"] = campaign_figures(2 if args.quick else 16, 1.5 if args.quick else 5.0)

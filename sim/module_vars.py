@@ -6,8 +6,9 @@ cfclient or cflib script reads ``hmqEst.x`` or writes ``hmqGain.kp_z`` the same
 way on a bridge endpoint and on a board. Group + name + 1 stays within the
 firmware's 26 characters.
 
-Units: m, m/s, s, microseconds where the name ends in _us, forces normalised
-0..1 of the rotor's max thrust, gains as in ``hmq_control.h``.
+Units: m, m/s, s, microseconds where the name ends in _us, forces as the board's
+commands u in 0..1 (thrust / max thrust without a motor model; docs/actuators.md),
+gains as in ``hmq_control.h``.
 """
 
 from __future__ import annotations

@@ -55,6 +55,9 @@ def test_bench_prints_every_case_as_json() -> None:
     can = report["can_vs_radio"]
     assert can["can"]["clock_skew_p99_us"]["max"] >= 0 and can["radio"]["clock_skew_p99_us"]["max"] >= 0
     assert 0 < can["can"]["can_host_to_module_p50_us"] <= can["can"]["can_host_to_module_p99_us"]
+    flights = report["actuators"]["cases"]
+    assert {(c["battery"].startswith("LiPo"), c["ki"]) for c in flights} == {(b, k) for b in (False, True) for k in (0.0, 3.0)}
+    assert all(c["pos_rmse_m"] > 0 and c["vbat_start_v"] > 0 for c in flights)
     bridge = report["bridge"]
     for case in ("idle_rect6", "serving_a_flight_rect6"):
         assert bridge[case]["late_p99_us"] >= bridge[case]["late_p50_us"] >= 0 and bridge[case]["headroom"] > 1

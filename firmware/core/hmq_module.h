@@ -6,7 +6,8 @@
  *   hmq_module_step()     at the control rate, with the module's own gyro
  *                         (rad/s) and accelerometer (specific force, m/s^2),
  *                         both in the module's frame, and its local clock (us);
- *                         it returns the four normalised rotor forces M1..M4;
+ *                         it returns the board's four commands M1..M4 in [0, 1]
+ *                         (each rotor's thrust through its motor curve, hmq_motor.h);
  *   hmq_module_pop_tx()   to collect the packets to send back.
  *
  * With gains.ki > 0 the runtime integrates the position error while flying
