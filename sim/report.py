@@ -77,8 +77,8 @@ def plot(result: SimResult, folder: Path, title: str) -> list[Path]:
     for k in rotors:
         ax.plot(t, c[k], lw=0.7)
     ax.axhline(0.0, color="r", lw=0.8)
-    for limit in sorted(set(result.structure.max_thrust.tolist())):
-        ax.axhline(limit, color="r", lw=0.8, ls="--")
+    for limit in sorted(set(result.structure.max_thrust.tolist()) | set(result.structure.min_thrust.tolist()) - {0.0}):
+        ax.axhline(limit, color="r", lw=0.8, ls="--")  # T(1) and, with a motor model, T(idle)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("commanded thrust (N)")
     ax.set_title(f"{title}: {len(rotors)} rotors against their limits")

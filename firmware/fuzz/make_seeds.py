@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import struct
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import hmodquad.protocol as P
 from hmodquad.control import Gains
+from hmodquad.motor import MotorModel
 from hmodquad.presets import preset_structure
 from hmodquad.runtime import Limits
+from hmodquad.structure import StructureSpec
 from hmodquad.trajectory import Trajectory
 
 PACKET, UPLOAD, STEPS, JUMP, GAINS, LIMITS, MOTORS, BEACONS, POSE, START = range(10)
@@ -56,29 +59,35 @@ def limits(lim: Limits) -> bytes:
     )  # fmt: skip
 
 
-def synced(preset: str, index: int) -> bytes:
-    """Configured, a program loaded, synchronised."""
-    spec = preset_structure(preset)
+def with_motors(spec: StructureSpec) -> StructureSpec:
+    """The same structure with a motor model on every module: the upload's format 2 (hmq_motor.h)."""
+    motor = MotorModel.uniform((0.0, 0.25, 0.75), 7000 / 65535)
+    return replace(spec, modules=tuple(replace(m, params=replace(m.params, motor=motor)) for m in spec.modules))
+
+
+def synced(preset: str, index: int, motors: bool = False) -> bytes:
+    """Configured (format 2 with motor models when asked), a program loaded, synchronised."""
+    spec = with_motors(preset_structure(preset)) if motors else preset_structure(preset)
     out = upload(P.UPLOAD_CONFIG, P.encode_config(spec, index))
     out += upload(P.UPLOAD_PROGRAM, P.encode_program([(2.0, Trajectory(kind="hover", z=1.0)),
                                                        (0.0, Trajectory(kind="circle", z=1.0, x=-0.5))]))  # fmt: skip
     return out + gains(Gains.default()) + limits(Limits.default()) + beacons(60) + beacons(10)
 
 
-def armed(preset: str, index: int) -> bytes:
-    return synced(preset, index) + pose(0, 0, 1000) + steps(1) + packet(P.Arm()) + steps(1)
+def armed(preset: str, index: int, motors: bool = False) -> bytes:
+    return synced(preset, index, motors) + pose(0, 0, 1000) + steps(1) + packet(P.Arm()) + steps(1)
 
 
-def flying(preset: str, index: int) -> bytes:
-    out = armed(preset, index) + bytes([START]) + struct.pack("<i", 20_000) + steps(15)  # 20 ms ahead of its clock
+def flying(preset: str, index: int, motors: bool = False) -> bytes:
+    out = armed(preset, index, motors) + bytes([START]) + struct.pack("<i", 20_000) + steps(15)  # 20 ms ahead of its clock
     for k in range(10):
         out += pose(0, k, 1000) + steps(4)
     return out
 
 
-def session(preset: str, index: int) -> bytes:
+def session(preset: str, index: int, motors: bool = False) -> bytes:
     """From a fresh module: configure, upload, sync, arm, start, fly with poses, land: every mode on the way."""
-    out = flying(preset, index)
+    out = flying(preset, index, motors)
     for k in range(30):
         out += pose(0, 10 + k, 1000) + steps(4)
     return out + packet(P.Land()) + steps(64) * 3 + packet(P.Emergency()) + steps(2) + packet(P.Disarm())
@@ -107,6 +116,7 @@ def main(folder: str, preludes: str) -> None:
     for preset, n in (("helix4", 1), ("rect5", 2), ("rect6", 4)):
         for i in range(n):
             (d / f"{preset}-{i}").write_bytes(fresh + session(preset, i))
+        (d / f"{preset}-motors-0").write_bytes(fresh + session(preset, 0, motors=True))
     (d / "jumps").write_bytes(fresh + flying("rect5", 0) + bytes([JUMP]) + struct.pack("<i", -500_000) + steps(64))
     (d / "status").write_bytes(fresh + packet(P.StatusRequest()))
     for k, name in enumerate(("synced", "armed", "flying"), start=1):  # short inputs from each snapshot
