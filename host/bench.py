@@ -106,7 +106,7 @@ def actuator_figures(quick: bool) -> dict[str, Any]:
                     "vbat_start_v": round(float(c["vbat1"][0]), 3), "vbat_end_v": round(float(c["vbat1"][-1]), 3),
                     "saturation_fraction": round(r.metrics["saturation_fraction"], 4),
                 })  # fmt: skip
-    return {"what": "default imperfections, seed 1; a Bolt's thrust ~ (V / 7.6 V)^2 at one command (docs/actuators.md)",
+    return {"what": "default imperfections, seed 1; a Bolt's thrust ~ (V / 7.6 V)^2 at one command",
             "cases": cases}  # fmt: skip
 
 

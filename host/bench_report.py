@@ -86,6 +86,16 @@ def _simulator(s: Mapping[str, Any]) -> list[str]:
     return out
 
 
+def _actuators(a: Mapping[str, Any]) -> list[str]:
+    rows = [[f"{k['structure']}, {k['trajectory']} {k['flight_s']:g} s", k["battery"], _num(k["ki"], 0),
+             _num(k["pos_rmse_m"] * 1e3, 1) + " mm", _num(k["pos_max_m"] * 1e3, 1) + " mm",
+             _num(k["z_error_first_5s_m"] * 1e3, 1) + " mm", _num(k["z_error_last_5s_m"] * 1e3, 1) + " mm",
+             f"{_num(k['vbat_start_v'], 2)} -> {_num(k['vbat_end_v'], 2)} V"] for k in a.get("cases", [])]  # fmt: skip
+    out = [f"Bolt-like modules on an ideal supply and on a sagging pack, {a.get('what', '')} ([actuators.md](actuators.md)).", ""]
+    return out + _table(["flight", "supply", "ki (1/s^3)", "position RMSE", "position max", "z error, first 5 s",
+                         "z error, last 5 s", "vbat"], rows)  # fmt: skip
+
+
 def _bridge(b: Mapping[str, Any]) -> list[str]:
     out = [f"rect6's bridge, {b.get('what', '')}.", ""]
     rows = []
@@ -182,6 +192,7 @@ SECTIONS: dict[str, tuple[str, Callable[[Any], list[str]]]] = {
     "core": ("Core (host C)", _core),
     "clock_sync": ("Clock synchronisation", _clock),
     "simulator": ("Simulator", _simulator),
+    "actuators": ("Actuators", _actuators),
     "bridge": ("Bridge", _bridge),
     "can_vs_radio": ("Clocks over CAN beside the radio", _can_vs_radio),
     "campaign": ("Campaigns", _campaign),
