@@ -239,10 +239,12 @@ def test_the_c_inversion_matches_numpy_within_a_derived_tolerance(c: tuple[float
 
 
 def test_the_c_inversion_over_random_curves_and_commands(capsys: pytest.CaptureFixture[str]) -> None:
-    """A sweep beside the property test: 2,000 random curves x 25 thrusts, every one checked, the count printed."""
+    """A sweep beside the property test: 2,000 random curves x 25 thrusts, every one checked backward (the
+    thrust the command gives) and forward (against numpy's inverse, by bisection over all cases at once),
+    the count and the worst case printed."""
     rng = np.random.default_rng(11)
-    checked = worst = 0
-    for _ in range(2000):
+    curves, thrusts, commands = [], [], []
+    while len(curves) < 2000:
         scale = 10 ** rng.uniform(-2.5, 1.5)
         share = rng.uniform(-0.5, 1.0)
         top = scale * rng.uniform(0.1, 1.0)
@@ -250,19 +252,29 @@ def test_the_c_inversion_over_random_curves_and_commands(capsys: pytest.CaptureF
         if curve_problem(c) is not None:
             continue  # share at -0.5 can round to a decreasing curve: those the checks refuse (tested above)
         m = c_motor(c)
-        t0, t1 = c[0], c[0] + c[1] + c[2]
-        ts = np.array([f32(v) for v in rng.uniform(t0, t1, 25)])
-        u_ref = bisect_inverse(c, ts)
-        for t, ur in zip(ts, u_ref):
-            u = c_command(m, float(t))
-            tol = 16 * EPS32 * (sum(abs(x) for x in c) + abs(t))
-            err = abs(float(thrust(c, u)) - t)
-            assert err <= tol, (c, t, u, ur)
-            worst = max(worst, err / tol)
-            checked += 1
+        ts = rng.uniform(c[0], c[0] + c[1] + c[2], 25).astype(np.float32).astype(np.float64)
+        curves.append(c)
+        thrusts.append(ts)
+        commands.append([c_command(m, float(t)) for t in ts])
+    k = np.repeat(np.array(curves), 25, axis=0)  # (50000, 3)
+    t, u = np.concatenate(thrusts), np.array(commands).ravel()
+    T = lambda x: k[:, 0] + x * (k[:, 1] + x * k[:, 2])  # noqa: E731
+    tol = 16 * EPS32 * (np.abs(k).sum(axis=1) + np.abs(t))
+    err = np.abs(T(u) - t)
+    assert np.all(err <= tol), np.flatnonzero(err > tol)[:5]
+    lo, hi = np.zeros_like(t), np.ones_like(t)
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        below = T(mid) < t
+        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+    u_ref = 0.5 * (lo + hi)
+    slope = np.minimum(k[:, 1] + 2 * k[:, 2] * u, k[:, 1] + 2 * k[:, 2] * u_ref)
+    bound = np.where(slope > 0, (tol + 1e-12) / np.maximum(slope, 1e-300), 1.0) + 2 * EPS32
+    assert np.all(np.abs(u - u_ref) <= bound), np.flatnonzero(np.abs(u - u_ref) > bound)[:5]
     with capsys.disabled():
-        print(f"\n  C motor inversion: {checked} (curve, thrust) cases checked, worst error {worst:.3f} of the tolerance")
-    assert checked > 45_000
+        print(f"\n  C motor inversion: {len(t)} (curve, thrust) cases checked, worst backward error "
+              f"{np.max(err / tol):.3f} of the tolerance, worst forward {np.max(np.abs(u - u_ref) / bound):.3f} of its bound")
+    assert len(t) == 50_000
 
 
 @given(floats32, floats32, floats32, floats32)
