@@ -579,7 +579,9 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     b.add_argument("--port", type=int, default=19850, help="module i listens on PORT + i (default 19850, cflib's UDP scan)")
     b.add_argument("--mocap-out", help="publish the simulated motion capture as MAVLink ATT_POS_MOCAP, e.g. udpout:127.0.0.1:14550")
-    b.add_argument("--no-arming", action="store_true", help="motors spin without platform arming (a CF2; default: the Bolt's arming)")
+    b.add_argument("--no-arming", action="store_true",
+                   help="motors spin without platform arming (default: as each module's board: a CF2 needs none, a Bolt "
+                        "or a module without a board does)")  # fmt: skip
     b.add_argument("--duration", type=float, metavar="S", help="stop after this many s of wall-clock time (default: run until Ctrl-C or SIGTERM)")
     _add_world_options(b)
     b.add_argument("--out", help="folder for log.csv, metrics.json and the plots, written when it stops")
