@@ -110,7 +110,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     failures = _rotor_failures(args, len(spec.modules))
     progress = _Progress(f"sim {title}", seconds, not args.json)
     link = _sim_link(args)
-    imperfections, gains = _imperfections(args, spec), _gains(args)
+    imperfections, gains = _check_actuators(_imperfections(args), spec), _gains(args)
     interrupted: BaseException | None = None
     try:
         result = run(spec, trajectory, seconds, imperfections=imperfections,
@@ -270,7 +270,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     if not 1 <= args.port <= 65535 - len(spec.modules):
         raise CliError(f"--port {args.port}: ports {args.port}..{args.port + len(spec.modules) - 1} must be valid")
     try:
-        bridge = Bridge(spec, imperfections=_imperfections(args, spec), seed=args.seed,
+        bridge = Bridge(spec, imperfections=_check_actuators(_imperfections(args), spec), seed=args.seed,
                         host=args.host, port=args.port, mocap_out=args.mocap_out,
                         requires_arming=False if args.no_arming else None,
                         fail_rotors=_rotor_failures(args, len(spec.modules)))  # fmt: skip
@@ -462,7 +462,9 @@ def _rotor_failures(args: argparse.Namespace, n_modules: int) -> list[tuple[int,
     return out
 
 
-def _imperfections(args: argparse.Namespace, spec: StructureSpec) -> Imperfections:
+def _imperfections(args: argparse.Namespace) -> Imperfections:
+    """--ideal, --set and the actuator options as the simulated world's Imperfections (spec-free, so a
+    campaign's replay command reads back as its run; _check_actuators then holds them to the file)."""
     from dataclasses import replace
 
     from .sim.overrides import OverrideError, apply_imperfections, parse_assignments
@@ -472,24 +474,35 @@ def _imperfections(args: argparse.Namespace, spec: StructureSpec) -> Imperfectio
         imp = apply_imperfections(Imperfections.ideal() if args.ideal else Imperfections(), parse_assignments(args.set, gains=False))
     except OverrideError as e:
         raise CliError(f"--set {e}") from None
-    curve = _true_thrust_curve(args.true_thrust_curve, spec)
+    if args.true_thrust_curve is not None:
+        imp = replace(imp, true_thrust_curve=_true_thrust_curve(args.true_thrust_curve))
     if args.battery is not None:
         if not 0.0 < args.battery <= 1.0:
             raise CliError(f"--battery: a state of charge in (0, 1], got {args.battery:g}")
+        imp = replace(imp, battery_charge=args.battery)
+    return imp
+
+
+def _check_actuators(imp: Imperfections, spec: StructureSpec) -> Imperfections:
+    """The actuator options against the structure file's boards."""
+    from .boards import BOARDS
+
+    if imp.battery_charge is not None:
         boardless = [m.name for m in spec.modules if m.params.board is None]
         if boardless:
             raise CliError(f"--battery: module {boardless[0]!r} has no board (give board: bolt or cf2 in the structure "
                            "file); the ideal actuator has no battery")  # fmt: skip
-    return replace(imp, true_thrust_curve=curve if curve is not None else imp.true_thrust_curve,
-                   battery_charge=args.battery if args.battery is not None else imp.battery_charge)  # fmt: skip
+    if imp.true_thrust_curve is not None:
+        for m in spec.modules:
+            if m.params.board is not None and BOARDS[m.params.board].compensated:
+                raise CliError(f"--true-thrust-curve: module {m.name!r} is a {m.params.board}, whose thrust is its "
+                               "firmware's motor-voltage fit (battery compensation), not a curve in u")  # fmt: skip
+    return imp
 
 
-def _true_thrust_curve(text: str | None, spec: StructureSpec) -> tuple[float, float, float] | None:
-    from .boards import BOARDS
+def _true_thrust_curve(text: str) -> tuple[float, float, float]:
     from .motor import curve_problem
 
-    if text is None:
-        return None
     try:
         curve = tuple(float(v) for v in text.split(","))
     except ValueError:
@@ -499,10 +512,6 @@ def _true_thrust_curve(text: str | None, spec: StructureSpec) -> tuple[float, fl
     problem = curve_problem(curve)
     if problem is not None:
         raise CliError(f"--true-thrust-curve: {problem}")
-    for m in spec.modules:
-        if m.params.board is not None and BOARDS[m.params.board].compensated:
-            raise CliError(f"--true-thrust-curve: module {m.name!r} is a {m.params.board}, whose thrust is its "
-                           "firmware's motor-voltage fit (battery compensation), not a curve in u")  # fmt: skip
     return curve  # type: ignore[return-value]
 
 

@@ -109,8 +109,10 @@ def _gain_domain(name: str) -> Domain:
 
 @functools.cache
 def imperfection_fields() -> dict[str, type]:
-    """Every settable Imperfections field and its type (int or float)."""
-    return {f.name: type(getattr(Imperfections(), f.name)) for f in fields(Imperfections)}
+    """Every settable Imperfections field and its type (int or float). The actuator fields
+    (true_thrust_curve, battery_charge: None by default, not numbers) have options of their own."""
+    kinds = {f.name: type(getattr(Imperfections(), f.name)) for f in fields(Imperfections)}
+    return {name: kind for name, kind in kinds.items() if kind in (int, float)}
 
 
 def domain(name: str) -> Domain:

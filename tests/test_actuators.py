@@ -248,6 +248,8 @@ modules:
         (["--battery", "0"], "(0, 1]"),
         (["--battery", "1.5"], "(0, 1]"),
         (["--battery", "nan"], "(0, 1]"),
+        (["--set", "battery_charge=0.5"], "unknown setting"),  # the actuator fields have their own options
+        (["--set", "true_thrust_curve=1"], "unknown setting"),
     ],
 )
 def test_sim_refuses_bad_actuator_options_with_exit_2(tmp_path, capsys, extra: list[str], words: str) -> None:  # type: ignore[no-untyped-def]
