@@ -309,6 +309,8 @@ class ModuleStatus(C.Structure):
         ("att_ref", Quat),
         ("clock_offset_us", C.c_int64),
         ("clock_drift_ppm", C.c_float),
+        ("poses_rx", C.c_uint32),
+        ("pose_age_max_us", C.c_uint32),
     ]
 
 

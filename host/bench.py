@@ -14,6 +14,7 @@ import random
 import subprocess
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -149,6 +150,84 @@ def campaign_figures(runs: int, flight_s: float) -> dict[str, Any]:
         })
     return {"what": f"{runs} runs of helix4 ({flight_s:g} s flights + set-up and 2 s sync), cache empty; "
                     "runs_per_s from the first submission to the last result", "cases": cases}  # fmt: skip
+EIGHT = "examples/grid8.yaml"
+EIGHT_TRAJECTORY = "rectangle:z=1,length=0.8,width=0.6,period=20,corner=0.5,ramp=2"
+
+
+def _radio_totals(radios: list[dict[str, Any]]) -> dict[str, Any]:
+    """The busiest radio's share of time, and what every radio lost or dropped."""
+    return {
+        "radios": len(radios),
+        "utilisation_max": max(float(r["utilisation"]) for r in radios),
+        "traffic_utilisation_max": max(float(r["traffic_utilisation"]) for r in radios),
+        "queue_drops": sum(int(r["queue_drops"]) for r in radios),
+        "given_up": sum(int(r["failed"]) for r in radios),
+        "broadcast_misses": sum(int(r["broadcast_misses"]) for r in radios),
+        "retransmits": sum(int(r["retransmits"]) for r in radios),
+        "unicast_wait_mean_ms": round(max(float(r["wait_mean_us"]) for r in radios) / 1e3, 2),
+        "broadcast_wait_mean_ms": round(max(float(r["cast_wait_mean_us"]) for r in radios) / 1e3, 2),
+    }
+
+
+def eight_module_figures(quick: bool) -> dict[str, Any]:
+    """grid8 (8 modules, 6 DOF) over the simulated Crazyradios: broadcast and unicast, one to eight radios.
+
+    In hmodquad sim (the same channel model, simulated time, every imperfection at its default), then, unless
+    quick, through hmodquad bridge and hmodquad fly (two processes, paced to the wall clock). The truth (skew,
+    host offset, pose age) is the simulator's; 'refused' is the commander's budget saying it cannot fit.
+    """
+    from .commander import CommanderError
+    from .sim.bridge_session import run_session
+    from .sim.runner import run
+    from .structure_file import load_structure_file
+    from .trajectory_spec import parse_trajectory_spec
+
+    spec, trajectory = load_structure_file(Path(EIGHT)), parse_trajectory_spec(EIGHT_TRAJECTORY)
+    cases: list[tuple[str, int, bool, float]] = [  # (name, radios, broadcast, pose Hz)
+        ("broadcast, 1 radio", 1, True, 120.0), ("broadcast, 2 radios", 2, True, 120.0),
+        ("unicast, 1 radio", 1, False, 120.0), ("unicast, 4 radios", 4, False, 120.0),
+        ("unicast, 4 radios, 50 Hz poses", 4, False, 50.0), ("unicast, 8 radios", 8, False, 120.0),
+    ]  # fmt: skip
+    keys = ("pos_rmse_m", "true_clock_skew_us_p50", "true_clock_skew_us_p99", "host_offset_us_p50", "host_offset_us_p99",
+            "pose_age_ms_p50", "pose_age_ms_p99", "flight_realtime_factor")  # fmt: skip
+    seconds, seeds = (3.0, 1) if quick else (10.0, 3)
+    sim = []
+    for name, radios, broadcast, pose_hz in cases:
+        runs = []
+        for seed in range(seeds):
+            try:
+                r = run(spec, trajectory, seconds, seed=seed, radios=radios, broadcast=broadcast, pose_hz=pose_hz)
+            except CommanderError as e:
+                runs.append({"refused": str(e)})
+                break
+            runs.append({**{k: round(r.metrics[k], 4) for k in keys}, "modes": sorted(set(r.modes)),
+                         **_radio_totals([x.to_json() for x in r.radios])})  # fmt: skip
+        sim.append({"case": name, "flight_s": seconds, "seeds": seeds, "runs": runs})
+    out: dict[str, Any] = {
+        "what": f"{EIGHT} on {EIGHT_TRAJECTORY}; the channel model's Crazyradio figures (docs/radio.md)",
+        "simulator": sim,
+    }
+    if quick:
+        return out
+    bridged = []
+    for name, radios, unicast, fly_args in (("broadcast, 1 radio", 1, False, ()), ("broadcast, 2 radios", 2, False, ()),
+                                            ("unicast, 8 radios", 8, True, ())):  # fmt: skip
+        s = run_session(EIGHT, 8, 10.0, radios=radios, unicast=unicast, trajectory=EIGHT_TRAJECTORY, fly_args=fly_args)
+        f, b = s.flight, s.bridge
+        bridged.append({
+            "case": name,
+            "flight": {k: f.get(k) for k in ("outcome", "pos_rmse_m", "clock_skew_ms", "clock_skew_method", "error")
+                       if k in f},
+            "poses_delivered_min": min((m.get("poses_delivered") or 0.0 for m in f.get("modules", [])), default=None),
+            "pose_age_max_ms": max((m.get("pose_age_max_ms") or 0.0 for m in f.get("modules", [])), default=None),
+            "bridge": {k: b.get(k) for k in ("late_p50_us", "late_p99_us", "late_max_us", "headroom",
+                                             "flight_clock_skew_us_p50", "flight_clock_skew_us_p99",
+                                             "flight_host_offset_us_p50", "flight_pose_age_us_p50",
+                                             "flight_pose_age_us_p99")},
+            **(_radio_totals(b["radios"]) if b.get("radios") else {}),
+        })  # fmt: skip
+    out["bridge"] = bridged
+    return out
 
 
 def m4_figures(elf: str) -> dict[str, Any]:
@@ -215,6 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     out["bridge"] = bridge_figures(3.0 if args.quick else 10.0)
     out["can_vs_radio"] = can_figures(3.0 if args.quick else 20.0, 1 if args.quick else 5)
     out["campaign"] = campaign_figures(2 if args.quick else 16, 1.5 if args.quick else 5.0)
+    out["eight_modules"] = eight_module_figures(args.quick)
     if args.m4:
         out["cortex_m4"] = m4_figures(args.m4)
     json.dump(out, sys.stdout, indent=1)

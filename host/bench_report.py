@@ -161,6 +161,44 @@ def _m4(m: Mapping[str, Any]) -> list[str]:
     return out
 
 
+def _eight(e: Mapping[str, Any]) -> list[str]:
+    out = [f"{e.get('what', '')}. Skew, host offset and pose age are the simulator's truth; 'refused' is the "
+           "commander's budget (docs/radio.md).", ""]  # fmt: skip
+    rows = []
+    for case in e.get("simulator", []):
+        runs = [r for r in case.get("runs", []) if "refused" not in r]
+        if not runs:
+            refusal = case["runs"][0]["refused"] if case.get("runs") else "-"
+            rows.append([case["case"], "refused: " + refusal.split(": ", 2)[-1].split(";")[0]] + ["-"] * 6)
+            continue
+        worst = lambda k: max(r[k] for r in runs)  # noqa: E731
+        rows.append([case["case"], f"{_num(worst('pos_rmse_m') * 1e3, 1)} mm",
+                     f"{_num(worst('true_clock_skew_us_p50'))} / {_num(worst('true_clock_skew_us_p99'))} us",
+                     f"{_num(worst('host_offset_us_p99'))} us",
+                     f"{_num(worst('pose_age_ms_p50'), 1)} / {_num(worst('pose_age_ms_p99'), 1)} ms",
+                     f"{_num(100 * worst('traffic_utilisation_max'))} % ({_num(100 * worst('utilisation_max'))} %)",
+                     _num(sum(r["queue_drops"] + r["given_up"] for r in runs)) + f" ({_num(sum(r['broadcast_misses'] for r in runs))} missed broadcasts)",
+                     f"{_num(worst('unicast_wait_mean_ms'), 1)} / {_num(worst('broadcast_wait_mean_ms'), 1)} ms"])  # fmt: skip
+    runs_note = e["simulator"][0] if e.get("simulator") else {}
+    out += [f"`hmodquad sim`, {runs_note.get('flight_s', '?'):g} s flights, the worst of {runs_note.get('seeds', '?')} seeds:", ""]
+    out += _table(["case", "position RMSE", "true skew p50 / p99", "host offset p99", "pose age p50 / p99",
+                   "busiest radio: traffic (with cflib's polls)", "packets dropped", "wait: unicast / broadcast"], rows)  # fmt: skip
+    bridged = e.get("bridge", [])
+    if bridged:
+        rows = []
+        for k in bridged:
+            f, b = k.get("flight", {}), k.get("bridge", {})
+            rows.append([k["case"], str(f.get("outcome")), f"{_num((f.get('pos_rmse_m') or float('nan')) * 1e3, 1)} mm",
+                         f"{_num(b.get('flight_clock_skew_us_p50'))} / {_num(b.get('flight_clock_skew_us_p99'))} us",
+                         f"{_num(f.get('clock_skew_ms'), 3)} ms", f"{_num(b.get('flight_pose_age_us_p99', 0) / 1e3, 1)} ms",
+                         f"{_num(b.get('late_p99_us'))} / {_num(b.get('late_max_us'))} us", f"{_num(b.get('headroom'), 1)}x",
+                         f"{_num(100 * k.get('traffic_utilisation_max', 0))} % ({_num(100 * k.get('utilisation_max', 0))} %)"])  # fmt: skip
+        out += ["", "Through `hmodquad bridge` and `hmodquad fly` (two processes, paced to the wall clock; 10 s flights):", ""]
+        out += _table(["case", "outcome", "position RMSE (fly)", "true skew in flight p50 / p99", "skew as fly estimates it",
+                       "pose age p99", "steps late p99 / max", "headroom", "busiest radio: traffic (with polls)"], rows)  # fmt: skip
+    return out
+
+
 def _generic(section: Any) -> list[str]:
     rows: list[list[str]] = []
 
@@ -186,6 +224,7 @@ SECTIONS: dict[str, tuple[str, Callable[[Any], list[str]]]] = {
     "can_vs_radio": ("Clocks over CAN beside the radio", _can_vs_radio),
     "campaign": ("Campaigns", _campaign),
     "cortex_m4": ("Cortex-M4", _m4),
+    "eight_modules": ("Eight modules", _eight),
 }
 
 

@@ -2,9 +2,12 @@
 
 One ``Crazyflie`` per module URI, connected in parallel with a TOC cache (the
 second connection skips the TOC download); app-channel packets both ways.
-cflib has no broadcast driver (cflib issue #472), so this transport unicasts:
-the commander then sends beacons and poses to each module in turn and marks
-its beacons as not broadcast.
+Modules whose URIs share a dongle, channel and data rate (or, over the
+bridge, a radio and its broadcast endpoint) form one channel: beacons and
+poses go to them as one broadcast through cflib's low-level Crazyradio driver
+(:mod:`hmodquad.radio_broadcast`; cflib itself has none, its issue #472);
+elsewhere, or with ``broadcast=False``, they are unicast to each module.
+Requests and replies are always unicast.
 
 Platform arming (the Bolt's ``CONFIG_MOTORS_REQUIRE_ARMING``) goes through
 ``cf.supervisor.send_arming_request``; :meth:`close` disarms every module
@@ -21,6 +24,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from .mocap import host_clock_us
+from .radio_broadcast import (BroadcastError, Broadcaster, RadioBroadcaster, UdpBroadcaster, group_links, parse_link,
+                              stamp)  # fmt: skip
+from .transport import Channel
 
 DEFAULT_CACHE = Path.home() / ".cache" / "hmodquad" / "cflib-toc"
 
@@ -45,13 +51,18 @@ class CflibTransport:
         cache_dir: Path | None = DEFAULT_CACHE,
         connect_timeout_s: float = 20.0,
         names: Sequence[str] | None = None,
+        broadcast: bool = True,
     ) -> None:
         from cflib.crazyflie import Crazyflie
 
         _init_drivers()
         if not uris:
             raise ConnectError("no module URIs given")
-        self.uris = list(uris)
+        try:
+            self.links = [parse_link(u) for u in uris]
+        except ValueError as e:
+            raise ConnectError(str(e)) from None
+        self.uris = [link.uri for link in self.links]  # as cflib takes them
         self.names = list(names) if names is not None else [f"module {i + 1}" for i in range(len(uris))]
         if cache_dir is not None:
             cache_dir.mkdir(parents=True, exist_ok=True)
@@ -65,13 +76,32 @@ class CflibTransport:
             cf.appchannel.packet_received.add_callback(lambda data, i=i: self._rx.put((i, bytes(data))))
             cf.connection_lost.add_callback(lambda uri, msg, i=i: self._lost.__setitem__(i, str(msg)))
         self._vbat: list[float | None] = [None] * len(self.uris)
+        self.channels, self.warnings = group_links(self.links, broadcast)
+        self._broadcasters: list[Broadcaster | None] = []
         try:
+            for k, c in enumerate(self.channels):  # before the links connect: cflib's radio is wrapped unused
+                self._broadcasters.append(self._broadcaster(k, c) if c.broadcast else None)
             self._connect_all(connect_timeout_s)
         except BaseException:
             self.close()
             raise
         for i in range(len(self.uris)):
             self._watch_battery(i)
+
+    def _broadcaster(self, k: int, c: Channel) -> Broadcaster | None:
+        link = self.links[c.modules[0]]
+        assert link.group is not None
+        if link.group[0] == "udp":
+            assert link.broadcast_port is not None
+            return UdpBroadcaster(link.host, link.broadcast_port, host_clock_us)
+        assert link.tuning is not None
+        channel, rate = link.tuning
+        try:
+            return RadioBroadcaster(int(str(link.group[1])), channel, rate, host_clock_us)
+        except (BroadcastError, ValueError) as e:
+            self.warnings.append(f"{c.name}: no broadcast ({e}); unicast to each of its modules")
+            self.channels[k] = Channel(c.modules, False, c.radio, c.name)
+            return None
 
     def _watch_battery(self, i: int) -> None:
         """Log pm.vbat at 1 Hz where the firmware has it (a real board; the bridge has none)."""
@@ -120,7 +150,8 @@ class CflibTransport:
 
     @property
     def supports_broadcast(self) -> bool:
-        return False
+        """Every module is on a channel that broadcasts."""
+        return all(c.broadcast for c in self.channels)
 
     def now_us(self) -> int:
         return host_clock_us()
@@ -131,7 +162,27 @@ class CflibTransport:
         self.cfs[module].appchannel.send_packet(packet)
 
     def broadcast(self, packet: bytes) -> None:
-        raise RuntimeError("cflib has no broadcast driver: the commander unicasts")
+        """To every module: one broadcast per channel that has one, unicast on the others."""
+        for k in range(len(self.channels)):
+            self.broadcast_on(k, packet)
+
+    def broadcast_on(self, channel: int, packet: bytes) -> None:
+        b = self._broadcasters[channel]
+        if b is None:
+            for i in self.channels[channel].modules:
+                self.send(i, packet)
+        else:
+            b.send(packet)
+
+    def broadcast_stamped(self, channel: int, packet: bytes, stamp_at: int) -> None:
+        """A broadcast whose u64 host time at byte stamp_at (a beacon's, a sync request's) is stamped as it goes
+        to the radio; unicast (stamped as each leaves) where the channel does not broadcast."""
+        b = self._broadcasters[channel]
+        if b is None:
+            for i in self.channels[channel].modules:
+                self.send(i, stamp(packet, stamp_at, self.now_us()))
+        else:
+            b.send_stamped(packet, stamp_at)
 
     def receive(self, timeout_s: float) -> list[tuple[int, bytes]]:
         out = []
@@ -176,3 +227,6 @@ class CflibTransport:
                 cf.close_link()
             except Exception:
                 pass
+        for b in self._broadcasters:
+            if b is not None:
+                b.close()

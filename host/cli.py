@@ -109,7 +109,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
         _check_feasible(structure, [(0.0, trajectory)], seconds)
     failures = _rotor_failures(args, len(spec.modules))
     progress = _Progress(f"sim {title}", seconds, not args.json)
+    if not 1 <= args.radios <= min(8, len(spec.modules)):
+        raise CliError(f"--radios {args.radios}: 1 to {min(8, len(spec.modules))} for {len(spec.modules)} modules")
+    if not 1.0 <= args.pose_hz <= 500.0:
+        raise CliError(f"--pose-hz must be within 1..500 Hz, got {args.pose_hz:g}")
     link = _sim_link(args)
+    if "can" not in link:
+        link.update(radios=args.radios, broadcast=not args.unicast, pose_hz=args.pose_hz)
     imperfections, gains = _imperfections(args), _gains(args)
     interrupted: BaseException | None = None
     try:
@@ -133,9 +139,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(f"  real-time factor {m['realtime_factor']:.1f}, modules ended {', '.join(result.modes)}")
         if "can" in link:
             _print_can_sim(m)
+        elif "clock_skew_p99_us" in m:
+            print(f"  clocks: modules apart by {m['clock_skew_p50_us']:.0f} / {m['clock_skew_p99_us']:.0f} us "
+                  f"(p50 / p99), off the host by {m['clock_host_offset_p99_us']:.0f} us p99; poses "
+                  f"{m.get('pose_age_p50_ms', float('nan')):.1f} ms old on arrival (p50)")  # fmt: skip
         for module, rotor, t in failures:
             print(f"  module {module + 1} M{rotor + 1} stopped at {t:g} s; its module reported it "
                   f"{m.get('detect_latency_s', float('nan')) * 1e3:.0f} ms later")  # fmt: skip
+        for r in result.radios:
+            print(f"  radio {r.radio}: traffic {100 * r.traffic_utilisation:.0f} % of its time ({100 * r.utilisation:.0f} % "
+                  f"with cflib's polls), {r.broadcasts} broadcasts, {r.unicasts} unicasts, {r.queue_drops} dropped")  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
     return exit_code(interrupted) if interrupted is not None else 0
@@ -186,6 +199,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from .commander import Commander
     from .fly import FlyOptions, fly, write_outputs
     from .mocap import MocapError, open_source
+    from .streams import StreamRates
 
     spec, source = resolve_structure(args.structure)
     structure = build_from_spec(spec, source)
@@ -205,6 +219,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         _check_feasible(structure, [(duration, trajectory)], duration)
     if args.mocap_latency_ms < 0:
         raise CliError(f"--mocap-latency-ms must be >= 0, got {args.mocap_latency_ms:g}")
+    if not 1.0 <= args.pose_hz <= 500.0:
+        raise CliError(f"--pose-hz must be within 1..500 Hz, got {args.pose_hz:g}")
     try:
         mocap = open_source(args.mocap, latency_us=int(args.mocap_latency_ms * 1000))
     except MocapError as e:
@@ -215,11 +231,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
         try:
             transport = (_open_can(can_uri, spec, args) if can_uri is not None else
                          CflibTransport(uris, cache_dir=Path(args.cache) if args.cache else DEFAULT_CACHE,
-                                        names=[m.name for m in spec.modules], connect_timeout_s=args.connect_timeout))  # fmt: skip
+                                        names=[m.name for m in spec.modules], connect_timeout_s=args.connect_timeout,
+                                        broadcast=not args.unicast))  # fmt: skip
         except ConnectError as e:
             raise CliError(str(e)) from e
         try:
-            commander = Commander(transport, spec, mocap=mocap.stream)
+            for warning in getattr(transport, "warnings", []):
+                status(warning)
+            commander = Commander(transport, spec, mocap=mocap.stream, rates=StreamRates(pose_hz=args.pose_hz))
+            commander.plan_streams(probes=True)  # refuses, exit 2, a flight whose traffic cannot fit
             options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff, check=not args.force)
             report = fly(commander, mocap.stream, trajectory, options, platform_arm=getattr(transport, "platform_arm", None),
                          lost_links=getattr(transport, "lost_links", None), battery=getattr(transport, "battery", None),
@@ -243,12 +263,13 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"{spec.name}: {report.outcome}")
         print(f"  position RMSE {report.pos_rmse_m * 1e3:.1f} mm, max {report.pos_max_m * 1e3:.1f} mm "
               f"(mocap against the reference, {report.poses} poses after {METRICS_AFTER_FLY_S:g} s)")  # fmt: skip
-        print(f"  clock skew between modules {report.clock_skew_ms:.3f} ms")
+        print(f"  clock skew between modules {report.clock_skew_ms:.3f} ms (the host's estimate, from {report.clock_skew_method})")
         if can_uri is not None:
             print(f"  CAN bus errors: {', '.join(f'{k} x{v}' for k, v in can_errors.items()) or 'none'}")
         for m in report.modules:
             print(f"  {m.name}: {m.mode}, last error {m.last_error}, refused packets {m.rx_errors}, "
-                  f"saturated steps {m.saturated_steps}")  # fmt: skip
+                  f"saturated steps {m.saturated_steps}, poses {m.poses_delivered * 100:.0f}% "
+                  f"(the oldest {m.pose_age_max_ms:.0f} ms on arrival)")  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
     if report.outcome.startswith("interrupted"):
@@ -261,12 +282,15 @@ def cmd_bridge(args: argparse.Namespace) -> int:
 
     spec, source = resolve_structure(args.structure)
     build_from_spec(spec, source)  # a clear error for a structure that cannot fly
-    if not 1 <= args.port <= 65535 - len(spec.modules):
-        raise CliError(f"--port {args.port}: ports {args.port}..{args.port + len(spec.modules) - 1} must be valid")
+    if not 1 <= args.radios <= min(8, len(spec.modules)):
+        raise CliError(f"--radios {args.radios}: 1 to {min(8, len(spec.modules))} for {len(spec.modules)} modules")
+    last = args.port + len(spec.modules) + args.radios - 1  # module endpoints, then one broadcast endpoint per radio
+    if not 1 <= args.port <= last <= 65535:
+        raise CliError(f"--port {args.port}: ports {args.port}..{last} must be valid")
     try:
-        bridge = Bridge(spec, imperfections=_imperfections(args), seed=args.seed,
-                        host=args.host, port=args.port, mocap_out=args.mocap_out, requires_arming=not args.no_arming,
-                        fail_rotors=_rotor_failures(args, len(spec.modules)))  # fmt: skip
+        bridge = Bridge(spec, imperfections=_imperfections(args), seed=args.seed, host=args.host, port=args.port,
+                        mocap_out=args.mocap_out, requires_arming=not args.no_arming,
+                        fail_rotors=_rotor_failures(args, len(spec.modules)), radios=args.radios)  # fmt: skip
     except OSError as e:
         raise CliError(str(e)) from e
     print(f"hmodquad bridge: {spec.name}, {len(spec.modules)} modules: {','.join(bridge.uris)}"
@@ -281,10 +305,11 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         files = bridge.write_outputs(Path(args.out)) if args.out else []
     finally:
         bridge.close()
-    summary = bridge.stats.summary()
+    summary: dict[str, object] = {**bridge.stats.summary()}
     summary["datagrams_dropped"] = float(sum(e.counters.dropped for e in bridge.endpoints))
     summary["datagrams_received"] = float(sum(e.counters.received for e in bridge.endpoints))
     summary["modules"] = [bridge.module_counters(i) for i in range(len(bridge.modules))]
+    summary["radios"] = bridge.stats.radios
     if args.json:
         json.dump(summary, sys.stdout)
         sys.stdout.write("\n")
@@ -292,6 +317,10 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         print(f"hmodquad bridge: {summary['simulated_s']:.1f} s simulated; steps late p50 {summary['late_p50_us']:.0f} us, "
               f"p99 {summary['late_p99_us']:.0f} us; headroom {summary['headroom']:.0f}x real time; "
               f"{summary['datagrams_dropped']:.0f} of {summary['datagrams_received']:.0f} datagrams dropped")  # fmt: skip
+        for r in bridge.stats.radios:
+            print(f"  radio {r['radio']}: busy {100 * float(r['utilisation']):.0f} %, {r['broadcasts']} broadcasts, "  # type: ignore[arg-type]
+                  f"{r['unicasts']} unicasts, {r['polls']} polls, {r['retransmits']} retransmissions, "
+                  f"{r['queue_drops']} dropped (queue full), {r['failed']} given up")  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
     return 0
@@ -497,6 +526,11 @@ def parser() -> argparse.ArgumentParser:
                     help="a gain: kp, kv, kR, kw, ki (all axes) or one axis, e.g. ki_z=3 (1/s^2, 1/s, 1/s^3; repeatable; docs/campaigns.md)")  # fmt: skip
     sm.add_argument("--force", action="store_true",
                     help="fly a trajectory even if the rotors cannot give the wrench it needs somewhere (refused otherwise)")  # fmt: skip
+    sm.add_argument("--radios", type=int, default=1, metavar="N",
+                    help="simulated Crazyradios serving the modules, in blocks (default 1; docs/radio.md)")
+    sm.add_argument("--unicast", action="store_true", help="beacons and poses to each module instead of one broadcast per radio")
+    sm.add_argument("--pose-hz", type=float, default=120.0, metavar="HZ",
+                    help="the most motion-capture poses per second relayed to the modules (default 120)")
     sm.add_argument("--out", help="folder for log.csv, metrics.json and the plots")
     sm.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     sm.set_defaults(func=cmd_sim)
@@ -510,6 +544,9 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--mocap-out", help="publish the simulated motion capture as MAVLink ATT_POS_MOCAP, e.g. udpout:127.0.0.1:14550")
     b.add_argument("--no-arming", action="store_true", help="motors spin without platform arming (a CF2; default: the Bolt's arming)")
     b.add_argument("--duration", type=float, metavar="S", help="stop after this many s of wall-clock time (default: run until Ctrl-C or SIGTERM)")
+    b.add_argument("--radios", type=int, default=1, metavar="N",
+                   help="Crazyradios serving the modules, in blocks (default 1); each has a broadcast endpoint on "
+                        "the port after the modules' (docs/radio.md)")  # fmt: skip
     _add_world_options(b)
     b.add_argument("--out", help="folder for log.csv, metrics.json and the plots, written when it stops")
     b.add_argument("--json", action="store_true", help="print the timing summary as one JSON object")
@@ -534,6 +571,10 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--can-log", metavar="FILE", help="with a can:// URI: write the bus traffic to FILE (.log candump, .asc, .blf)")
     f.add_argument("--force", action="store_true",
                    help="fly a trajectory even if the rotors cannot give the wrench it needs somewhere (refused otherwise)")  # fmt: skip
+    f.add_argument("--unicast", action="store_true",
+                   help="send beacons and poses to each module, even where one broadcast would reach them all (docs/radio.md)")
+    f.add_argument("--pose-hz", type=float, default=120.0, metavar="HZ",
+                   help="the most motion-capture poses per second relayed to the modules (default 120)")
     f.add_argument("--out", help="folder for flight.json, flight.csv and position_error.png")
     f.add_argument("--json", action="store_true", help="print the flight report as one JSON object")
     f.set_defaults(func=cmd_fly)

@@ -9,17 +9,18 @@ background streams going: sync beacons and motion-capture poses.
 from __future__ import annotations
 
 import ctypes as C
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import _native as N
 from . import protocol as P
+from .streams import BEACON_B, ChannelLoad, PoseDelivery, StreamRates, StreamScheduler, TrafficError, plan
 from .structure import StructureSpec, build
 from .trajectory import Trajectory
-from .transport import Transport
+from .transport import Transport, channels_of
 
 
 DOWN_MODES = ("idle", "configured", "synced", "emergency")  # motors off, or never on
@@ -56,6 +57,15 @@ PoseSource = Callable[[int], Pose | None]  # host time -> the newest pose, or No
 
 
 @dataclass(frozen=True)
+class _Ask:
+    """A request to one module: the packet, what its reply looks like, the step it belongs to."""
+
+    packet: bytes
+    match: Callable[[P.Message], bool]
+    step: str
+
+
+@dataclass(frozen=True)
 class ConfigureReport:
     rank: int
     dof: int
@@ -69,28 +79,23 @@ class SyncReport:
 
     errors_us: list[float]  # per module, from its least-delayed exchange
     rtt_us: list[int]  # per module, least round-trip time seen
-    skew_us: float  # max - min of errors_us: how far apart the modules' clocks are
+    skew_us: float  # how far apart the modules' clocks are (see skew_method)
     synced: list[bool]
+    # "broadcast probes": the spread of when the modules' clocks saw the same broadcast requests (their
+    # least delay each), which the reply path does not enter; "round trips": the spread of errors_us,
+    # which assumes each module's two legs equally fast (a busy shared radio makes replies wait longer)
+    skew_method: str = "round trips"
 
 
 @dataclass
 class _SyncSample:
     t4_us: int
     rtt_us: int
+    broadcast: bool  # the answer to a broadcast probe (measurement only: no SYNC_RTT)
     # the module's structure-clock error plus the uplink delay, and minus the downlink delay;
     # None while the module is not synced
     error_plus_up_us: int | None
     error_minus_down_us: int | None
-
-
-@dataclass
-class _Streams:
-    beacon_period_us: int = 100_000
-    mocap_period_us: int = 8_333  # 120 Hz
-    next_beacon_us: int = 0
-    next_mocap_us: int = 0
-    beacon_seq: int = 0
-    last_pose_t_us: int = -1
 
 
 @dataclass
@@ -100,18 +105,21 @@ class Commander:
     reply_timeout_s: float = 0.05
     retries: int = 10
     mocap: PoseSource | None = None
-    mocap_rejected: int = 0  # poses that could not be sent (out of range, not finite)
+    rates: StreamRates = field(default_factory=StreamRates)  # what the streams ask for; plan_streams() fits them
     statuses: dict[int, P.Status] = field(default_factory=dict)
     _pending: list[tuple[int, P.Message]] = field(default_factory=list)
     _sync_t1: dict[tuple[int, int], int] = field(default_factory=dict)
+    _probe_seqs: set[int] = field(default_factory=set)  # broadcast probes, stamped as they left
     _sync_samples: dict[int, list[_SyncSample]] = field(default_factory=dict)
     _seq: int = 0
-    _streams: _Streams = field(default_factory=_Streams)
     failed_rotors: int = 0  # bit 4 i + j: rotors announced failed (the allocation leaves them out)
     auto_announce: bool = True  # a module's ROTOR_REPORT is announced to every module at once
     rotor_reports: list[tuple[int, P.RotorReport, int]] = field(default_factory=list)  # (module, report, host us)
     _announce: set[int] = field(default_factory=set)  # modules yet to acknowledge the current mask
     _announce_next_us: int = 0
+    streams: StreamScheduler = field(init=False)
+    loads: list[ChannelLoad] = field(init=False, default_factory=list)  # each channel's traffic, as planned
+    delivery: dict[int, PoseDelivery] = field(init=False, default_factory=dict)  # each module's poses, from its STATUS
 
     def __post_init__(self) -> None:
         if self.transport.n_modules != len(self.structure.modules):
@@ -119,6 +127,35 @@ class Commander:
                 "connect",
                 f"the structure has {len(self.structure.modules)} modules, the transport {self.transport.n_modules}",
             )
+        self.streams = StreamScheduler(self.transport, self.rates)
+
+    @property
+    def mocap_rejected(self) -> int:
+        """Poses that could not be sent (out of the packet's range, not finite)."""
+        return self.streams.rejected_poses
+
+    def plan_streams(self, probes: bool = False) -> list[ChannelLoad]:
+        """Fit the streams to every channel (the sync phase's rates and the probes give way first); raises
+        CommanderError("budget") naming the channel when the flight's traffic cannot fit. probes: the
+        commander will probe the clocks while flying (see probe_in_flight)."""
+        try:
+            rates, self.loads = plan(channels_of(self.transport), self.rates, self.mocap is not None, probes)
+        except TrafficError as e:
+            raise CommanderError("budget", str(e)) from None
+        self.streams.rates = rates
+        rtt_s = max(load.round_trip_us for load in self.loads) / 1e6
+        self.reply_timeout_s = max(self.reply_timeout_s, 2.5 * rtt_s)  # a busy radio answers late, not never
+        return self.loads
+
+    def pose_delivery(self, module: int) -> tuple[float, float]:
+        """(fraction of the poses sent that reached the module, the oldest on arrival in ms) over the last second,
+        as the module's STATUS reports them; nan before it reported twice."""
+        d = self.delivery.get(module)
+        return d.recent() if d is not None else (float("nan"), float("nan"))
+
+    def probe_in_flight(self, on: bool = True) -> None:
+        """Keep probing every module's clock while flying, at the planned rate (sync_report() stays current)."""
+        self.streams.probing = on
 
     # ---- plumbing ----
 
@@ -131,13 +168,6 @@ class Commander:
 
     def _fail(self, step: str, message: str, module: int | None = None) -> CommanderError:
         return CommanderError(step, message, module, self._name(module) if module is not None else None)
-
-    def _send_all(self, packet: bytes) -> None:
-        if self.transport.supports_broadcast:
-            self.transport.broadcast(packet)
-        else:
-            for i in range(self.n):
-                self.transport.send(i, packet)
 
     # ---- rotor failures ----
 
@@ -181,30 +211,8 @@ class Commander:
         self._announce_next_us = now + 20_000
 
     def _run_streams(self) -> None:
-        now = self.transport.now_us()
         self._send_announcement()
-        s = self._streams
-        if now >= s.next_beacon_us:
-            s.beacon_seq = (s.beacon_seq + 1) & 0xFFFF
-            if self.transport.supports_broadcast:
-                self.transport.broadcast(P.SyncBeacon(s.beacon_seq, now, P.BEACON_BROADCAST).encode())
-            else:  # each stamped as it leaves: sending to the others first must not age it
-                for i in range(self.n):
-                    self.transport.send(i, P.SyncBeacon(s.beacon_seq, self.transport.now_us(), 0).encode())
-            s.next_beacon_us = now + s.beacon_period_us
-        if self.mocap is not None and now >= s.next_mocap_us:
-            pose = self.mocap(now)
-            if pose is not None and pose.t_us != s.last_pose_t_us:
-                s.last_pose_t_us = pose.t_us
-                try:
-                    packet = P.Mocap.from_pose(pose.t_us, pose.pos, pose.quat).encode()
-                except P.ProtocolError:
-                    # out of the packet's +-32.7 m or not finite: not sent, and the modules'
-                    # own mocap timeout takes over if it lasts
-                    self.mocap_rejected += 1
-                else:
-                    self._send_all(packet)
-            s.next_mocap_us = now + s.mocap_period_us
+        self.streams.run(self.mocap, self._sync_request, self._probe_channel)
 
     def _dispatch(self, module: int, packet: bytes) -> None:
         try:
@@ -213,6 +221,7 @@ class Commander:
             return  # a garbled reply: the request will time out and be retried
         if isinstance(msg, P.Status):
             self.statuses[module] = msg
+            self.delivery.setdefault(module, PoseDelivery()).on_status(msg, self.streams.poses_sent_between)
         elif isinstance(msg, P.RotorReport):
             self._on_rotor_report(module, msg)
         elif isinstance(msg, P.Ack) and msg.for_type == P.RotorFailed.TYPE:
@@ -232,8 +241,7 @@ class Commander:
             now = self.transport.now_us()
             if now >= deadline:
                 return
-            s = self._streams
-            wake = min(deadline, s.next_beacon_us, s.next_mocap_us if self.mocap else deadline)
+            wake = min(deadline, self.streams.next_due_us(self.mocap is not None))
             for module, packet in self.transport.receive(max(0.0, (wake - now) / 1e6)):
                 self._dispatch(module, packet)
 
@@ -248,9 +256,7 @@ class Commander:
             if now >= deadline:
                 return None
             self._run_streams()
-            wake = min(deadline, self._streams.next_beacon_us)
-            if self.mocap is not None:
-                wake = min(wake, self._streams.next_mocap_us)
+            wake = min(deadline, self.streams.next_due_us(self.mocap is not None))
             for i, packet in self.transport.receive(max(0.0, (wake - now) / 1e6)):
                 self._dispatch(i, packet)
 
@@ -271,8 +277,11 @@ class Commander:
 
     # ---- uploads ----
 
-    def _upload(self, module: int, kind: int, data: bytes, step: str) -> P.CommitResult:
-        ack = self._command(module, P.UploadBegin(kind, len(data), P.crc32(data)), f"{step} (begin)")
+    def _upload_steps(self, module: int, kind: int, data: bytes, step: str) -> Generator[_Ask, P.Message, P.CommitResult]:
+        """One module's upload as the requests it takes, each answered by the reply it yields back."""
+        ack = yield _Ask(P.UploadBegin(kind, len(data), P.crc32(data)).encode(),
+                         lambda m: isinstance(m, P.Ack) and m.for_type == P.UploadBegin.TYPE, f"{step} (begin)")  # fmt: skip
+        assert isinstance(ack, P.Ack)
         if ack.code != 0:
             raise self._fail(step, N.strerror(ack.code), module)
         parts = P.chunks(kind, data)
@@ -282,9 +291,8 @@ class Commander:
             if budget < 0:
                 raise self._fail(step, "too many chunk retries", module)
             want = k
-            reply = self._request(
-                module,
-                parts[k],
+            reply = yield _Ask(
+                parts[k].encode(),
                 lambda m, want=want: isinstance(m, P.ChunkAck) and m.kind == kind and (m.seq == want or m.code != 0),
                 f"{step} (chunk {k + 1}/{len(parts)})",
             )
@@ -295,20 +303,72 @@ class Commander:
                 k = reply.seq
             else:
                 raise self._fail(step, N.strerror(reply.code), module)
-        result = self._request(
-            module, P.UploadCommit(kind), lambda m: isinstance(m, P.CommitResult) and m.kind == kind, f"{step} (commit)"
-        )
+        result = yield _Ask(P.UploadCommit(kind).encode(), lambda m: isinstance(m, P.CommitResult) and m.kind == kind,
+                            f"{step} (commit)")  # fmt: skip
         assert isinstance(result, P.CommitResult)
         if result.code != 0:
             raise self._fail(step, N.strerror(result.code), module)
         return result
 
+    def _run_all(self, machines: dict[int, Generator[_Ask, P.Message, P.CommitResult]]) -> dict[int, P.CommitResult]:
+        """Every module's requests at once, each module's next one sent as soon as its reply comes: on a radio
+        shared by several modules an upload to all takes little longer than an upload to one."""
+        self._pending = [(i, m) for i, m in self._pending if i not in machines]  # stale answers
+        asks: dict[int, _Ask] = {}
+        tries: dict[int, int] = {}
+        deadline: dict[int, int] = {}
+        done: dict[int, P.CommitResult] = {}
+
+        def send(i: int, ask: _Ask) -> None:
+            asks[i], tries[i] = ask, 1
+            self.transport.send(i, ask.packet)
+            deadline[i] = self.transport.now_us() + int(self.reply_timeout_s * 1e6)
+
+        failed: dict[int, CommanderError] = {}
+
+        def advance(i: int, reply: P.Message) -> None:
+            try:
+                send(i, machines[i].send(reply))
+            except StopIteration as stop:
+                done[i] = stop.value
+                del asks[i]
+            except CommanderError as e:  # the others go on: the error named is the first module's
+                failed[i] = e
+                del asks[i]
+
+        for i, machine in machines.items():
+            send(i, next(machine))
+        while asks:
+            for k, (i, msg) in enumerate(list(self._pending)):
+                if i in asks and asks[i].match(msg):
+                    self._pending.remove((i, msg))
+                    advance(i, msg)
+            now = self.transport.now_us()
+            for i in [i for i in asks if now >= deadline[i]]:
+                if tries[i] >= self.retries:
+                    raise self._fail(asks[i].step, f"no reply after {self.retries} tries of {self.reply_timeout_s * 1e3:.0f} ms", i)
+                tries[i] += 1
+                self.transport.send(i, asks[i].packet)
+                deadline[i] = now + int(self.reply_timeout_s * 1e6)
+            if not asks:
+                break
+            self._run_streams()
+            wake = min(min(deadline[i] for i in asks), self.streams.next_due_us(self.mocap is not None))
+            for i, raw in self.transport.receive(max(0.0, (wake - self.transport.now_us()) / 1e6)):
+                self._dispatch(i, raw)
+        if failed:
+            raise failed[min(failed)]
+        return done
+
+    def _upload(self, module: int, kind: int, data: bytes, step: str) -> P.CommitResult:
+        return self._run_all({module: self._upload_steps(module, kind, data, step)})[module]
+
     def configure(self) -> ConfigureReport:
         """Upload the structure to every module; all must compute the same configuration."""
         self.failed_rotors, self._announce = 0, set()  # a new configuration counts every rotor again
-        results = [
-            self._upload(i, P.UPLOAD_CONFIG, P.encode_config(self.structure, i), "configure") for i in range(self.n)
-        ]
+        done = self._run_all({i: self._upload_steps(i, P.UPLOAD_CONFIG, P.encode_config(self.structure, i), "configure")
+                              for i in range(self.n)})  # fmt: skip
+        results = [done[i] for i in range(self.n)]
         for i, r in enumerate(results):
             if r.module != i:
                 raise self._fail("configure", f"module reports index {r.module}, expected {i}", i)
@@ -337,29 +397,52 @@ class Commander:
             if not verdict.feasible:
                 raise InfeasibleProgram(verdict)
         data = P.encode_program(segments)
-        for i in range(self.n):
-            self._upload(i, P.UPLOAD_PROGRAM, data, "upload program")
+        self._run_all({i: self._upload_steps(i, P.UPLOAD_PROGRAM, data, "upload program") for i in range(self.n)})
 
     # ---- clock ----
 
     def _on_sync_reply(self, module: int, msg: P.SyncReply) -> None:
         t1 = self._sync_t1.pop((module, msg.seq), None)
-        if t1 is None or (t1 & 0xFFFFFFFF) != msg.host_us_lo:
+        if t1 is None:
+            return
+        broadcast = msg.seq in self._probe_seqs
+        if broadcast:  # stamped when it left the radio, after t1: its low 32 bits say how much later
+            late = (msg.host_us_lo - t1) & 0xFFFFFFFF
+            if late > 1_000_000:
+                return
+            t1 += late
+        elif (t1 & 0xFFFFFFFF) != msg.host_us_lo:
             return
         t4 = self.transport.now_us()
         rtt = max(0, t4 - t1 - msg.turnaround_us)
-        # every module is told the structure's least round trip of the last window: they all
-        # subtract the same latency from the same broadcast, which keeps them together
-        recent = [s.rtt_us for ss in self._sync_samples.values() for s in ss if t4 - s.t4_us <= 2_000_000]
-        least = min([rtt, *recent])
-        self.transport.send(module, P.SyncRtt(msg.seq, min(least, 1_000_000)).encode())
+        if not broadcast:
+            # every module is told the structure's least round trip of the last window: they all
+            # subtract the same latency from the same broadcast, which keeps them together
+            recent = [s.rtt_us for ss in self._sync_samples.values() for s in ss
+                      if t4 - s.t4_us <= 2_000_000 and not s.broadcast]  # fmt: skip
+            least = min([rtt, *recent, *self._radio_round_trip_us(module)])
+            self.transport.send(module, P.SyncRtt(msg.seq, min(least, 1_000_000)).encode())
         plus_up = minus_down = None
         if msg.struct_rx_us != 2**64 - 1:
             plus_up = msg.struct_rx_us - t1
             minus_down = msg.struct_rx_us + msg.turnaround_us - t4
         samples = self._sync_samples.setdefault(module, [])
-        samples.append(_SyncSample(t4, rtt, plus_up, minus_down))
+        samples.append(_SyncSample(t4, rtt, broadcast, plus_up, minus_down))
         del samples[:-128]
+
+    def _radio_round_trip_us(self, module: int) -> list[int]:
+        """Twice the one-way delay of a beacon that found the radio free, from the radio's figures, where the
+        module's channel has them (else nothing). A module subtracts half the round trip it is told from its
+        beacons, which assumes the two legs are equally fast; on a radio that polls its links in turn (cflib's)
+        a reply waits for its module's turn and the round trips grow by that wait, which a beacon, stamped as
+        it leaves, never has. So the least round trip reported is never more than twice this (docs/radio.md)."""
+        for c in self.streams.channels:
+            if module in c.modules and c.radio is not None:
+                r = c.radio
+                readdress = r.usb_setup_us if not c.broadcast and len(c.modules) > 1 else 0
+                one_way = readdress + r.usb_bulk_us + r.settle_us + r.on_air_us(BEACON_B) + r.board_latency_us
+                return [int(2 * one_way)]
+        return []
 
     def probe_clocks(self) -> None:
         """One round-trip exchange with every module (keeps sync_report() current during a flight)."""
@@ -367,10 +450,28 @@ class Commander:
 
     def _sync_requests(self) -> None:
         for i in range(self.n):
-            self._seq = (self._seq + 1) & 0xFFFF
-            t1 = self.transport.now_us()
+            self._sync_request(i)
+
+    def _sync_request(self, i: int) -> None:
+        self._seq = (self._seq + 1) & 0xFFFF
+        t1 = self.transport.now_us()
+        self._sync_t1[(i, self._seq)] = t1
+        self._probe_seqs.discard(self._seq)
+        self.transport.send(i, P.SyncRequest(self._seq, t1).encode())
+        self._forget_old_requests()
+
+    def _probe_channel(self, channel: int) -> None:
+        """One SYNC_REQUEST broadcast on a channel, stamped as it leaves: every module's clock sees the same
+        instant, which measures their skew without the replies' path (sync_report)."""
+        self._seq = (self._seq + 1) & 0xFFFF
+        t1 = self.transport.now_us()
+        for i in self.streams.channels[channel].modules:
             self._sync_t1[(i, self._seq)] = t1
-            self.transport.send(i, P.SyncRequest(self._seq, t1).encode())
+        self._probe_seqs.add(self._seq)
+        self.streams.stamped(channel, P.SyncRequest(self._seq, t1).encode())
+        self._forget_old_requests()
+
+    def _forget_old_requests(self) -> None:
         if len(self._sync_t1) > 512:  # replies that never came
             for key in list(self._sync_t1)[:-256]:
                 del self._sync_t1[key]
@@ -383,11 +484,13 @@ class Commander:
         the latencies when the links are symmetric.
         """
         now = self.transport.now_us()
-        errors, rtts = [], []
+        errors, rtts, heard = [], [], []
         for i in range(self.n):
             recent = [s for s in self._sync_samples.get(i, []) if now - s.t4_us <= window_s * 1e6]
             synced = [s for s in recent if s.error_plus_up_us is not None]
-            rtts.append(min((s.rtt_us for s in recent), default=-1))
+            rtts.append(min((s.rtt_us for s in recent if not s.broadcast), default=-1))
+            probes = [s.error_plus_up_us for s in synced if s.broadcast]
+            heard.append(min(probes) if len(probes) >= 3 else None)  # type: ignore[type-var]
             if not synced:
                 errors.append(float("nan"))
                 continue
@@ -396,20 +499,31 @@ class Commander:
             errors.append((upper + lower) / 2)
         finite = [e for e in errors if np.isfinite(e)]
         skew = max(finite) - min(finite) if len(finite) == self.n else float("nan")
+        method = "round trips"
+        if all(h is not None for h in heard):  # every module answered broadcast probes: the better measure
+            skew, method = float(max(heard) - min(heard)), "broadcast probes"  # type: ignore[type-var]
         synced_flags = [bool(self.statuses[i].flags & 4) if i in self.statuses else False for i in range(self.n)]
-        return SyncReport(errors, rtts, skew, synced_flags)
+        return SyncReport(errors, rtts, skew, synced_flags, method)
 
-    def sync(self, seconds: float = 2.0, beacon_hz: float = 100.0, exchange_hz: float = 25.0) -> SyncReport:
-        """Synchronise every module's structure clock; raises if one does not get there."""
-        streams = self._streams
-        streams.beacon_period_us, streams.next_beacon_us = int(1e6 / beacon_hz), 0
+    def sync(self, seconds: float = 2.0, beacon_hz: float | None = None, exchange_hz: float | None = None) -> SyncReport:
+        """Synchronise every module's structure clock; raises if one does not get there. The rates default
+        to the plan's (plan_streams(): 100 Hz beacons and 25 Hz exchanges where the channels carry them)."""
+        streams = self.streams
+        if beacon_hz is not None:
+            streams.rates = replace(streams.rates, sync_beacon_hz=beacon_hz)
+        streams.set_phase("sync")
+        streams.next_beacon_us = 0
         end = self.transport.now_us() + int(seconds * 1e6)
-        period = int(1e6 / exchange_hz)
+        # each module's exchange in turn, spread over the period: on a radio shared by several modules a
+        # request sent together with the others' would wait behind them, and read that wait as its clock
+        tick = int(1e6 / (exchange_hz or streams.rates.sync_exchange_hz) / self.n)
+        k = 0
         while self.transport.now_us() < end:
-            self._sync_requests()
-            self.pump(min(period, end - self.transport.now_us()) / 1e6)
+            self._sync_request(k % self.n)
+            k += 1
+            self.pump(min(tick, end - self.transport.now_us()) / 1e6)
         # keep the clocks locked: 20 Hz broadcast; without, 50 Hz to each module (each has only its own)
-        streams.beacon_period_us = 50_000 if self.transport.supports_broadcast else 20_000
+        streams.set_phase("flight")
         self.refresh_status()
         report = self.sync_report(window_s=seconds)
         for i, ok in enumerate(report.synced):
@@ -437,7 +551,36 @@ class Commander:
         return [P.MODES[self.statuses[i].mode] if i in self.statuses else "unknown" for i in range(self.n)]
 
     def _command_all(self, message: P.Message, step: str) -> list[P.Ack]:
-        acks = [self._command(i, message, step) for i in range(self.n)]
+        """The command to every module at once, then their acks (each retried until it comes): on a radio
+        shared by several modules this takes one round trip, not one per module (a START must reach them all
+        before its time)."""
+        packet = message.encode()
+        want = set(range(self.n))
+        self._pending = [(i, m) for i, m in self._pending if i not in want]  # stale answers
+        got: dict[int, P.Ack] = {}
+        for _ in range(self.retries):
+            for i in sorted(want - got.keys()):
+                self.transport.send(i, packet)
+            deadline = self.transport.now_us() + int(self.reply_timeout_s * 1e6)
+            while len(got) < self.n:
+                for k in range(len(self._pending) - 1, -1, -1):
+                    i, msg = self._pending[k]
+                    if i in want and i not in got and isinstance(msg, P.Ack) and msg.for_type == message.TYPE:
+                        got[i] = msg
+                        del self._pending[k]
+                now = self.transport.now_us()
+                if len(got) == self.n or now >= deadline:
+                    break
+                self._run_streams()
+                wake = min(deadline, self.streams.next_due_us(self.mocap is not None))
+                for i, raw in self.transport.receive(max(0.0, (wake - now) / 1e6)):
+                    self._dispatch(i, raw)
+            if len(got) == self.n:
+                break
+        if len(got) < self.n:
+            i = min(want - got.keys())
+            raise self._fail(step, f"no reply after {self.retries} tries of {self.reply_timeout_s * 1e3:.0f} ms", i)
+        acks = [got[i] for i in range(self.n)]
         refused = [(i, a) for i, a in enumerate(acks) if a.code != 0]
         if refused:
             i, a = refused[0]

@@ -57,6 +57,8 @@ class ModuleReport:
     mocap_age_ms: int  # of its newest pose when it reported (65535: never)
     safety_reason: str = ""  # why its last failsafe, emergency or forced landing began ("" for none)
     rotors_out: int = 0  # rotors of the structure its allocation leaves out (failed, docs/allocation.md)
+    poses_delivered: float = float("nan")  # the fraction of the poses sent that it counted (its STATUS)
+    pose_age_max_ms: float = float("nan")  # the oldest pose on arrival it reported
 
 
 @dataclass
@@ -65,6 +67,8 @@ class FlightReport:
     pos_rmse_m: float = float("nan")
     pos_max_m: float = float("nan")
     clock_skew_ms: float = float("nan")
+    clock_skew_method: str = ""  # "broadcast probes" or "round trips" (commander.SyncReport)
+    pose_gap_max_ms: float = float("nan")  # the longest the commander went without sending a pose, in flight
     flown_s: float = 0.0
     poses: int = 0
     modules: list[ModuleReport] = field(default_factory=list)
@@ -79,9 +83,11 @@ class FlightReport:
             "pos_rmse_m": num(self.pos_rmse_m),
             "pos_max_m": num(self.pos_max_m),
             "clock_skew_ms": num(self.clock_skew_ms),
+            "clock_skew_method": self.clock_skew_method,
+            "pose_gap_max_ms": num(self.pose_gap_max_ms),
             "flown_s": self.flown_s,
             "poses": self.poses,
-            "modules": [m.__dict__ for m in self.modules],
+            "modules": [{k: (num(v) if isinstance(v, float) else v) for k, v in m.__dict__.items()} for m in self.modules],
         }
 
 
@@ -187,21 +193,22 @@ def fly(
         tracking = _Tracking(trajectory, start_us + int(options.takeoff_s * 1e6), options.duration_s)
         end_us = tracking.traj_start_us + int(options.duration_s * 1e6)
         t_flight0 = time.monotonic()
-        next_probe = 0
+        commander.probe_in_flight()  # keeps the skew measurement current, at the rate the channels carry
         while (now := commander.transport.now_us()) < end_us:
             commander.pump(0.1)
             tracking.add(mocap.since(tracking.last_t_us))
-            if now >= next_probe:
-                commander.probe_clocks()  # keeps the skew measurement current
-                next_probe = now + 100_000
             check_health()
             t = (now - start_us) / 1e6
             vbat = battery() if battery is not None else []
             bat = " ".join(f"{v:.2f}V" for v in vbat if v is not None)
             say(f"t {t:6.1f} s  |e| {tracking.latest_error_m * 100:5.1f} cm  modes {' '.join(commander.modes())}"
-                + (f"  battery {bat}" if bat else ""))  # fmt: skip
-        skew = commander.sync_report(window_s=2.0).skew_us
-        report.clock_skew_ms = skew / 1e3
+                + _poses_line(commander) + (f"  battery {bat}" if bat else ""))  # fmt: skip
+        sent = [t for t in commander.streams.pose_times if t >= start_us]
+        if len(sent) > 1:  # a gap here is the host's (its mocap stream or its own process), not the radio's
+            report.pose_gap_max_ms = float(np.diff(sent).max()) / 1e3
+        # over the flight (up to 10 s): broadcast probes' least delays converge as they accumulate
+        sync = commander.sync_report(window_s=min(10.0, max(2.0, (commander.transport.now_us() - start_us) / 1e6)))
+        report.clock_skew_ms, report.clock_skew_method = sync.skew_us / 1e3, sync.skew_method
         say("landing")
         commander.land(wait_s=options.land_wait_s)
         flying = False
@@ -225,6 +232,7 @@ def fly(
     commander.refresh_status()
     for i, m in enumerate(commander.modes()):
         st = commander.statuses.get(i)
+        d = commander.delivery.get(i)
         report.modules.append(
             ModuleReport(
                 spec.modules[i].name, m,
@@ -232,9 +240,22 @@ def fly(
                 st.clock_spread_us if st else -1, st.mocap_age_ms if st else -1,
                 N.strerror(st.safety_reason) if st and st.safety_reason else "",
                 st.rotors_out if st else -1,
+                d.delivered() if d else float("nan"), d.age_max_ms if d else float("nan"),
             )
         )  # fmt: skip
     return report
+
+
+def _poses_line(commander: Commander) -> str:
+    """The least-served module's poses over the last second, as the modules count them: '  poses 97% <=23 ms'."""
+    recent = [commander.pose_delivery(i) for i in range(commander.n)]
+    fractions = [f for f, _ in recent if f == f]
+    ages = [a for _, a in recent if a == a]
+    if not fractions:
+        return ""
+    worst = min(range(len(recent)), key=lambda i: recent[i][0] if recent[i][0] == recent[i][0] else 2.0)
+    who = f" (module {worst + 1})" if min(fractions) < 0.9 else ""
+    return f"  poses {min(fractions) * 100:3.0f}%{who} <={max(ages):3.0f} ms" if ages else f"  poses {min(fractions) * 100:3.0f}%{who}"
 
 
 def _stop_safely(commander: Commander, wait_s: float, say: StatusLine) -> None:

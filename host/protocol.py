@@ -96,6 +96,7 @@ class UploadCommit(Message):
 
 
 BEACON_BROADCAST = 1
+BEACON_STAMP_AT = 4  # byte offset of SYNC_BEACON's host_us in the packet (a transport may stamp it as it leaves)
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,26 @@ class Mocap(Message):
             raise ProtocolError(f"mocap position {list(pos_m)} m outside +-{MOCAP_RANGE_M} m or not finite")
         mm = [int(_round_half_away(float(v) * 1000.0)) for v in pos_m]  # only the host encodes poses
         return cls(t_us & 0xFFFFFFFF, mm[0], mm[1], mm[2], quat_pack(quat_wxyz))
+
+
+@dataclass(frozen=True)
+class MocapBeacon(Message):
+    """A sync beacon and a pose in one packet: one broadcast per pose carries both (docs/radio.md)."""
+
+    TYPE = 0x60
+    FORMAT = "HQBIhhhI"
+    seq: int
+    host_us: int  # as SYNC_BEACON's: stamped as it leaves
+    flags: int
+    t_us: int  # then MOCAP's fields
+    x_mm: int
+    y_mm: int
+    z_mm: int
+    quat: int
+
+    @classmethod
+    def of(cls, seq: int, host_us: int, flags: int, pose: Mocap) -> MocapBeacon:
+        return cls(seq, host_us, flags, pose.t_us, pose.x_mm, pose.y_mm, pose.z_mm, pose.quat)
 
 
 @dataclass(frozen=True)
@@ -228,7 +249,7 @@ class RotorFailed(Message):
 @dataclass(frozen=True)
 class Status(Message):
     TYPE = 0x84
-    FORMAT = "BbBBHHHHHQb3sBB"
+    FORMAT = "BbBBHHHHHQbBHBB"
     mode: int
     last_error: int
     flags: int  # 1 configured, 2 program, 4 synced, 8 mocap fresh, 16 started, 32 motors allowed
@@ -240,7 +261,8 @@ class Status(Message):
     rx_errors: int
     structure_time_us: int
     safety_reason: int = 0  # hmq_error code of the last failsafe, emergency or forced landing (0: none)
-    reserved: bytes = bytes(3)  # bytes 25..27 (issue 14)
+    poses_rx: int = 0  # byte 25: poses received, modulo 256 (issue 14)
+    pose_age_max_100us: int = 0  # bytes 26-27: the oldest pose on arrival since the last STATUS, 0.1 ms
     rotors: int = 0  # low nibble: own rotors out of the allocation; high: own rotors found stopped
     rotors_out: int = 0  # how many rotors of the structure the module's allocation leaves out
 
@@ -264,8 +286,8 @@ MESSAGES: dict[int, type[Message]] = {
     m.TYPE: m
     for m in (
         StatusRequest, UploadBegin, UploadChunk, UploadCommit, SyncBeacon, SyncRequest, SyncRtt, Mocap,
-        Arm, Start, Land, Disarm, Emergency, RotorFailed, Ack, ChunkAck, CommitResult, SyncReply, Status,
-        RotorReport,
+        Arm, Start, Land, Disarm, Emergency, RotorFailed, MocapBeacon, Ack, ChunkAck, CommitResult, SyncReply,
+        Status, RotorReport,
     )
 }
 

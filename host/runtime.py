@@ -92,6 +92,8 @@ class RuntimeStatus:
     short_steps: int = 0  # steps the rotors could not give the wrench
     rotors_detected: int = 0  # bit j: own rotor M(j+1) found stopped (hmq_detect.h)
     rotor_effectiveness: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    poses_rx: int = 0  # motion-capture poses received (and read) since boot
+    pose_age_max_us: int = 0  # the oldest on arrival since the last STATUS (structure time minus its stamp)
 
 
 class ModuleRuntime:
@@ -190,4 +192,6 @@ class ModuleRuntime:
             short_steps=int(s.short_steps),
             rotors_detected=int(s.rotors_detected),
             rotor_effectiveness=tuple(float(v) for v in s.rotor_effectiveness),  # type: ignore[arg-type]
+            poses_rx=int(s.poses_rx),
+            pose_age_max_us=int(s.pose_age_max_us),
         )

@@ -6,7 +6,21 @@ implement it the same way; the commander never knows which it has.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Protocol
+
+from .radio import RadioParams
+
+
+@dataclass(frozen=True)
+class Channel:
+    """Modules one radio serves: what one broadcast reaches, and the figures its airtime is budgeted with."""
+
+    modules: tuple[int, ...]
+    broadcast: bool = False  # one transmission reaches every module of it
+    radio: RadioParams | None = None  # None: nothing to budget (UDP to a bridge without a radio model, a loopback)
+    name: str = ""
 
 
 class TransportError(RuntimeError):
@@ -40,3 +54,20 @@ class Transport(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+def channels_of(transport: Transport) -> list[Channel]:
+    """The transport's channels (``transport.channels`` when it has them): by default one, every module on it."""
+    channels: Sequence[Channel] | None = getattr(transport, "channels", None)
+    if channels:
+        return list(channels)
+    return [Channel(tuple(range(transport.n_modules)), transport.supports_broadcast, None, "all modules")]
+
+
+def broadcast_on(transport: Transport, channel: int, packet: bytes) -> None:
+    """One broadcast on one channel (``transport.broadcast_on`` when it has channels; else the one broadcast)."""
+    send = getattr(transport, "broadcast_on", None)
+    if send is not None:
+        send(channel, packet)
+    else:
+        transport.broadcast(packet)

@@ -2,9 +2,18 @@
 
 Module i listens on UDP ``port + i`` (cflib's ``udp://HOST:PORT`` driver: one
 datagram per CRTP packet). What arrives on the app channel enters the simulated
-radio (latency, jitter, loss) on its way to the compiled module runtime; what
-the module sends goes back the same way and out to the last address that
-talked to that endpoint. The structure starts at rest on the floor (S's origin
+radio on its way to the compiled module runtime; what the module sends goes
+back the same way and out to the last address that talked to that endpoint.
+The radio is the channel model (``sim/csrc/hmq_radio.h``, docs/radio.md):
+``radios`` Crazyradios, each serving a block of modules, each with its
+broadcast endpoint on UDP ``port + n_modules + r``: one datagram there (CRTP
+header + app-channel packet) is one broadcast on radio r, reaching each of its
+modules or not, as ``hmodquad fly`` sends beacons and poses through a real
+Crazyradio (a beacon is stamped as it leaves the radio, as the cflib transport
+stamps it). The module URIs name their radio and its broadcast endpoint
+(``udp://HOST:PORT?radio=R&broadcast=BPORT``). cflib's own link services
+(TOCs, parameters, pings) are answered at once; the channel carries cflib's
+10 Hz pings and its polls itself. The structure starts at rest on the floor (S's origin
 at z = 0, level) and lands back on it. With mocap_out set, the simulated
 motion capture (120 Hz, with its latency, noise and dropouts) is published as
 MAVLink ``ATT_POS_MOCAP`` in NED.
@@ -19,9 +28,12 @@ bridge could run).
 from __future__ import annotations
 
 import ctypes as C
+import ipaddress
 import json
 import select
 import socket
+import struct
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -32,16 +44,21 @@ import numpy as np
 
 from hmodquad.frames import enu_to_ned
 from hmodquad.loopback import CONTROL_PERIOD_US
-from hmodquad.protocol import MODES
+from hmodquad.protocol import BEACON_STAMP_AT, MODES, MocapBeacon, SyncBeacon, SyncRequest
+from hmodquad.radio_broadcast import stamp
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.structure import StructureSpec, build
 
 from .cworld import CWorld
-from .endpoint import PLATFORM, CrazyflieEndpoint, packet
+from .endpoint import PLATFORM, CrazyflieEndpoint, header, packet
 from .world import Imperfections, radio_links
 
 DEFAULT_PORT = 19850
 FLYING = MODES.index("flying")
+APP_HEADER_MASK = 0xF3  # the link bits (2-3) are cflib's; port 13, channel 2 is the app channel
+APP = header(PLATFORM, 2) & APP_HEADER_MASK
+# packets whose u64 host time at BEACON_STAMP_AT is stamped as they leave the radio: their lengths
+STAMPED = {bytes([1, SyncBeacon.TYPE]): 13, bytes([1, SyncRequest.TYPE]): 12, bytes([1, MocapBeacon.TYPE]): 27}
 
 
 @dataclass
@@ -54,6 +71,12 @@ class BridgeStats:
     to_unknown_peer: int = 0  # module packets before any client talked to that endpoint
     clock_skew_us: list[float] = field(default_factory=list)  # the truth: modules' structure clocks at one step
     flight_clock_skew_us: list[float] = field(default_factory=list)  # ... while they are armed, flying or landing
+    flight_host_offset_us: list[float] = field(default_factory=list)  # their mean structure time - host time, flying
+    flight_pose_age_us: list[float] = field(default_factory=list)  # poses' age on arrival at the modules, by the truth
+    mocap_gap_max_ms: float = 0.0  # the longest wall time between two motion-capture frames it published
+    broadcasts_in: int = 0  # datagrams on the broadcast endpoints that became broadcasts
+    broadcasts_dropped: int = 0  # ... that were not app-channel packets
+    radios: list[dict[str, object]] = field(default_factory=list)  # each radio's channel statistics, at the end
 
     def summary(self) -> dict[str, float]:
         late = np.array(self.late_us) if self.late_us else np.zeros(1)
@@ -67,7 +90,31 @@ class BridgeStats:
             "mocap_sent": float(self.mocap_sent),
             **_percentiles("true_clock_skew_us", self.clock_skew_us),
             **_percentiles("flight_clock_skew_us", self.flight_clock_skew_us),
+            **_percentiles("flight_host_offset_us", [abs(v) for v in self.flight_host_offset_us]),
+            **_percentiles("flight_pose_age_us", self.flight_pose_age_us),
+            "mocap_gap_max_ms": self.mocap_gap_max_ms,
+            "broadcasts_in": float(self.broadcasts_in),
+            "broadcasts_dropped": float(self.broadcasts_dropped),
         }
+
+
+# the kernel's receive time of each datagram (Linux's SO_TIMESTAMPNS, 35; Python does not name it)
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+_SCM_TIMESTAMPNS = _SO_TIMESTAMPNS
+_KERNEL_STAMPS = _SO_TIMESTAMPNS is not None and hasattr(socket.socket, "recvmsg")
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setblocking(False)
+    if _KERNEL_STAMPS:
+        s.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    try:
+        s.bind((host, port))
+    except OSError:
+        s.close()
+        raise
+    return s
 
 
 def _percentiles(name: str, values: list[float]) -> dict[str, float]:
@@ -89,11 +136,13 @@ class Bridge:
         mocap_out: str | None = None,
         requires_arming: bool = True,
         fail_rotors: Sequence[tuple[int, int, float]] = (),
+        radios: int = 1,
     ) -> None:
         self.spec = spec
         self.structure = build(spec)
         imp = Imperfections() if imperfections is None else imperfections
-        self.world = CWorld(self.structure, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), imperfections=imp, seed=seed)
+        self.world = CWorld(self.structure, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), imperfections=imp, seed=seed,
+                            radios=radios)  # fmt: skip
         w = self.world._w
         w.held, w.has_ground, w.on_ground, w.ground_z = False, True, True, 0.0
         for module, rotor, t_s in fail_rotors:  # (0-based module, rotor M1..M4 = 0..3, s of the log's time)
@@ -116,17 +165,25 @@ class Bridge:
         for i, e in enumerate(self.endpoints):
             self._lock_motors(i, not e.platform_armed)
         self.sockets: list[socket.socket] = []
+        self.broadcast_sockets: list[socket.socket] = []  # one per radio
+        n, n_radios = len(spec.modules), max(self.world.radio_of) + 1
         try:
-            for i in range(len(spec.modules)):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                s.setblocking(False)
-                s.bind((host, port + i))
-                self.sockets.append(s)
+            for i in range(n):
+                self.sockets.append(_bind(host, port + i))
         except OSError as e:
             self.close()
             raise OSError(f"cannot bind UDP {host}:{port + len(self.sockets)} for module {len(self.sockets) + 1}: {e}") from e
-        self.peers: list[tuple[str, int] | None] = [None] * len(spec.modules)
-        self.uris = [f"udp://{host}:{port + i}" for i in range(len(spec.modules))]
+        try:
+            for r in range(n_radios):
+                self.broadcast_sockets.append(_bind(host, port + n + r))
+        except OSError as e:
+            self.close()
+            raise OSError(f"cannot bind UDP {host}:{port + n + len(self.broadcast_sockets)} for radio "
+                          f"{len(self.broadcast_sockets) + 1}'s broadcasts: {e}") from e  # fmt: skip
+        self.peers: list[tuple[str, int] | None] = [None] * n
+        radio_q = "radio={}&" if self.world.radio_params is not None else ""  # the ideal channel has no airtime to budget
+        self.uris = [f"udp://{host}:{port + i}?{radio_q.format(r)}broadcast={port + n + r}"
+                     for i, r in enumerate(self.world.radio_of)]  # fmt: skip
         self._mav = None
         if mocap_out:
             from pymavlink import mavutil
@@ -137,11 +194,17 @@ class Bridge:
         self._buf = C.create_string_buffer(32)
         self._from = C.c_int(0)
         self._wall0, self._sim0 = time.perf_counter(), 0
+        self._mono0 = time.monotonic()  # the same instant on the host's clock
         self._arrival_us = 0  # the datagram being handled arrived at this simulated time
+        self._last_publish: float | None = None
 
     def _sim_now_us(self) -> int:
         """The wall clock in simulated time: what the world's time should be now."""
         return self._sim0 + int((time.perf_counter() - self._wall0) * 1e6)
+
+    def _host_us(self, sim_us: int) -> int:
+        """A simulated time on the host's clock (time.monotonic, as hmodquad.mocap.host_clock_us)."""
+        return int(self._mono0 * 1e6) + (sim_us - self._sim0)
 
     def _lock_motors(self, module: int, locked: bool) -> None:
         self.world._w.motors_locked[module] = int(locked)
@@ -153,8 +216,12 @@ class Bridge:
         modes = " ".join(m.status().mode for m in self.modules)
         rx = sum(e.counters.received for e in self.endpoints)
         dropped = sum(e.counters.dropped for e in self.endpoints)
+        busy = ""
+        if self.world.radio_params is not None:
+            busy = "  radios busy " + " ".join(f"{s.traffic_utilisation:.0%}" for s in self.world.channel_stats())
         return (f"t {self.stats.simulated_s:7.1f} s  modes {modes}  z {self.world._w.pos[2]:5.2f} m  "
-                f"datagrams {rx} ({dropped} dropped)  peers {sum(p is not None for p in self.peers)}/{len(self.peers)}")
+                f"datagrams {rx} ({dropped} dropped)  peers {sum(p is not None for p in self.peers)}/{len(self.peers)}"
+                + busy)  # fmt: skip
 
     def serve(
         self,
@@ -165,7 +232,7 @@ class Bridge:
         """Run paced to the wall clock until duration_s (None: forever) or stop is set; status() each second."""
         w = self.world._w
         wall0, sim0 = time.perf_counter(), int(w.now_us)
-        self._wall0, self._sim0 = wall0, sim0
+        self._wall0, self._sim0, self._mono0 = wall0, sim0, time.monotonic()
         last_frame, next_heartbeat, next_drain, next_skew, next_status = -1, sim0, sim0 + 1_000_000, sim0, sim0
         try:
             while not (stop is not None and stop.is_set()):
@@ -208,16 +275,24 @@ class Bridge:
             self.stats.simulated_s = (int(w.now_us) - sim0) / 1e6
             self.stats.wall_s = time.perf_counter() - wall0
             self._log.append(self.world.drain_log())
+            self.stats.radios = [s.to_json() for s in self.world.channel_stats()]
         return self.stats
 
     def _sample_clock_skew(self) -> None:
-        """Every module stepped at the same instant last: their structure times then should agree."""
+        """Every module stepped at the same instant last: their structure times then should agree (with the host's)."""
         statuses = [m.status() for m in self.modules]
         if all(s.synced for s in statuses):
             times = [s.structure_time_us for s in statuses]
             self.stats.clock_skew_us.append(float(max(times) - min(times)))
             if any(s.mode in ("armed", "flying", "landing") for s in statuses):
                 self.stats.flight_clock_skew_us.append(float(max(times) - min(times)))
+                # the host's clock when they stepped: hmodquad fly's (this machine's CLOCK_MONOTONIC, which
+                # paces the bridge too), so structure time minus it is the modules' error
+                host_us = self._host_us(int(self.world._w.next_step_us) - CONTROL_PERIOD_US)
+                self.stats.flight_host_offset_us.append(float(np.mean(times)) - host_us)
+                # the oldest pose on arrival in each module's current STATUS interval, less its clock's error
+                self.stats.flight_pose_age_us += [s.pose_age_max_us - (s.structure_time_us - host_us)
+                                                  for s in statuses if s.pose_age_max_us]  # fmt: skip
 
     def _advance(self, target_us: int) -> None:
         """Run the world to target_us; packets reaching the host on the way go out as they arrive."""
@@ -233,22 +308,66 @@ class Bridge:
         return min((int(radio.up[k].at_us) for k in range(int(radio.n_up))), default=2**63)
 
     def _receive(self, timeout_s: float) -> None:
-        readable, _, _ = select.select(self.sockets, [], [], timeout_s)
+        readable, _, _ = select.select(self.sockets + self.broadcast_sockets, [], [], timeout_s)
         now_ms = int(self.world._w.now_us) / 1e3
         for s in readable:
+            if s in self.broadcast_sockets:
+                self._receive_broadcasts(self.broadcast_sockets.index(s))
+                continue
             i = self.sockets.index(s)
             for _ in range(64):  # drain what is there, bounded
                 try:
-                    data, addr = s.recvfrom(64)
+                    data, addr, arrived_us = self._recv(s)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:  # e.g. ECONNREFUSED from an earlier send to a closed client
                     continue
                 self.peers[i] = addr
-                # stamped when it arrived, not when the world last caught up: the radio's latency starts here
-                self._arrival_us = max(int(self.world._w.now_us), self._sim_now_us())
+                # stamped when it arrived (the kernel's stamp: a busy bridge reads it late), not when the world
+                # last caught up: the radio's latency starts here
+                self._arrival_us = max(int(self.world._w.now_us), arrived_us)
                 for reply in self.endpoints[i].handle(data, now_ms):
                     self._send(i, reply)
+
+    def _recv(self, s: socket.socket) -> tuple[bytes, tuple[str, int], int]:
+        """A datagram, who sent it, and when it arrived in simulated time (the kernel's receive stamp where
+        the platform has SO_TIMESTAMPNS, else now)."""
+        if not _KERNEL_STAMPS:
+            data, addr = s.recvfrom(64)
+            return data, addr, self._sim_now_us()
+        data, anc, _flags, addr = s.recvmsg(64, socket.CMSG_SPACE(16))
+        for level, kind, raw in anc:
+            if level == socket.SOL_SOCKET and kind == _SCM_TIMESTAMPNS and len(raw) >= 16:
+                sec, nsec = struct.unpack("qq", raw[:16])
+                mono = sec + nsec * 1e-9 - (time.time() - time.monotonic())  # CLOCK_REALTIME -> monotonic
+                return data, addr, self._sim0 + int((mono - self._mono0) * 1e6)
+        return data, addr, self._sim_now_us()
+
+    def _receive_broadcasts(self, radio: int) -> None:
+        """Datagrams on radio `radio`'s broadcast endpoint: each an app-channel packet, one broadcast."""
+        s = self.broadcast_sockets[radio]
+        for _ in range(64):
+            try:
+                data, addr, arrived_us = self._recv(s)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            payload = data[1:]
+            if not data or data[0] & APP_HEADER_MASK != APP or not 1 <= len(payload) <= 30:
+                self.stats.broadcasts_dropped += 1
+                continue
+            self._arrival_us = max(int(self.world._w.now_us), arrived_us)
+            # beacons and sync requests: the transport stamps them as they leave the radio, right before its
+            # USB write; here the UDP hop stands for that write, so a sender on this machine (whose clock is
+            # this one's, hmodquad.mocap.host_clock_us) gets the stamp of its arrival, and the radio's model
+            # adds the time it waited: the hop's own delay (a loaded host's) is not in it
+            timed = payload[:2] in STAMPED and len(payload) == STAMPED[payload[:2]]
+            if timed and ipaddress.ip_address(addr[0]).is_loopback:
+                payload = stamp(payload, BEACON_STAMP_AT, self._host_us(self._arrival_us))
+            self._lib.hmq_radio_broadcast_stamped(C.byref(self.world._w.radio), radio, payload, len(payload),
+                                                  BEACON_STAMP_AT if timed else 0, self._arrival_us)  # fmt: skip
+            self.stats.broadcasts_in += 1
 
     def _send(self, module: int, data: bytes) -> None:
         peer = self.peers[module]
@@ -266,6 +385,10 @@ class Bridge:
         p, q = enu_to_ned(np.asarray(pos), np.asarray(quat))
         self._mav.mav.att_pos_mocap_send(t_us, [float(v) for v in q], float(p[0]), float(p[1]), float(p[2]))
         self.stats.mocap_sent += 1
+        wall = time.perf_counter()
+        if self._last_publish is not None:  # a stalled bridge stalls its motion capture too
+            self.stats.mocap_gap_max_ms = max(self.stats.mocap_gap_max_ms, (wall - self._last_publish) * 1e3)
+        self._last_publish = wall
 
     # ---- after ----
 
@@ -320,7 +443,7 @@ class Bridge:
         return write_outputs(SimResult(self.structure, None, cols, m), folder, "bridge")  # type: ignore[arg-type]
 
     def close(self) -> None:
-        for s in self.sockets:
+        for s in self.sockets + self.broadcast_sockets:
             s.close()
         if self._mav is not None:
             self._mav.close()

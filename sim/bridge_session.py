@@ -57,23 +57,37 @@ def run_session(
     out: Path | None = None,
     env: dict[str, str] | None = None,
     stop_signal: signal.Signals = signal.SIGINT,
+    *,
+    radios: int = 1,
+    unicast: bool = False,
+    trajectory: str | None = None,
+    bridge_args: tuple[str, ...] = (),
+    fly_args: tuple[str, ...] = (),
 ) -> SessionResult:
     """out: folders out/bridge and out/flight for their outputs; env: the processes' environment;
-    stop_signal: what stops the bridge at the end (SIGINT: Ctrl-C)."""
-    base, mav = free_port_base(n_modules), free_port_base(1)
-    bridge_cmd = [*CLI, "bridge", structure, "--port", str(base), "--mocap-out", f"udpout:127.0.0.1:{mav}", "--json"]
-    fly_cmd = [*CLI, "fly", structure, "--uris", ",".join(f"udp://127.0.0.1:{base + i}" for i in range(n_modules)),
-               "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--mocap-latency-ms", "10", "--duration", str(duration_s),
-               "--json"]  # fmt: skip
+    stop_signal: what stops the bridge at the end (SIGINT: Ctrl-C); radios: the bridge's Crazyradios;
+    unicast: fly sends beacons and poses to each module (else one broadcast per radio)."""
+    base, mav = free_port_base(n_modules + radios), free_port_base(1)
+    bridge_cmd = [*CLI, "bridge", structure, "--port", str(base), "--mocap-out", f"udpout:127.0.0.1:{mav}",
+                  "--radios", str(radios), "--json", *bridge_args]  # fmt: skip
     if out is not None:
         bridge_cmd += ["--out", str(out / "bridge")]
-        fly_cmd += ["--out", str(out / "flight")]
     bridge = subprocess.Popen(bridge_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert bridge.stdout is not None
-        first = bridge.stdout.readline()  # printed once its sockets are bound
+        first = bridge.stdout.readline()  # printed once its sockets are bound, with the module URIs to fly
         if not first.startswith("hmodquad bridge:"):
             raise RuntimeError(f"the bridge did not start: {first}{bridge.stderr.read() if bridge.stderr else ''}")
+        uris = first.split("modules: ", 1)[1].split(";", 1)[0].strip()
+        fly_cmd = [*CLI, "fly", structure, "--uris", uris, "--mocap", f"mavlink:udpin:127.0.0.1:{mav}",
+                   "--mocap-latency-ms", "10", "--duration", str(duration_s), "--json"]  # fmt: skip
+        if unicast:
+            fly_cmd.append("--unicast")
+        if trajectory:
+            fly_cmd += ["--trajectory", trajectory]
+        fly_cmd += list(fly_args)
+        if out is not None:
+            fly_cmd += ["--out", str(out / "flight")]
         fly = subprocess.run(fly_cmd, capture_output=True, text=True, timeout=600, env=env)
     finally:
         bridge.send_signal(stop_signal)  # a clean stop: outputs, summary

@@ -15,11 +15,14 @@ import numpy as np
 
 from hmodquad import _native as N
 from hmodquad.loopback import Link
+from hmodquad.radio import RadioParams
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.structure import Structure
 from hmodquad.trajectory import Trajectory
 
 from .vibration import ROTOR_HZ_AT_FULL_THRUST, rotor_disks, rotor_phases
+from . import cradio
+from .cradio import RadioC
 from .world import Imperfections, MocapFrames, TrueModel, WithMocap, _rot_z
 
 MAX_M, MAX_R, HISTORY = N.MAX_MODULES, N.MAX_ROTORS, 16384
@@ -48,29 +51,6 @@ _STEP_DTYPE = np.dtype(
         "itemsize": C.sizeof(_Step),
     }
 )
-
-
-class _Packet(C.Structure):
-    _fields_ = [("at_us", C.c_uint64), ("module", C.c_uint8), ("len", C.c_uint8), ("data", C.c_uint8 * 30)]
-
-
-RADIO_QUEUE = 256
-
-
-class _Radio(C.Structure):
-    _fields_ = [
-        ("latency_us", C.c_uint32 * MAX_M),
-        ("jitter_us", C.c_uint32 * MAX_M),
-        ("spread_us", C.c_uint32 * MAX_M),
-        ("loss", C.c_double * MAX_M),
-        ("down", _Packet * RADIO_QUEUE),
-        ("up", _Packet * RADIO_QUEUE),
-        ("n_down", C.c_uint32),
-        ("n_up", C.c_uint32),
-        ("sent", C.c_uint32),
-        ("lost", C.c_uint32),
-        ("overflow", C.c_uint32),
-    ]
 
 
 class _Lpf2(C.Structure):
@@ -120,7 +100,7 @@ class _World(C.Structure):
         ("hist_head", C.c_uint32),
         ("hist_count", C.c_uint32),
         ("total_steps", C.c_uint64),
-        ("radio", _Radio),
+        ("radio", RadioC),
         ("has_ground", C.c_bool),
         ("on_ground", C.c_bool),
         ("ground_z", C.c_double),
@@ -147,6 +127,21 @@ def _lib() -> C.CDLL:
     dll.hmq_traj_sample_positions.argtypes = [C.POINTER(N.Traj), C.POINTER(C.c_double), C.c_int, C.POINTER(C.c_double)]
     dll.hmq_world_send.argtypes = [C.POINTER(_World), C.c_int, C.c_char_p, C.c_size_t, C.c_uint64]
     dll.hmq_world_broadcast.argtypes = [C.POINTER(_World), C.c_char_p, C.c_size_t, C.c_uint64]
+    dll.hmq_world_broadcast_on.argtypes = [C.POINTER(_World), C.c_int, C.c_char_p, C.c_size_t, C.c_uint64]
+    P = C.POINTER(cradio.RadioParamsC)
+    for name, args in (("hmq_radio_on_air_us", [P, C.c_uint]), ("hmq_radio_unicast_us", [P, C.c_uint, C.c_uint, C.c_uint]),
+                       ("hmq_radio_retransmit_us", [P, C.c_uint]), ("hmq_radio_broadcast_us", [P, C.c_uint, C.c_uint])):
+        getattr(dll, name).argtypes = args
+        getattr(dll, name).restype = C.c_double
+    dll.hmq_radio_params_default.argtypes = [P]
+    R = C.POINTER(RadioC)
+    dll.hmq_radio_broadcast_stamped.argtypes = [R, C.c_int, C.c_char_p, C.c_size_t, C.c_uint, C.c_uint64]
+    dll.hmq_radio_init.argtypes = [R, C.c_uint32, C.c_uint64]
+    dll.hmq_radio_send.argtypes = [R, C.c_int, C.c_char_p, C.c_size_t, C.c_uint64]
+    dll.hmq_radio_module_send.argtypes = [R, C.c_int, C.c_char_p, C.c_size_t, C.c_uint64]
+    dll.hmq_radio_next_start_us.argtypes = [R]
+    dll.hmq_radio_next_start_us.restype = C.c_uint64
+    dll.hmq_radio_start_next.argtypes = [R]
     dll.hmq_world_run_radio.argtypes = [C.POINTER(_World), C.POINTER(C.c_void_p), C.c_uint64]
     dll.hmq_world_run_radio.restype = C.c_int
     dll.hmq_world_host_pop.argtypes = [C.POINTER(_World), C.c_uint64, C.c_char_p, C.POINTER(C.c_int)]
@@ -185,7 +180,12 @@ class CWorld(WithMocap):
         *,
         imperfections: Imperfections | None = None,
         seed: int = 0,
+        radios: int = 1,
+        radio: RadioParams | None = None,
     ) -> None:
+        """radios: how many radios serve the modules (contiguous blocks); each is the channel model
+        (hmq_radio.h) with the Crazyradio's figures (radio, default RadioParams()) when
+        imperfections.radio_airtime, else the ideal channel."""
         imp = Imperfections.ideal() if imperfections is None else imperfections
         self.imperfections = imp
         rng = np.random.default_rng(seed)
@@ -222,6 +222,8 @@ class CWorld(WithMocap):
         _set(w.thrust, np.clip(structure.hover.thrusts, 0.0, structure.max_thrust))
         self.max_thrust = structure.max_thrust
         self._modules: C.Array | None = None  # type: ignore[type-arg]
+        self.radio_params: RadioParams | None = (radio or RadioParams()) if imp.radio_airtime else None
+        self.radio_of = cradio.radio_of(n, radios)
         self._mocap = MocapFrames(imp, rng, self.pose_at)
         self._read = 0  # log entries already handed out
 
@@ -231,13 +233,15 @@ class CWorld(WithMocap):
         """The modules it steps and their clocks (the loopback calls this)."""
         if len(modules) != self._w.n_modules:
             raise ValueError(f"{len(modules)} modules for a structure of {self._w.n_modules}")
-        radio = self._w.radio
         for i, link in enumerate(links):
             self._w.boot_us[i] = float(link.boot_offset_us)
             self._w.drift[i] = link.drift_ppm * 1e-6
-            radio.latency_us[i], radio.jitter_us[i] = link.latency_us, link.jitter_us
-            radio.spread_us[i], radio.loss[i] = link.broadcast_spread_us, link.loss
+        cradio.configure(self._w.radio, links, self.radio_of, self.radio_params)
         self._modules = (C.c_void_p * len(modules))(*[m._ptr.value for m in modules])
+
+    def channel_stats(self) -> list[cradio.ChannelStats]:
+        """Each radio's statistics since the start."""
+        return cradio.channel_stats(self._w.radio, int(self._w.now_us))
 
     @property
     def next_step_us(self) -> int:

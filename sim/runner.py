@@ -21,12 +21,15 @@ from hmodquad.commander import Commander
 from hmodquad.control import Controller, Gains, State
 from hmodquad.loopback import CONTROL_PERIOD_US, Link
 from hmodquad.protocol import MODES
+from hmodquad.radio import RadioParams
 from hmodquad.runtime import ModuleRuntime, RuntimeStatus
+from hmodquad.streams import StreamRates
 from hmodquad.structure import Structure, StructureSpec, build
 from hmodquad.trajectory import Trajectory
 from hmodquad.transport import Transport
 
 from .physics import matrix_to_quat, quat_to_matrix
+from .cradio import ChannelStats
 from .cworld import CWorld, reference_positions
 from .transport import SimTransport
 from .world import Imperfections, radio_links
@@ -57,6 +60,7 @@ class SimResult:
     modules: list[RuntimeStatus] = field(default_factory=list)  # each module's own status at the end
     # (module, rotor bits, t in the log's time) of every ROTOR_REPORT the commander heard
     rotor_reports: list[tuple[int, int, float]] = field(default_factory=list)
+    radios: list[ChannelStats] = field(default_factory=list)  # each simulated radio's statistics
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -80,6 +84,10 @@ def run(
     check: bool = False,
     fail_rotors: Sequence[tuple[int, int, float]] = (),
     announce: bool = True,
+    radios: int = 1,
+    broadcast: bool = True,
+    pose_hz: float = 120.0,
+    radio: RadioParams | None = None,
 ) -> SimResult:
     """Fly `trajectory` for duration_s seconds with the default imperfections unless told otherwise.
 
@@ -89,9 +97,12 @@ def run(
     first (hmodquad sim does it itself, before building the world); fail_rotors: (module, rotor,
     t) with 0-based module and rotor (M1..M4 = 0..3) and t in the log's time (s from the start): the
     rotor stops in the simulated world then; announce: the commander announces what the modules
-    report (else they fly on with the rotor in their allocation, as the paper's law would). Ctrl-C or SIGTERM during the flight raises
-    SimInterrupted with what was flown (its metrics gain flown_s) once more than the first second is in
-    the log; before that, the interrupt itself.
+    report (else they fly on with the rotor in their allocation, as the paper's law would); radios: how
+    many simulated Crazyradios serve the modules (contiguous blocks), radio their figures (default: a
+    Crazyradio's, docs/radio.md); broadcast: beacons and poses as one broadcast per radio (else one unicast
+    per module); pose_hz: the most motion-capture poses relayed per second. Ctrl-C or SIGTERM during
+    the flight raises SimInterrupted with what was flown (its metrics gain flown_s) once more than the first
+    second is in the log; before that, the interrupt itself.
     """
     imp = Imperfections() if imperfections is None else imperfections
     structure = build(spec)
@@ -99,13 +110,15 @@ def run(
     wall0 = time.perf_counter()
     r0 = trajectory.evaluate(0.0)
     _, out0 = Controller(structure).thrusts(State.at_rest(r0.pos), r0)
-    world = CWorld(structure, r0.pos, matrix_to_quat(out0.R_des @ structure.R_SF.T), imperfections=imp, seed=seed)
+    world = CWorld(structure, r0.pos, matrix_to_quat(out0.R_des @ structure.R_SF.T), imperfections=imp, seed=seed,
+                   radios=radios, radio=radio)
     links = radio_links(imp, len(spec.modules), seed)
-    transport, modules, network = _connect(world, links, can, can_log, seed)
+    transport, modules, network = _connect(world, links, can, can_log, seed, broadcast)
     if gains is not None:  # the firmware takes them as parameters; here straight into each runtime
         for module in modules:
             module.set_gains(gains)
-    commander = Commander(transport, spec, mocap=world.mocap)
+    commander = Commander(transport, spec, mocap=world.mocap, rates=StreamRates(pose_hz=pose_hz))
+    commander.plan_streams()  # the streams fitted to the radios; refuses a flight that cannot fit
     commander.configure()
     commander.upload_program([(0.0, trajectory)], check=check, horizon_s=duration_s)
     commander.sync(2.0)
@@ -136,11 +149,15 @@ def run(
     flight_wall0, flight_sim0 = time.perf_counter(), transport.now_us()
     clocks: list[list[int]] = []  # each module's structure time at one step, and that step's host time
     interrupted: KeyboardInterrupt | None = None
+    pose_ages: list[int] = []  # us, the truth
     try:
         while transport.now_us() < end_us:
             commander.pump(min(0.1, (end_us - transport.now_us()) / 1e6))
             collect()
-            clocks.append([m.status().structure_time_us for m in modules] + [world.next_step_us - CONTROL_PERIOD_US])
+            statuses = [m.status() for m in modules]
+            clocks.append([st.structure_time_us for st in statuses] + [world.next_step_us - CONTROL_PERIOD_US])
+            # the oldest pose on arrival in each module's current STATUS interval, less its clock's error
+            pose_ages.extend(st.pose_age_max_us - (st.structure_time_us - clocks[-1][-1]) for st in statuses if st.pose_age_max_us)
             t_flown = (transport.now_us() - start_us) / 1e6
             if during is not None:
                 during(t_flown, world)
@@ -166,8 +183,13 @@ def run(
     result = SimResult(structure, trajectory, columns, metrics(columns, structure, simulated_s, wall_s), commander.modes())
     result.metrics["flight_realtime_factor"] = float(flight_rtf)  # the flight alone, without set-up and sync
     result.metrics.update(_clock_metrics(np.array(clocks, dtype=np.int64)))
+    if pose_ages:
+        result.metrics["pose_age_p50_ms"] = float(np.percentile(pose_ages, 50)) / 1e3
+        result.metrics["pose_age_p99_ms"] = float(np.percentile(pose_ages, 99)) / 1e3
     result.modules = [m.status() for m in modules]
-    if network is not None:
+    if network is None:
+        result.radios = world.channel_stats()
+    else:
         result.metrics.update(network.figures())
         network.close()
     result.rotor_reports = [(i, r.rotors, (t_us - start_us) / 1e6) for i, r, t_us in commander.rotor_reports]
@@ -181,12 +203,12 @@ def run(
 
 
 def _connect(world: CWorld, links: list[Link], can: CanLink | None, can_log: str | Path | None,
-             seed: int) -> tuple[Transport, list[ModuleRuntime], CanNetwork | None]:  # fmt: skip
+             seed: int, broadcast: bool = True) -> tuple[Transport, list[ModuleRuntime], CanNetwork | None]:  # fmt: skip
     """The simulated radio (in C), or the modules on a simulated CAN bus with the host on python-can."""
     if can is None:
         if can_log is not None:
             raise ValueError("a CAN log needs the CAN bus")
-        radio = SimTransport(world, links)
+        radio = SimTransport(world, links, broadcast=broadcast)
         return radio, radio.modules, None
     from .can_network import CanNetwork
 
@@ -203,6 +225,7 @@ def _clock_metrics(clocks: np.ndarray) -> dict[str, float]:
     return {
         "clock_skew_p50_us": float(np.percentile(skew, 50)),
         "clock_skew_p99_us": float(np.percentile(skew, 99)),
+        "clock_host_offset_p50_us": float(np.percentile(offset, 50)),
         "clock_host_offset_p99_us": float(np.percentile(offset, 99)),
     }
 

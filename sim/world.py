@@ -48,9 +48,14 @@ class Imperfections:
     mocap_noise_rad: float = 0.002  # per axis, per frame (0.1 deg)
     mocap_latency_us: int = 10_000  # from the frame being taken to the host having it
     mocap_dropout: float = 0.005  # probability a frame is lost
-    radio_latency_us: int = 1000  # each way, minimum
-    radio_jitter_us: int = 3000  # each way, uniform [0, jitter]
-    radio_loss: float = 0.01  # each packet, each way
+    # the radio channel: a Crazyradio's airtime, retries, queueing and polls (sim/csrc/hmq_radio.h,
+    # docs/radio.md); off, the ideal channel: only the delays and loss below
+    radio_airtime: bool = True
+    # past the channel, each packet, each way: the board's path (a 38-byte syslink frame at 1 Mbaud is
+    # 0.38 ms, then the firmware's tasks, the app task within a 1 ms tick) and the host's stack
+    radio_latency_us: int = 500  # minimum
+    radio_jitter_us: int = 1000  # uniform [0, jitter]
+    radio_loss: float = 0.01  # each packet (and each acknowledgement), each way
     clock_drift_ppm: float = 100.0  # each module's crystal, uniform +-
     rotor_thrust_error: float = 0.0  # each rotor's true thrust coefficient, relative, uniform +-
     rotor_tilt_error_deg: float = 0.0  # each rotor's true roll and pitch, uniform +-

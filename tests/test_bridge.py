@@ -83,7 +83,7 @@ def test_stock_cflib_connects_reads_writes_and_logs_on_every_endpoint(bridge: Br
 
 def test_garbage_datagrams_are_dropped_and_counted_and_the_endpoint_still_serves(bridge: Bridge, tmp_path: Path) -> None:
     rng = random.Random(5)
-    host, port = bridge.uris[0][len("udp://") :].split(":")
+    host, port = bridge.uris[0][len("udp://") :].split("?")[0].split(":")
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     for _ in range(2000):
         s.sendto(bytes(rng.randrange(256) for _ in range(rng.randrange(0, 64))), (host, int(port)))
@@ -304,3 +304,106 @@ def test_fly_names_the_module_that_does_not_answer(tmp_path: Path) -> None:
         b.close()
     assert proc.returncode == 2, proc.stderr
     assert f"m2 (udp://127.0.0.1:{base + 1}): cannot connect" in proc.stderr and "m1" not in proc.stderr
+
+
+def _served(b: Bridge, seconds: float) -> None:
+    stop = threading.Event()
+    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
+    thread.start()
+    time.sleep(seconds)
+    stop.set()
+    thread.join(5)
+
+
+def test_the_bridge_names_each_modules_radio_and_its_broadcast_endpoint_in_the_uris() -> None:
+    b = Bridge(preset_structure("rect6"), port=(base := free_port_base(6)), radios=2)
+    try:
+        assert b.uris == [f"udp://127.0.0.1:{base + i}?radio={r}&broadcast={base + 4 + r}" for i, r in enumerate((0, 0, 1, 1))]
+    finally:
+        b.close()
+    ideal = Bridge(preset_structure("rect5"), port=(base := free_port_base(3)), imperfections=Imperfections.ideal())
+    try:  # the ideal channel: a broadcast endpoint, no radio to budget
+        assert ideal.uris == [f"udp://127.0.0.1:{base + i}?broadcast={base + 2}" for i in range(2)]
+    finally:
+        ideal.close()
+
+
+def test_one_datagram_on_a_broadcast_endpoint_is_one_broadcast_to_that_radios_modules() -> None:
+    import hmodquad.protocol as P
+
+    imp = Imperfections(radio_loss=0.0)
+    b = Bridge(preset_structure("rect6"), port=(base := free_port_base(6)), radios=2, imperfections=imp)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.sendto(bytes([0xDE]) + P.StatusRequest().encode(), ("127.0.0.1", base + 4 + 1))  # radio 1: modules 3 and 4
+        s.sendto(b"\x5c\x06", ("127.0.0.1", base + 4 + 0))  # not the app channel: dropped, counted
+        s.sendto(bytes([0xDE]), ("127.0.0.1", base + 4 + 0))  # no packet: dropped
+        _served(b, 0.5)
+        assert [m.status().rx_ok for m in b.modules] == [0, 0, 1, 1]
+        radios = b.world.channel_stats()
+        assert (radios[0].broadcasts, radios[1].broadcasts) == (0, 1) and radios[1].unicasts == 0
+        assert b.stats.broadcasts_in == 1 and b.stats.broadcasts_dropped == 2
+    finally:
+        s.close()
+        b.close()
+
+
+def test_unicast_datagrams_go_through_the_channel_model_too() -> None:
+    import hmodquad.protocol as P
+
+    b = Bridge(preset_structure("rect5"), port=(base := free_port_base(3)), imperfections=Imperfections(radio_loss=0.0))
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for _ in range(5):
+            s.sendto(bytes([0xDE]) + P.StatusRequest().encode(), ("127.0.0.1", base + 1))
+        _served(b, 0.5)
+        (radio,) = b.world.channel_stats()
+        assert radio.unicasts == 5 and radio.uplinks >= 5 and radio.polls > 0 and radio.pings > 0
+        assert [m.status().rx_ok for m in b.modules] == [0, 5]
+        reply = s.recv(64)  # the module's STATUS came back, on the ack of a transaction to it
+        assert reply[0] == 0xDE and P.decode(reply[1:]).TYPE == P.Status.TYPE
+    finally:
+        s.close()
+        b.close()
+
+
+def test_a_datagram_read_late_is_stamped_when_it_arrived() -> None:
+    b = Bridge(preset_structure("rect5"), port=(base := free_port_base(3)))
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        # Linux turns receive stamps on for the system lazily (a deferred static key): until then a datagram
+        # is stamped when read. Once one was, the next are stamped on arrival.
+        for _ in range(20):
+            s.sendto(b"\xff", ("127.0.0.1", base))
+            time.sleep(0.02)
+            _data, _addr, arrived = b._recv(b.sockets[0])
+            if b._sim_now_us() - arrived > 10_000:
+                break
+        sent = b._sim_now_us()
+        s.sendto(b"\xff", ("127.0.0.1", base))
+        time.sleep(0.2)  # the bridge is busy elsewhere
+        _data, _addr, arrived = b._recv(b.sockets[0])
+        assert abs(arrived - sent) < 20_000 < b._sim_now_us() - arrived  # the kernel's stamp, not the read
+    finally:
+        s.close()
+        b.close()
+
+
+def test_fly_eight_modules_through_one_simulated_crazyradio_with_broadcast(tmp_path: Path) -> None:
+    """grid8 (8 modules, 6 DOF) flown by hmodquad fly through hmodquad bridge, the channel model on, one radio:
+    beacons, poses and probes as broadcasts. It lands, tracks within 3 cm, and the modules' clocks (as the
+    simulator knows them, through the flight) agree within 0.1 ms p99."""
+    env = {**os.environ, "HOME": str(tmp_path)}
+    session = run_session("examples/grid8.yaml", 8, 6.0, env=env, radios=1,
+                          trajectory="rectangle:z=1,length=0.8,width=0.6,period=20,corner=0.5,ramp=2")  # fmt: skip
+    report, summary = session.flight, session.bridge
+    print("grid8 broadcast, 1 radio:", {k: report.get(k) for k in ("outcome", "pos_rmse_m", "clock_skew_ms", "pose_gap_max_ms")},
+          {k: v for k, v in summary.items() if k.startswith(("flight_", "late_", "headroom", "mocap_gap"))}, summary.get("radios"))  # fmt: skip
+    assert session.fly_returncode == 0, session.fly_stderr
+    assert report["outcome"] == "landed" and report["pos_rmse_m"] < 0.03, report
+    assert report["clock_skew_method"] == "broadcast probes"
+    assert summary["flight_clock_skew_us_p99"] <= 100, summary
+    assert summary["broadcasts_in"] > 1000 and summary["broadcasts_dropped"] == 0
+    (radio,) = summary["radios"]
+    assert radio["broadcasts"] == summary["broadcasts_in"] and radio["queue_drops"] == 0 and radio["failed"] == 0
+    assert all(m["poses_delivered"] > 0.9 for m in report["modules"]), report["modules"]

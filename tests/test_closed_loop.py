@@ -113,3 +113,35 @@ def test_the_c_world_flies_like_the_numpy_reference_world() -> None:
         assert not world.held
     assert np.linalg.norm(finals[0] - start) > 0.05, "it flew somewhere"
     np.testing.assert_allclose(finals[0], finals[1], atol=1e-5)
+
+
+def test_the_c_radio_in_its_ideal_channel_flies_like_the_loopbacks_links() -> None:
+    """The numpy twin keeps the loopback's simple link model (latency, jitter, loss per packet). The C channel
+    model with airtime off is that model: the same session through SimTransport (the radio in C, ideal channel)
+    and through LoopbackTransport (the links in Python), on the same C world, ends in the same place."""
+    from hmodquad.commander import Commander
+    from hmodquad.loopback import Link, LoopbackTransport
+    from hmodquad.sim.cworld import CWorld
+    from hmodquad.sim.transport import SimTransport
+
+    spec = preset_structure("rect5")
+    s = build(spec)
+    traj = preset_trajectory("rect5", -5.0)
+    start = traj.evaluate(0.0).pos
+    quat = np.array([np.cos(np.radians(-2.5)), 0.0, np.sin(np.radians(-2.5)), 0.0])
+    finals = []
+    for through_c in (False, True):
+        world = CWorld(s, start, quat)  # ideal imperfections: radio_airtime off
+        assert world.radio_params is None
+        links = [Link(latency_us=1500, jitter_us=0, drift_ppm=d, boot_offset_us=o) for d, o in ((40, 123), (-70, 98765))]
+        transport = SimTransport(world, links) if through_c else LoopbackTransport(links, seed=7, world=world)
+        c = Commander(transport, spec, mocap=world.mocap)
+        c.configure()
+        c.upload_program([(0.0, traj)])
+        c.sync(1.0)
+        c.arm()
+        c.start(0.2)
+        c.pump(3.0)
+        finals.append(np.array(world.pose_at(transport.now_us())[0]))
+    assert np.linalg.norm(finals[0] - start) > 0.05, "it flew somewhere"
+    np.testing.assert_allclose(finals[0], finals[1], atol=1e-5)

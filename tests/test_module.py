@@ -381,3 +381,59 @@ def test_a_pose_the_packet_cannot_carry_is_dropped_and_the_modules_failsafe() ->
     c.pump(0.3)
     assert c.mocap_rejected > 10
     assert modes(transport) == ["failsafe"] * 2
+
+
+def test_status_counts_the_poses_that_arrive_and_the_oldest_on_arrival() -> None:
+    """STATUS bytes 25..27: poses received (mod 256) and the oldest on arrival since the last STATUS, 0.1 ms."""
+    transport, c, mocap = rig("rect5", seed=4)
+    ready(transport, c)
+    c.pump(1.0)
+    c.refresh_status()
+    first = {i: s.poses_rx for i, s in c.statuses.items()}
+    sent0 = c.streams.poses_sent
+    c.pump(1.0)
+    c.refresh_status()
+    sent = c.streams.poses_sent - sent0
+    assert sent > 100
+    for i, s in c.statuses.items():
+        got = (s.poses_rx - first[i]) & 0xFF
+        assert sent - 2 <= got <= sent + 2  # no loss: all of them, give or take those in flight at each end
+        assert 105 <= s.pose_age_max_100us <= 150  # 10 ms of mocap latency, 1..4 ms of link, within the clock's error
+        assert s.pose_age_max_100us == 0 or s.pose_age_max_100us * 100 >= MOCAP_LATENCY_US
+    # late poses show in the next STATUS; one after that forgets them
+    late = 40_000
+    c.mocap = lambda now: Pose(now - late, mocap.pos.copy(), mocap.quat)
+    c.pump(0.25)
+    c.refresh_status()
+    assert all(s.pose_age_max_100us >= 400 for s in c.statuses.values())
+    c.mocap = mocap
+    c.pump(0.05)
+    c.refresh_status()
+    c.pump(0.3)
+    c.refresh_status()
+    assert all(s.pose_age_max_100us < 200 for s in c.statuses.values())
+    # none at all: the count stands still, and the commander's delivery figure says so
+    mocap.on = False
+    c.pump(0.1)  # those on their way arrive
+    c.refresh_status()
+    before = {i: s.poses_rx for i, s in c.statuses.items()}
+    c.pump(0.5)
+    c.refresh_status()
+    assert {i: s.poses_rx for i, s in c.statuses.items()} == before
+    mocap.on = True
+    assert all(c.pose_delivery(i)[0] > 0.9 for i in range(2))
+
+
+def test_the_commander_sees_a_module_whose_poses_are_lost() -> None:
+    """Poses to module 2 lost on its link (its STATUS says so); module 1's arrive."""
+    transport, c, _ = rig("rect5", seed=5, broadcast=False)
+    ready(transport, c)
+    lossy = transport.links[1]
+    transport.links[1] = Link(lossy.latency_us, lossy.jitter_us, lossy.broadcast_spread_us, 0.5, lossy.drift_ppm,
+                              lossy.boot_offset_us)  # fmt: skip
+    for _ in range(10):
+        c.pump(0.2)
+        c.refresh_status()
+    good, bad = c.pose_delivery(0)[0], c.pose_delivery(1)[0]
+    assert good > 0.95 and 0.3 < bad < 0.7, (good, bad)
+    assert c.delivery[1].delivered() < 0.7 < c.delivery[0].delivered()

@@ -36,11 +36,12 @@ messages = st.one_of(
     st.builds(P.SyncRtt, u16, u32),
     st.builds(P.Mocap, u32, i16, i16, i16, u32),
     st.builds(P.Arm), st.builds(P.Start, u64), st.builds(P.Land), st.builds(P.Disarm), st.builds(P.Emergency),
+    st.builds(P.MocapBeacon, u16, u64, u8, u32, i16, i16, i16, u32),
     st.builds(P.Ack, u8, i8, u8),
     st.builds(P.ChunkAck, u8, u16, i8),
     st.builds(P.CommitResult, u8, i8, u8, u8, u8, u32),
     st.builds(P.SyncReply, u16, u32, u64, u16, u64),
-    st.builds(P.Status, u8, i8, u8, u8, u16, u16, u16, u16, u16, u64),
+    st.builds(P.Status, u8, i8, u8, u8, u16, u16, u16, u16, u16, u64, i8, u8, u16),
 )
 
 
@@ -220,3 +221,22 @@ def test_chunks_cover_the_upload_in_order() -> None:
     assert [c.seq for c in parts] == list(range(len(parts)))
     assert b"".join(c.data for c in parts) == blob
     assert all(len(c.encode()) <= P.MTU for c in parts)
+
+
+def test_the_c_module_reads_a_mocap_beacon_as_a_beacon_then_a_pose() -> None:
+    """MOCAP_BEACON (0x60): the beacon's sample goes into the clock first, then the pose is read on it."""
+    m = ModuleRuntime()
+    shared = next(v for v in VECTORS if v["name"] == "mocap beacon")
+    assert m.receive(bytes.fromhex(shared["hex"]), 5000) != 0  # not synchronised: the pose cannot be read yet
+    assert m.status().mocap_dropped == 1 and m.status().rx_errors == 0
+    for k in range(80):  # beacons alone would synchronise it (16 spanning 0.5 s, a round trip); these carry poses too
+        host = 1_000_000 + k * 10_000
+        pose = P.Mocap.from_pose(host - 5000, (0.1, -0.2, 0.3), (1, 0, 0, 0))
+        m.receive(P.MocapBeacon.of(k + 1, host, P.BEACON_BROADCAST, pose).encode(), 7_000_000 + k * 10_000)
+        if k == 60:
+            m.receive(P.SyncRtt(1, 2000).encode(), 7_000_000 + k * 10_000 + 100)
+    s = m.status()
+    assert s.synced and s.rx_errors == 0 and s.poses_rx >= 8
+    np.testing.assert_allclose(s.pos, [0.1, -0.2, 0.3], atol=1e-3)
+    assert m.receive(P.MocapBeacon(1, 2, 0, 0, 0, 0, 0, 0).encode()[:-1], 8_000_000) != 0  # one byte short: refused
+    assert m.status().rx_errors == 1

@@ -361,6 +361,8 @@ void hmq_module_get_status(const struct hmq_module *m, struct hmq_module_status 
   s->saturated_steps = m->saturated_steps;
   s->tx_dropped = m->tx_dropped;
   s->mocap_dropped = m->mocap_dropped;
+  s->poses_rx = m->delivery.poses;
+  s->pose_age_max_us = m->delivery.age_max_us;
   s->mocap_gated = m->est.mocap_gated;
   s->mocap_reacquired = m->est.mocap_reacquired;
   s->clock_outliers = m->clock.outliers;

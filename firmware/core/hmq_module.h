@@ -63,6 +63,7 @@
 #include "hmq_config.h"
 #include "hmq_control.h"
 #include "hmq_detect.h"
+#include "hmq_delivery.h"
 #include "hmq_estimator.h"
 #include "hmq_monitor.h"
 #include "hmq_program.h"
@@ -158,6 +159,7 @@ struct hmq_module {
   /* counters */
   uint32_t rx_ok, rx_errors, saturated_steps, steps, tx_dropped, mocap_dropped;
   uint32_t failsafes, emergencies; /* times each was entered */
+  struct hmq_delivery delivery;    /* poses received and how late (STATUS bytes 25..27) */
   /* the bounded allocation (hmq_alloc.h): the structure's failed rotors (bit 4 i + j), steps the
    * pseudo-inverse left a range, steps the wrench could not be given, and the solver's state */
   uint32_t failed_rotors;
@@ -210,6 +212,8 @@ struct hmq_module_status {
   struct hmq_quat att_ref;         /* ^W q_F desired at the last controlled step */
   int64_t clock_offset_us;         /* local - structure clock at the last step (latency removed) */
   float clock_drift_ppm;           /* the local crystal against the host's */
+  uint32_t poses_rx;               /* poses received (and read) since boot */
+  uint32_t pose_age_max_us;        /* the oldest on arrival since the last STATUS */
 };
 
 void hmq_limits_default(struct hmq_limits *l);

@@ -63,8 +63,11 @@ void hmq_send_status(struct hmq_module *m) {
   hmq_put_u16(p + 14, sat16(m->rx_errors));
   hmq_put_u64(p + 16, now);
   p[24] = (uint8_t)m->safety_reason;
-  /* 25..27 reserved (zero). 28: this module's rotors out of the allocation (low nibble) and found
-   * stopped by it (high); 29: how many rotors of the structure its allocation leaves out */
+  /* 25..27: pose delivery: how many arrived (mod 256) and the oldest on arrival since the last STATUS (0.1 ms);
+   * 28: this module's rotors out of the allocation (low nibble) and found stopped by it (high); 29: how many
+   * rotors of the structure its allocation leaves out */
+  p[25] = (uint8_t)m->delivery.poses;
+  hmq_put_u16(p + 26, sat16(hmq_delivery_take_age_max(&m->delivery) / 100u));
   p[28] = (uint8_t)(((m->failed_rotors >> (HMQ_ROTORS_PER_MODULE * m->index)) & 0xFu) | (m->detect.detected << 4));
   p[29] = popcount32(m->failed_rotors);
   hmq_tx_push(m, p, sizeof(p));
@@ -148,9 +151,18 @@ static int on_mocap(struct hmq_module *m, const uint8_t *a, size_t n, uint64_t l
   struct hmq_vec pos = hmq_mkvec(0.001f * (float)(int16_t)hmq_get_u16(a + 4), 0.001f * (float)(int16_t)hmq_get_u16(a + 6),
                                  0.001f * (float)(int16_t)hmq_get_u16(a + 8));
   struct hmq_quat q = hmq_quat_unpack(hmq_get_u32(a + 10));
+  hmq_delivery_pose(&m->delivery, now, t);
   int err = hmq_est_mocap(&m->est, t, pos, q);
   if (err) m->mocap_dropped++;
   return err;
+}
+
+/* a beacon and a pose in one packet (MOCAP_BEACON): the beacon first, so the pose is read on the clock it
+ * just updated; one broadcast per pose then carries both (docs/radio.md) */
+static int on_mocap_beacon(struct hmq_module *m, const uint8_t *a, size_t n, uint64_t local_us) {
+  if (n != 25) return hmq_drop(m, HMQ_ERR_PACKET_LENGTH);
+  int err = on_sync(m, HMQ_MSG_SYNC_BEACON, a, 11, local_us);
+  return err ? err : on_mocap(m, a + 11, 14, local_us);
 }
 
 /* ---- commands ---- */
@@ -254,6 +266,7 @@ int hmq_module_receive(struct hmq_module *m, const uint8_t *pkt, size_t len, uin
     case HMQ_MSG_SYNC_REQUEST: err = on_sync(m, type, a, n, local_us); break;
     case HMQ_MSG_SYNC_RTT: err = on_sync_rtt(m, a, n, local_us); break;
     case HMQ_MSG_MOCAP: err = on_mocap(m, a, n, local_us); break;
+    case HMQ_MSG_MOCAP_BEACON: err = on_mocap_beacon(m, a, n, local_us); break;
     case HMQ_MSG_ARM:
     case HMQ_MSG_START:
     case HMQ_MSG_LAND:

@@ -40,6 +40,8 @@ enum hmq_msg_host {
   HMQ_MSG_DISARM = 0x43,         /* [] */
   HMQ_MSG_EMERGENCY = 0x44,      /* [] */
   HMQ_MSG_ROTOR_FAILED = 0x50,   /* mask u32: bit 4 i + j, rotors the allocation leaves out (issue 13) */
+  HMQ_MSG_MOCAP_BEACON = 0x60,   /* SYNC_BEACON's fields, then MOCAP's: seq u16, host_us u64, flags u8, t_us u32,
+                                    x y z i16 mm, quat u32 (no reply; issue 14) */
 };
 
 /* module -> host */

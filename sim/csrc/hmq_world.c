@@ -3,42 +3,22 @@
 #include <math.h>
 #include <string.h>
 
+#include "hmq_rng.h"
+
 #define CONTROL_US 2000
 #define PHYSICS_SUBSTEPS 2
 #define GRAVITY 9.81
 
-/* ---- noise: xoshiro256** and Box-Muller ---- */
+/* ---- noise ---- */
 
-static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
+static inline double uniform01(uint64_t s[4]) { return hmq_rng_uniform01(s); }
 
-static uint64_t next_u64(uint64_t s[4]) {
-  uint64_t result = rotl(s[1] * 5, 7) * 9, t = s[1] << 17;
-  s[2] ^= s[0];
-  s[3] ^= s[1];
-  s[1] ^= s[2];
-  s[0] ^= s[3];
-  s[2] ^= t;
-  s[3] = rotl(s[3], 45);
-  return result;
-}
-
-static double uniform01(uint64_t s[4]) { return (double)(next_u64(s) >> 11) * 0x1.0p-53; }
-
-static double gaussian(uint64_t s[4]) {
-  double u1 = uniform01(s), u2 = uniform01(s);
-  return sqrt(-2.0 * log(u1 > 1e-300 ? u1 : 1e-300)) * cos(2.0 * M_PI * u2);
-}
+static inline double gaussian(uint64_t s[4]) { return hmq_rng_gaussian(s); }
 
 void hmq_world_init(struct hmq_world *w, uint64_t seed) {
   memset(w, 0, sizeof(*w));
-  uint64_t z = seed + 0x9E3779B97F4A7C15ull;
-  for (int i = 0; i < 4; i++) { /* splitmix64 seeding */
-    z += 0x9E3779B97F4A7C15ull;
-    uint64_t x = z;
-    x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
-    x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
-    w->rng[i] = x ^ (x >> 31);
-  }
+  hmq_rng_seed(w->rng, seed);
+  hmq_radio_init(&w->radio, 0, seed);
   w->quat[0] = 1.0;
   w->held = true;
   w->rotor_tau_s = 0.03;
@@ -254,87 +234,54 @@ int hmq_world_run(struct hmq_world *w, struct hmq_module *const *modules, uint64
   return steps;
 }
 
-/* ---- the radio ---- */
-
-static void enqueue(struct hmq_world *w, struct hmq_radio_packet *pool, uint32_t *n, int module, const uint8_t *pkt,
-                    size_t len, uint64_t at_us) {
-  struct hmq_radio *r = &w->radio;
-  r->sent++;
-  if (r->loss[module] > 0.0 && uniform01(w->rng) < r->loss[module]) {
-    r->lost++;
-    return;
-  }
-  if (*n == HMQ_RADIO_QUEUE || len > HMQ_PROTO_MTU) {
-    r->overflow++;
-    return;
-  }
-  struct hmq_radio_packet *p = &pool[(*n)++];
-  p->at_us = at_us;
-  p->module = (uint8_t)module;
-  p->len = (uint8_t)len;
-  memcpy(p->data, pkt, len);
-}
-
-static uint32_t jitter(struct hmq_world *w, uint32_t max_us) {
-  return max_us ? (uint32_t)(uniform01(w->rng) * (double)(max_us + 1)) : 0;
-}
+/* ---- the radio (hmq_radio.h) ---- */
 
 void hmq_world_send(struct hmq_world *w, int module, const uint8_t *pkt, size_t len, uint64_t now_us) {
-  if (module < 0 || module >= w->n_modules) return;
-  struct hmq_radio *r = &w->radio;
-  uint64_t at = now_us + r->latency_us[module] + jitter(w, r->jitter_us[module]);
-  enqueue(w, r->down, &r->n_down, module, pkt, len, at);
+  hmq_radio_send(&w->radio, module, pkt, len, now_us);
 }
 
 void hmq_world_broadcast(struct hmq_world *w, const uint8_t *pkt, size_t len, uint64_t now_us) {
-  struct hmq_radio *r = &w->radio;
-  uint32_t widest = 0;
-  for (int i = 0; i < w->n_modules; i++)
-    if (r->jitter_us[i] > widest) widest = r->jitter_us[i];
-  uint32_t common = jitter(w, widest); /* one transmission: one delay for everyone */
-  for (int i = 0; i < w->n_modules; i++) {
-    uint32_t j = common < r->jitter_us[i] ? common : r->jitter_us[i];
-    uint64_t at = now_us + r->latency_us[i] + j + jitter(w, r->spread_us[i]);
-    enqueue(w, r->down, &r->n_down, i, pkt, len, at);
-  }
+  hmq_radio_broadcast(&w->radio, -1, pkt, len, now_us);
 }
 
-/* index of the earliest packet in a pool, -1 when empty */
-static int earliest(const struct hmq_radio_packet *pool, uint32_t n) {
-  int best = -1;
-  for (uint32_t k = 0; k < n; k++)
-    if (best < 0 || pool[k].at_us < pool[best].at_us) best = (int)k;
-  return best;
+void hmq_world_broadcast_on(struct hmq_world *w, int radio, const uint8_t *pkt, size_t len, uint64_t now_us) {
+  if (radio >= 0) hmq_radio_broadcast(&w->radio, radio, pkt, len, now_us);
 }
 
-static void take(struct hmq_radio_packet *pool, uint32_t *n, int k) { pool[k] = pool[--(*n)]; }
-
+/*
+ * Events in time order: a packet reaching a module, one reaching the host (the
+ * run stops for it), a transaction starting on a radio, a control step. At one
+ * instant deliveries come first, then the step, then the radio, so a module
+ * steps with what has arrived and the radio carries what the step sent.
+ */
 int hmq_world_run_radio(struct hmq_world *w, struct hmq_module *const *modules, uint64_t until_us) {
   struct hmq_radio *r = &w->radio;
+  r->n_modules = (uint32_t)w->n_modules;
   int steps = 0;
   uint8_t out[HMQ_PROTO_MTU];
   for (;;) {
-    /* deliver to the modules what arrives before the next step */
-    int k;
-    while ((k = earliest(r->down, r->n_down)) >= 0 && r->down[k].at_us <= w->next_step_us &&
-           r->down[k].at_us <= until_us) {
-      struct hmq_radio_packet *p = &r->down[k];
+    int d = hmq_radio_earliest(r->down, r->n_down), u = hmq_radio_earliest(r->up, r->n_up);
+    uint64_t t_down = d >= 0 ? r->down[d].at_us : UINT64_MAX, t_up = u >= 0 ? r->up[u].at_us : UINT64_MAX;
+    uint64_t t_step = w->next_step_us, t_radio = hmq_radio_next_start_us(r);
+    if (t_down <= t_step && t_down <= t_up && t_down <= t_radio && t_down <= until_us) {
+      struct hmq_radio_packet *p = &r->down[d];
       hmq_module_receive(modules[p->module], p->data, p->len, local_us(w, p->module, p->at_us));
-      take(r->down, &r->n_down, k);
+      hmq_radio_take(r->down, &r->n_down, d);
+      continue;
     }
-    int u = earliest(r->up, r->n_up);
-    if (u >= 0 && r->up[u].at_us <= until_us && r->up[u].at_us <= w->next_step_us) {
-      w->now_us = r->up[u].at_us > w->now_us ? r->up[u].at_us : w->now_us; /* the host has a packet */
+    if (t_up <= t_step && t_up <= t_radio && t_up <= until_us) { /* the host has a packet */
+      w->now_us = t_up > w->now_us ? t_up : w->now_us;
       return steps;
     }
-    if (w->next_step_us > until_us) break;
+    if (t_radio < t_step && t_radio <= until_us) {
+      hmq_radio_start_next(r);
+      continue;
+    }
+    if (t_step > until_us) break;
     if (control_step(w, modules)) {
       for (int i = 0; i < w->n_modules; i++) {
         size_t len;
-        while ((len = hmq_module_pop_tx(modules[i], out)) > 0) {
-          uint64_t at = w->now_us + r->latency_us[i] + jitter(w, r->jitter_us[i]);
-          enqueue(w, r->up, &r->n_up, i, out, len, at);
-        }
+        while ((len = hmq_module_pop_tx(modules[i], out)) > 0) hmq_radio_module_send(r, i, out, len, w->now_us);
       }
     }
     steps++;
@@ -344,14 +291,7 @@ int hmq_world_run_radio(struct hmq_world *w, struct hmq_module *const *modules, 
 }
 
 size_t hmq_world_host_pop(struct hmq_world *w, uint64_t now_us, uint8_t *out, int *module) {
-  struct hmq_radio *r = &w->radio;
-  int k = earliest(r->up, r->n_up);
-  if (k < 0 || r->up[k].at_us > now_us) return 0;
-  size_t len = r->up[k].len;
-  memcpy(out, r->up[k].data, len);
-  *module = r->up[k].module;
-  take(r->up, &r->n_up, k);
-  return len;
+  return hmq_radio_host_pop(&w->radio, now_us, out, module);
 }
 
 void hmq_traj_sample_positions(const struct hmq_traj *t, const double *times, int n, double *out) {

@@ -6,9 +6,10 @@
  * at 500 Hz on its own clock, in one call for many steps.
  *
  * This is the same model as sim/physics.py and sim/world.py (the numpy
- * reference the tests compare it with); Python keeps the radio, the
- * motion-capture relay and the commander, and calls hmq_world_run() between
- * their events. Host code only: it never goes on a board.
+ * reference the tests compare it with); the radio channel between the host
+ * and the modules is hmq_radio.h's; Python keeps the motion-capture relay and
+ * the commander, and calls hmq_world_run_radio() between their events. Host
+ * code only: it never goes on a board.
  */
 #ifndef HMQ_WORLD_H
 #define HMQ_WORLD_H
@@ -17,27 +18,10 @@
 #include <stdint.h>
 
 #include "hmq_module.h"
+#include "hmq_radio.h"
 #include "hmq_vibration.h"
 
 #define HMQ_WORLD_HISTORY 16384 /* control steps kept: 32 s */
-#define HMQ_RADIO_QUEUE 256      /* packets in flight, each direction */
-
-/* one packet in flight */
-struct hmq_radio_packet {
-  uint64_t at_us;   /* host time it arrives */
-  uint8_t module;   /* to (host -> module) or from (module -> host) */
-  uint8_t len;
-  uint8_t data[HMQ_PROTO_MTU];
-};
-
-/* a simulated link per module: latency + uniform jitter, loss; broadcasts share one draw */
-struct hmq_radio {
-  uint32_t latency_us[HMQ_MAX_MODULES], jitter_us[HMQ_MAX_MODULES], spread_us[HMQ_MAX_MODULES];
-  double loss[HMQ_MAX_MODULES];
-  struct hmq_radio_packet down[HMQ_RADIO_QUEUE], up[HMQ_RADIO_QUEUE]; /* unordered pools */
-  uint32_t n_down, n_up;
-  uint32_t sent, lost, overflow;
-};
 
 struct hmq_world_step {
   uint64_t t_us;                    /* host time at the end of the step */
@@ -100,15 +84,16 @@ void hmq_world_init(struct hmq_world *w, uint64_t seed);
 int hmq_world_run(struct hmq_world *w, struct hmq_module *const *modules, uint64_t until_us);
 
 /*
- * With the radio in C: host -> module packets go through hmq_world_send and
- * are delivered at their arrival time inside the run; what modules send is
- * queued to the host with its own latency. hmq_world_run_radio runs until
- * until_us or until a packet for the host has arrived, whichever is first,
- * and hmq_world_host_pop hands out the arrived ones (returns the length, 0
- * when none; *module gets the sender).
+ * With the radio in C (hmq_radio.h): host -> module packets go through
+ * hmq_world_send or a broadcast (on every radio, or on one) and are delivered
+ * at their arrival time inside the run; what modules send goes back through
+ * the channel. hmq_world_run_radio runs until until_us or until a packet for
+ * the host has arrived, whichever is first, and hmq_world_host_pop hands out
+ * the arrived ones (returns the length, 0 when none; *module gets the sender).
  */
 void hmq_world_send(struct hmq_world *w, int module, const uint8_t *pkt, size_t len, uint64_t now_us);
 void hmq_world_broadcast(struct hmq_world *w, const uint8_t *pkt, size_t len, uint64_t now_us);
+void hmq_world_broadcast_on(struct hmq_world *w, int radio, const uint8_t *pkt, size_t len, uint64_t now_us);
 int hmq_world_run_radio(struct hmq_world *w, struct hmq_module *const *modules, uint64_t until_us);
 size_t hmq_world_host_pop(struct hmq_world *w, uint64_t now_us, uint8_t *out, int *module);
 
