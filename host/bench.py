@@ -188,8 +188,8 @@ def eight_module_figures(quick: bool) -> dict[str, Any]:
         ("unicast, 1 radio", 1, False, 120.0), ("unicast, 4 radios", 4, False, 120.0),
         ("unicast, 4 radios, 50 Hz poses", 4, False, 50.0), ("unicast, 8 radios", 8, False, 120.0),
     ]  # fmt: skip
-    keys = ("pos_rmse_m", "true_clock_skew_us_p50", "true_clock_skew_us_p99", "host_offset_us_p50", "host_offset_us_p99",
-            "pose_age_ms_p50", "pose_age_ms_p99", "flight_realtime_factor")  # fmt: skip
+    keys = ("pos_rmse_m", "clock_skew_p50_us", "clock_skew_p99_us", "clock_host_offset_p50_us", "clock_host_offset_p99_us",
+            "pose_age_p50_ms", "pose_age_p99_ms", "flight_realtime_factor")  # fmt: skip
     seconds, seeds = (3.0, 1) if quick else (10.0, 3)
     sim = []
     for name, radios, broadcast, pose_hz in cases:

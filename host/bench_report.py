@@ -173,9 +173,9 @@ def _eight(e: Mapping[str, Any]) -> list[str]:
             continue
         worst = lambda k: max(r[k] for r in runs)  # noqa: E731
         rows.append([case["case"], f"{_num(worst('pos_rmse_m') * 1e3, 1)} mm",
-                     f"{_num(worst('true_clock_skew_us_p50'))} / {_num(worst('true_clock_skew_us_p99'))} us",
-                     f"{_num(worst('host_offset_us_p99'))} us",
-                     f"{_num(worst('pose_age_ms_p50'), 1)} / {_num(worst('pose_age_ms_p99'), 1)} ms",
+                     f"{_num(worst('clock_skew_p50_us'))} / {_num(worst('clock_skew_p99_us'))} us",
+                     f"{_num(worst('clock_host_offset_p99_us'))} us",
+                     f"{_num(worst('pose_age_p50_ms'), 1)} / {_num(worst('pose_age_p99_ms'), 1)} ms",
                      f"{_num(100 * worst('traffic_utilisation_max'))} % ({_num(100 * worst('utilisation_max'))} %)",
                      _num(sum(r["queue_drops"] + r["given_up"] for r in runs)) + f" ({_num(sum(r['broadcast_misses'] for r in runs))} missed broadcasts)",
                      f"{_num(worst('unicast_wait_mean_ms'), 1)} / {_num(worst('broadcast_wait_mean_ms'), 1)} ms"])  # fmt: skip

@@ -508,6 +508,8 @@ class Commander:
     def sync(self, seconds: float = 2.0, beacon_hz: float | None = None, exchange_hz: float | None = None) -> SyncReport:
         """Synchronise every module's structure clock; raises if one does not get there. The rates default
         to the plan's (plan_streams(): 100 Hz beacons and 25 Hz exchanges where the channels carry them)."""
+        if not self.loads:  # a caller that did not plan: the plan's rates, else a busy radio starves the replies
+            self.plan_streams()
         streams = self.streams
         if beacon_hz is not None:
             streams.rates = replace(streams.rates, sync_beacon_hz=beacon_hz)
@@ -524,7 +526,7 @@ class Commander:
             self.pump(min(tick, end - self.transport.now_us()) / 1e6)
         # keep the clocks locked: 20 Hz broadcast; without, 50 Hz to each module (each has only its own)
         streams.set_phase("flight")
-        self.refresh_status()
+        self.refresh_status(tries=self.retries)  # a lossy link: as many tries as any request gets
         report = self.sync_report(window_s=seconds)
         for i, ok in enumerate(report.synced):
             if not ok:

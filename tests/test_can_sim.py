@@ -107,7 +107,7 @@ def test_the_bus_log_in_two_formats_decodes_to_the_same_messages(tmp_path: Path)
     t_asc = np.array([f.t_s for f in decoded[".asc"]])
     np.testing.assert_allclose(t_asc - t_asc[0], t - t[0], atol=2e-6)  # ASC keeps times relative, to the us
     kinds = summary(frames)["messages"]
-    for name in ("UploadBegin", "UploadChunk", "CommitResult", "SyncBeacon", "SyncReply", "Mocap", "Arm", "Start", "Status"):
+    for name in ("UploadBegin", "UploadChunk", "CommitResult", "SyncBeacon", "SyncReply", "MocapBeacon", "Arm", "Start", "Status"):
         assert kinds.get(name, 0) > 0, name  # type: ignore[union-attr]
     beacons = [f for f in frames if isinstance(f.message, P.SyncBeacon)]
     assert all(f.route == "host -> all" and f.message.flags == P.BEACON_BROADCAST for f in beacons)

@@ -18,7 +18,7 @@ ERR_BUSY, ERR_RANGE, ERR_NO_CONFIG, ERR_LENGTH = -48, -43, -52, -40
 def test_codec_round_trips() -> None:
     for msg in (P.RotorFailed(0x10), P.RotorReport(1, 1, 3, 100, 100, 100, 5210)):
         assert P.decode(msg.encode()) == msg
-    status = P.Status(4, 0, 31, 1, 10, 900, 8, 0, 0, 123456, -60, bytes(3), 0x11, 1)
+    status = P.Status(4, 0, 31, 1, 10, 900, 8, 0, 0, 123456, -60, 200, 431, 0x11, 1)
     assert len(status.encode()) == 30 and P.decode(status.encode()) == status
 
 

@@ -62,6 +62,8 @@ def test_bench_prints_every_case_as_json() -> None:
     campaign = report["campaign"]["cases"]
     assert [c["workers"] for c in campaign] == [1, 2]
     assert all(c["runs_per_s"] > 0 and c["failed"] == 0 and c["run_wall_s_mean"] > 0 for c in campaign)
+    eight = {c["case"]: c["runs"] for c in report["eight_modules"]["simulator"]}
+    assert eight["broadcast, 1 radio"][0]["pos_rmse_m"] < 0.03 and "refused" in eight["unicast, 1 radio"][0], eight
     m4 = report["cortex_m4"]
     if "skipped" not in m4:  # qemu-system-arm present
         assert m4["flying"] and 0 < m4["module_step_mean"] <= m4["module_step_max"]
