@@ -188,3 +188,44 @@ def test_eight_modules_the_most_a_structure_has_fly_over_can_at_500k_2m() -> Non
     r = run(spec, parse_trajectory_spec("circle:z=1,radius=0.3,period=8"), 4.0, can=CanLink(BusTiming(500_000, 2_000_000)))
     assert r.metrics["pos_rmse_m"] <= 0.05 and all(m == "flying" for m in r.modes), r.metrics
     assert r.metrics["clock_skew_p99_us"] < 50 and r.metrics["can_bus_load"] < 0.1, r.metrics
+
+
+def _network(n_modules: int, seed: int, log: Path | None = None) -> CanNetwork:
+    spec = preset_structure("rect6") if n_modules == 4 else preset_structure("rect5")
+    world = CWorld(build(spec), np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0, 0]), seed=seed)
+    return CanNetwork(world, radio_links(Imperfections.ideal(), n_modules, seed), CanLink(), seed=seed, log=log)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_host_adapter_keeps_the_hosts_frames_in_the_order_sent(tmp_path: Path, seed: int) -> None:
+    """A USB adapter is a FIFO: frames the host sends back to back, with one identifier, reach the wire in
+    that order (CAN sends one identifier's frames in order, and the module's upload relies on it). The
+    adapter's jitter is a delay of the queue, not a shuffle of it."""
+    log = tmp_path / "bus.blf"
+    network = _network(4, seed, log)
+    t = network.transport()
+    try:
+        for seq in range(20):
+            t.send(2, P.UploadChunk(1, seq, b"x").encode())
+        while t.now_us() < 50_000:
+            t.receive(0.01)
+    finally:
+        network.close()
+    sent = [f.message.seq for f in read_log(log) if isinstance(f.message, P.UploadChunk)]
+    assert sent == list(range(20))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_host_adapter_hands_the_modules_frames_on_in_the_order_the_wire_carried_them(seed: int) -> None:
+    """Every module answers one broadcast at the same EOF; the wire carries the answers by identifier (module
+    0 first); the host's adapter hands them on in that order, as any adapter does."""
+    network = _network(4, seed)
+    t = network.transport()
+    try:
+        t.broadcast(P.StatusRequest().encode())
+        replies: list[int] = []
+        while t.now_us() < 20_000:
+            replies += [i for i, p in t.receive(0.01) if isinstance(P.decode(p), P.Status)]
+    finally:
+        network.close()
+    assert replies == [0, 1, 2, 3]
