@@ -152,3 +152,12 @@ def test_module_filters_agree_with_python_cans_own_matching(index: int) -> None:
     want = {i for i in range(F.MAX_ID + 1) if F.accepts(F.module_filters(index), i)}
     assert got == want
     assert want == {F.identifier(p, False, n) for p in range(8) for n in (index, F.BROADCAST_NODE)}
+
+
+def test_every_message_of_the_protocol_has_a_named_priority_class() -> None:
+    """Class 7 is for types a board does not know yet; a message of this protocol that falls there was
+    added without anyone deciding how urgent it is (ROTOR_FAILED and ROTOR_REPORT, the rotor-failure
+    announcement every module's allocation waits for, fell behind uploads and status)."""
+    unnamed = sorted(f"{cls.__name__} (0x{t:02x})" for t, cls in P.MESSAGES.items() if t not in F.PRIORITY)
+    assert unnamed == []
+    assert F.PRIORITY[P.RotorFailed.TYPE] < F.PRIORITY[P.Status.TYPE] and F.PRIORITY[P.RotorReport.TYPE] < F.PRIORITY[P.Status.TYPE]
