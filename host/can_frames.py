@@ -37,13 +37,15 @@ PADDING = 0xCC
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 MAX_PACKET = 62  # a 64-byte frame less the two-byte header
 
-# Priority class by message type, 0 first. A type not named here (a newer message) goes last.
+# Priority class by message type, 0 first. A type not named here (one a newer board knows) goes last;
+# every message of this protocol is named (tests/test_can_frames.py holds that).
 PRIORITY: dict[int, int] = {
     P.Emergency.TYPE: 0,  # the stop wins every arbitration
     P.SyncBeacon.TYPE: 1,  # waits least: its stamp ages while it waits for the bus
     P.SyncRequest.TYPE: 2, P.SyncRtt.TYPE: 2, P.SyncReply.TYPE: 2,  # round trips: the least one counts
     P.Mocap.TYPE: 3,
     P.Arm.TYPE: 4, P.Start.TYPE: 4, P.Land.TYPE: 4, P.Disarm.TYPE: 4, P.Ack.TYPE: 4,
+    P.RotorFailed.TYPE: 4, P.RotorReport.TYPE: 4,  # a rotor lost: commands and their ACKs, before status
     P.StatusRequest.TYPE: 5, P.Status.TYPE: 5,
     P.UploadBegin.TYPE: 6, P.UploadChunk.TYPE: 6, P.UploadCommit.TYPE: 6, P.ChunkAck.TYPE: 6, P.CommitResult.TYPE: 6,
 }  # fmt: skip
