@@ -16,7 +16,9 @@ sensors, the modules' steps) until the deadline or until a frame for the host ha
 The host's adapter: a USB adapter hands frames over in USB frames, so each frame between the host and
 the wire takes ``adapter_latency_us`` + uniform [0, ``adapter_jitter_us``] each way (defaults 125 us +
 [0, 875] us: full-speed USB's 1 ms frames, a high-speed adapter does better). The modules' side has no
-such delay: a board stamps a frame in its CAN receive interrupt.
+such delay: a board stamps a frame in its CAN receive interrupt. The adapter is a queue each way (USB
+bulk transfers and the driver's buffers keep order): its delay never lets a frame overtake one handed to
+it earlier, so the host's frames reach the wire, and the wire's frames reach the host, in order.
 """
 
 from __future__ import annotations
@@ -116,6 +118,8 @@ class CanNetwork:
         self.host_latency_us: list[int] = []  # each host frame: the host sent it -> the modules have it
         self._transport: CanTransport | None = None
         self._host_sent = -2
+        self._to_wire_us = 0  # when the adapter last put a host frame on the wire (FIFO: never before that)
+        self._to_host_us = 0  # when it last handed a frame to the host
 
     def transport(self) -> CanTransport:
         """The host's end: a CanTransport on the same virtual channel, on this network's clock."""
@@ -170,7 +174,7 @@ class CanNetwork:
                 frame = F.from_message(msg)
             except F.FrameError:
                 continue  # not a packet of ours (an error frame a test injects, say): the wire ignores it
-            ready_us = self._now + self._adapter_delay()
+            ready_us = self._to_wire_us = max(self._to_wire_us, self._now + self._adapter_delay())
             self.wire.queue(ready_us * 1000, msg.arbitration_id, bytes(msg.data), _FromHost(frame.node, frame.packet, self._now))
 
     def _take_module_frames(self, at_us: int | None = None) -> bool:
@@ -199,7 +203,8 @@ class CanNetwork:
             self.host_latency_us.append(at_us - sent.sent_us)
             self._write_log(tx, rx=False)
         else:
-            heapq.heappush(self._to_host, (at_us + self._adapter_delay(), next(self._order), tx))
+            self._to_host_us = max(self._to_host_us, at_us + self._adapter_delay())  # FIFO, as on the host side
+            heapq.heappush(self._to_host, (self._to_host_us, next(self._order), tx))
             self._write_log(tx, rx=True)
 
     def _hand_to_host(self, now_us: int) -> bool:
