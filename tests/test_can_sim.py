@@ -229,3 +229,22 @@ def test_the_host_adapter_hands_the_modules_frames_on_in_the_order_the_wire_carr
     finally:
         network.close()
     assert replies == [0, 1, 2, 3]
+
+
+def test_a_simulated_bus_log_that_fails_stops_and_says_why_but_the_flight_goes_on(tmp_path: Path) -> None:
+    """As with fly --can-log (the transport's log): a full disk stops the log, never the simulated flight."""
+    network = _network(4, 1, tmp_path / "bus.log")
+    t = network.transport()
+    try:
+        def full_disk(msg: object) -> None:
+            raise OSError(28, "No space left on device")
+
+        network._log.on_message_received = full_disk  # type: ignore[union-attr]
+        t.broadcast(P.StatusRequest().encode())
+        replies = []
+        while t.now_us() < 20_000:
+            replies += t.receive(0.01)
+        assert sorted(i for i, _ in replies) == [0, 1, 2, 3]
+        assert network.log_error == "OSError: [Errno 28] No space left on device"
+    finally:
+        network.close()
