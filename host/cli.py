@@ -119,6 +119,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         result, interrupted = e.result, e.__cause__
         seconds = result.metrics["flown_s"]
     progress.done()
+    if result.can_log_error:
+        print(f"hmodquad: warning: the CAN log {args.can_log} stopped: {result.can_log_error}", file=sys.stderr)
     files = write_outputs(result, Path(args.out), title) if args.out else []
     if args.json:
         json.dump(result.metrics, sys.stdout)

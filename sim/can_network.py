@@ -104,6 +104,7 @@ class CanNetwork:
         self._mods = world._modules
         self.wire = CanBus(self.link.timing)
         self._log = open_log(log) if log is not None else None  # first: a log that cannot be written stops here
+        self.log_error: str | None = None  # why the log stopped, if it did
         self._rng = random.Random(seed)
         self.channel = f"hmodquad-sim-can-{next(_channels)}"
         self._far_end = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True,
@@ -218,12 +219,21 @@ class CanNetwork:
         return handed
 
     def _write_log(self, tx: Transmission, rx: bool) -> None:
+        """As the transport's log: one that fails (a full disk) stops and says why in log_error, the flight goes on."""
         if self._log is None:
             return
-        self._log.on_message_received(can.Message(
-            timestamp=tx.end_ns / 1e9, arbitration_id=tx.arbitration_id, is_extended_id=False, data=tx.data,
-            is_fd=True, bitrate_switch=self.link.timing.switches, is_rx=rx, channel=1,
-        ))  # fmt: skip
+        try:
+            self._log.on_message_received(can.Message(
+                timestamp=tx.end_ns / 1e9, arbitration_id=tx.arbitration_id, is_extended_id=False, data=tx.data,
+                is_fd=True, bitrate_switch=self.link.timing.switches, is_rx=rx, channel=1,
+            ))  # fmt: skip
+        except Exception as e:
+            self.log_error = f"{type(e).__name__}: {e}"
+            log, self._log = self._log, None
+            try:
+                log.stop()
+            except Exception:
+                pass
 
     # ---- the bus's figures ----
 

@@ -57,6 +57,7 @@ class SimResult:
     modules: list[RuntimeStatus] = field(default_factory=list)  # each module's own status at the end
     # (module, rotor bits, t in the log's time) of every ROTOR_REPORT the commander heard
     rotor_reports: list[tuple[int, int, float]] = field(default_factory=list)
+    can_log_error: str | None = None  # why the simulated bus's log stopped (a full disk), if it did
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -170,6 +171,7 @@ def run(
     if network is not None:
         result.metrics.update(network.figures())
         network.close()
+        result.can_log_error = network.log_error
     result.rotor_reports = [(i, r.rotors, (t_us - start_us) / 1e6) for i, r, t_us in commander.rotor_reports]
     for module, rotor, t_fail in fail_rotors:  # how long the owner took to report it
         heard = [t for i, bits, t in result.rotor_reports if i == module and bits >> rotor & 1 and t >= t_fail]
