@@ -231,3 +231,23 @@ def test_fly_names_a_bus_off_with_exit_2_and_logs_the_frames(tmp_path: Path, cap
     logged = list(read_log(log))
     assert isinstance(logged[0].message, P.UploadBegin) and logged[0].route == "host -> m1"  # configure's first frame
     assert logged[-1].note == "error frame: bus-off"
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_the_log_marks_the_hosts_frames_sent_and_the_modules_received(tmp_path: Path, suffix: str) -> None:
+    """The log is the host adapter's view (as candump, CANalyzer and SavvyCAN show it): what the host sent
+    is Tx, what it read is Rx. (to_message() marked the host's frames received and the modules' sent.)"""
+    ch = channel()
+    node = virtual(ch)
+    log = tmp_path / f"bus{suffix}"
+    t = CanTransport(virtual(ch), 2, log=log)
+    try:
+        t.send(0, P.Arm().encode())
+        node.send(F.to_message(P.Ack(0x40, 0, 3).encode(), to_host=True, node=1))
+        assert t.receive(0.5) == [(1, P.Ack(0x40, 0, 3).encode())]
+    finally:
+        t.close()
+        node.shutdown()
+    with can.LogReader(str(log)) as reader:
+        directions = [(F.from_message(m).to_host, m.is_rx) for m in reader]
+    assert directions == [(False, False), (True, True)]
