@@ -143,11 +143,12 @@ def decode(arbitration_id: int, data: bytes) -> Frame:
 
 def to_message(packet: bytes, *, to_host: bool, node: int, bitrate_switch: bool = True,
                timestamp: float = 0.0) -> can.Message:  # fmt: skip
-    """A python-can CAN FD message carrying the packet."""
+    """A python-can CAN FD message carrying the packet, its direction as the host's adapter sees it (what a
+    host log records): the host's frames sent (Tx), the modules' received (Rx)."""
     arbitration_id, data = encode(packet, to_host=to_host, node=node)
     return can.Message(
         timestamp=timestamp, arbitration_id=arbitration_id, is_extended_id=False, data=data,
-        is_fd=True, bitrate_switch=bitrate_switch, is_rx=not to_host,
+        is_fd=True, bitrate_switch=bitrate_switch, is_rx=to_host,
     )  # fmt: skip
 
 
