@@ -37,13 +37,15 @@ PADDING = 0xCC
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 MAX_PACKET = 62  # a 64-byte frame less the two-byte header
 
-# Priority class by message type, 0 first. A type not named here (a newer message) goes last.
+# Priority class by message type, 0 first. A type not named here (one a newer board knows) goes last;
+# every message of this protocol is named (tests/test_can_frames.py holds that).
 PRIORITY: dict[int, int] = {
     P.Emergency.TYPE: 0,  # the stop wins every arbitration
     P.SyncBeacon.TYPE: 1,  # waits least: its stamp ages while it waits for the bus
     P.SyncRequest.TYPE: 2, P.SyncRtt.TYPE: 2, P.SyncReply.TYPE: 2,  # round trips: the least one counts
     P.Mocap.TYPE: 3,
     P.Arm.TYPE: 4, P.Start.TYPE: 4, P.Land.TYPE: 4, P.Disarm.TYPE: 4, P.Ack.TYPE: 4,
+    P.RotorFailed.TYPE: 4, P.RotorReport.TYPE: 4,  # a rotor lost: commands and their ACKs, before status
     P.StatusRequest.TYPE: 5, P.Status.TYPE: 5,
     P.UploadBegin.TYPE: 6, P.UploadChunk.TYPE: 6, P.UploadCommit.TYPE: 6, P.ChunkAck.TYPE: 6, P.CommitResult.TYPE: 6,
 }  # fmt: skip
@@ -141,11 +143,12 @@ def decode(arbitration_id: int, data: bytes) -> Frame:
 
 def to_message(packet: bytes, *, to_host: bool, node: int, bitrate_switch: bool = True,
                timestamp: float = 0.0) -> can.Message:  # fmt: skip
-    """A python-can CAN FD message carrying the packet."""
+    """A python-can CAN FD message carrying the packet, its direction as the host's adapter sees it (what a
+    host log records): the host's frames sent (Tx), the modules' received (Rx)."""
     arbitration_id, data = encode(packet, to_host=to_host, node=node)
     return can.Message(
         timestamp=timestamp, arbitration_id=arbitration_id, is_extended_id=False, data=data,
-        is_fd=True, bitrate_switch=bitrate_switch, is_rx=not to_host,
+        is_fd=True, bitrate_switch=bitrate_switch, is_rx=to_host,
     )  # fmt: skip
 
 

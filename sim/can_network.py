@@ -16,7 +16,9 @@ sensors, the modules' steps) until the deadline or until a frame for the host ha
 The host's adapter: a USB adapter hands frames over in USB frames, so each frame between the host and
 the wire takes ``adapter_latency_us`` + uniform [0, ``adapter_jitter_us``] each way (defaults 125 us +
 [0, 875] us: full-speed USB's 1 ms frames, a high-speed adapter does better). The modules' side has no
-such delay: a board stamps a frame in its CAN receive interrupt.
+such delay: a board stamps a frame in its CAN receive interrupt. The adapter is a queue each way (USB
+bulk transfers and the driver's buffers keep order): its delay never lets a frame overtake one handed to
+it earlier, so the host's frames reach the wire, and the wire's frames reach the host, in order.
 """
 
 from __future__ import annotations
@@ -102,6 +104,7 @@ class CanNetwork:
         self._mods = world._modules
         self.wire = CanBus(self.link.timing)
         self._log = open_log(log) if log is not None else None  # first: a log that cannot be written stops here
+        self.log_error: str | None = None  # why the log stopped, if it did
         self._rng = random.Random(seed)
         self.channel = f"hmodquad-sim-can-{next(_channels)}"
         self._far_end = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True,
@@ -116,6 +119,8 @@ class CanNetwork:
         self.host_latency_us: list[int] = []  # each host frame: the host sent it -> the modules have it
         self._transport: CanTransport | None = None
         self._host_sent = -2
+        self._to_wire_us = 0  # when the adapter last put a host frame on the wire (FIFO: never before that)
+        self._to_host_us = 0  # when it last handed a frame to the host
 
     def transport(self) -> CanTransport:
         """The host's end: a CanTransport on the same virtual channel, on this network's clock."""
@@ -170,7 +175,7 @@ class CanNetwork:
                 frame = F.from_message(msg)
             except F.FrameError:
                 continue  # not a packet of ours (an error frame a test injects, say): the wire ignores it
-            ready_us = self._now + self._adapter_delay()
+            ready_us = self._to_wire_us = max(self._to_wire_us, self._now + self._adapter_delay())
             self.wire.queue(ready_us * 1000, msg.arbitration_id, bytes(msg.data), _FromHost(frame.node, frame.packet, self._now))
 
     def _take_module_frames(self, at_us: int | None = None) -> bool:
@@ -199,7 +204,8 @@ class CanNetwork:
             self.host_latency_us.append(at_us - sent.sent_us)
             self._write_log(tx, rx=False)
         else:
-            heapq.heappush(self._to_host, (at_us + self._adapter_delay(), next(self._order), tx))
+            self._to_host_us = max(self._to_host_us, at_us + self._adapter_delay())  # FIFO, as on the host side
+            heapq.heappush(self._to_host, (self._to_host_us, next(self._order), tx))
             self._write_log(tx, rx=True)
 
     def _hand_to_host(self, now_us: int) -> bool:
@@ -213,12 +219,21 @@ class CanNetwork:
         return handed
 
     def _write_log(self, tx: Transmission, rx: bool) -> None:
+        """As the transport's log: one that fails (a full disk) stops and says why in log_error, the flight goes on."""
         if self._log is None:
             return
-        self._log.on_message_received(can.Message(
-            timestamp=tx.end_ns / 1e9, arbitration_id=tx.arbitration_id, is_extended_id=False, data=tx.data,
-            is_fd=True, bitrate_switch=self.link.timing.switches, is_rx=rx, channel=1,
-        ))  # fmt: skip
+        try:
+            self._log.on_message_received(can.Message(
+                timestamp=tx.end_ns / 1e9, arbitration_id=tx.arbitration_id, is_extended_id=False, data=tx.data,
+                is_fd=True, bitrate_switch=self.link.timing.switches, is_rx=rx, channel=1,
+            ))  # fmt: skip
+        except Exception as e:
+            self.log_error = f"{type(e).__name__}: {e}"
+            log, self._log = self._log, None
+            try:
+                log.stop()
+            except Exception:
+                pass
 
     # ---- the bus's figures ----
 
