@@ -166,3 +166,26 @@ def test_the_bridge_takes_the_same_failures() -> None:
     finally:
         b.close()
     assert main(["bridge", "rect6", "--fail-rotor", "5:1@2", "--duration", "1"]) == 2
+
+
+def test_a_commander_that_restarts_in_flight_can_still_announce_a_second_failure() -> None:
+    """Review (issue 13): the host process dies and a new commander takes over a flying structure.
+
+    It knows nothing of the rotor already out; its announcement of a second one names only that one.
+    Every module refused it (HMQ_ERR_BUSY: it would give the first rotor back), the new commander
+    retried for ever, and the second rotor stayed in every allocation. In flight a module adds the
+    announced rotors to its set instead: still never giving one back.
+    """
+    from hmodquad.commander import Commander
+
+    transport, c, mocap = rig("rect6")
+    ready(transport, c)
+    c.arm()
+    c.start(0.2)
+    c.pump(1.0)
+    c.announce_failed_rotors(1 << 4, wait_s=1.0)
+    assert [m.status().failed_rotors for m in transport.modules] == [1 << 4] * 4
+    restarted = Commander(transport, preset_structure("rect6"), mocap=mocap)  # the host came back
+    restarted.announce_failed_rotors(1 << 9, wait_s=1.0)
+    assert [m.status().failed_rotors for m in transport.modules] == [(1 << 4) | (1 << 9)] * 4
+    assert all(m.status().mode == "flying" for m in transport.modules)
