@@ -12,7 +12,7 @@ from hmodquad.presets import preset_structure, preset_trajectory
 from hmodquad.sim.runner import run
 from test_module import ready, rig
 
-ERR_BUSY, ERR_RANGE, ERR_NO_CONFIG, ERR_LENGTH = -48, -43, -52, -40
+ERR_RANGE, ERR_NO_CONFIG, ERR_LENGTH = -43, -52, -40
 
 
 def test_codec_round_trips() -> None:
@@ -70,7 +70,8 @@ def test_refusals_keep_the_last_mask() -> None:
     c.start(0.2)
     c.pump(0.5)
     now = transport.local_us(0)
-    assert m.receive(P.RotorFailed(0).encode(), now) == ERR_BUSY  # in flight: never given back
+    assert m.receive(P.RotorFailed(0).encode(), now) == 0  # in flight: never given back (the set is kept)
+    assert m.status().failed_rotors == 0b1
     assert m.receive(P.RotorFailed(0b101).encode(), now) == 0  # but it may grow
     assert m.status().failed_rotors == 0b101
 

@@ -36,7 +36,8 @@
  *
  * Rotor failures: ROTOR_FAILED (from the host, on an operator's command or a
  * module's report) sets the rotors the allocation leaves out (range [0, 0]),
- * applied from the next step on; in flight the set may only grow. While flying
+ * applied from the next step on; in flight the announced rotors join the set
+ * (it only grows). While flying
  * or landing each module watches its own rotors (hmq_detect.h) and sends
  * ROTOR_REPORT when one stops, repeated every HMQ_ROTOR_REPORT_US until the
  * host announces it.

@@ -211,8 +211,9 @@ static int on_rotor_failed(struct hmq_module *m, const uint8_t *a, size_t n) {
   uint32_t mask = hmq_get_u32(a);
   int n_rotors = hmq_active_config(m)->s.n_rotors;
   if (n_rotors < 32 && (mask >> n_rotors) != 0) return hmq_refuse(m, HMQ_MSG_ROTOR_FAILED, HMQ_ERR_PACKET_RANGE);
-  /* in flight a rotor once out stays out: giving it back is for the ground */
-  if (hmq_mode_busy(m) && (m->failed_rotors & ~mask) != 0) return hmq_refuse(m, HMQ_MSG_ROTOR_FAILED, HMQ_ERR_BUSY);
+  /* in flight a rotor once out stays out (giving it back is for the ground): the announced rotors join
+   * the set, so that a host that lost track of it (restarted) can still announce another one */
+  if (hmq_mode_busy(m)) mask |= m->failed_rotors;
   m->failed_rotors = mask; /* the next step allocates without them */
   hmq_send_ack(m, HMQ_MSG_ROTOR_FAILED, HMQ_OK);
   return HMQ_OK;
