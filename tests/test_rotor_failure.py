@@ -190,3 +190,23 @@ def test_a_commander_that_restarts_in_flight_can_still_announce_a_second_failure
     restarted.announce_failed_rotors(1 << 9, wait_s=1.0)
     assert [m.status().failed_rotors for m in transport.modules] == [(1 << 4) | (1 << 9)] * 4
     assert all(m.status().mode == "flying" for m in transport.modules)
+
+
+@pytest.mark.parametrize("late", ["2:1@1e30", "2:1@18446744073711.6", "2:1@3"])
+def test_cli_refuses_a_failure_after_the_run(late: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """Review (issue 13): a time beyond the run was taken, and one beyond 2^64 us wrapped in the world's
+    uint64: `--fail-rotor 2:1@1e30` stopped the rotor at the start (84 mm RMSE instead of 0.8) while sim
+    printed "module 2 M1 stopped at 1e+30 s"."""
+    assert main(["sim", "rect6", "--fail-rotor", late, "--duration", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--fail-rotor" in err[0]
+
+
+def test_the_world_refuses_a_failure_time_its_clock_cannot_hold() -> None:
+    from hmodquad.sim.cworld import CWorld
+    from hmodquad.structure import build
+
+    world = CWorld(build(preset_structure("rect6")), np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0, 0.0]), seed=1)
+    with pytest.raises(ValueError):
+        world.fail_rotor(4, 2**64)  # a uint64 would keep 0: the rotor would stop at once
+    assert list(world._w.rotor_fail_us)[4] == 0
