@@ -107,7 +107,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         raise CliError(f"--duration must be more than 1 s (metrics start after 1 s), got {seconds:g}")
     if not args.force:
         _check_feasible(structure, [(0.0, trajectory)], seconds)
-    failures = _rotor_failures(args, len(spec.modules))
+    failures = _rotor_failures(args, len(spec.modules), seconds)
     progress = _Progress(f"sim {title}", seconds, not args.json)
     link = _sim_link(args)
     imperfections, gains = _imperfections(args), _gains(args)
@@ -266,7 +266,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     try:
         bridge = Bridge(spec, imperfections=_imperfections(args), seed=args.seed,
                         host=args.host, port=args.port, mocap_out=args.mocap_out, requires_arming=not args.no_arming,
-                        fail_rotors=_rotor_failures(args, len(spec.modules)))  # fmt: skip
+                        fail_rotors=_rotor_failures(args, len(spec.modules), args.duration))  # fmt: skip
     except OSError as e:
         raise CliError(str(e)) from e
     print(f"hmodquad bridge: {spec.name}, {len(spec.modules)} modules: {','.join(bridge.uris)}"
@@ -408,8 +408,12 @@ def _add_world_options(p: argparse.ArgumentParser) -> None:
                         "log's time (repeatable)")  # fmt: skip
 
 
-def _rotor_failures(args: argparse.Namespace, n_modules: int) -> list[tuple[int, int, float]]:
-    """--fail-rotor MODULE:ROTOR@T as (0-based module, 0-based rotor, t s)."""
+MAX_FAIL_S = 1e9  # s: far beyond any run, and within the world's uint64 microseconds
+
+
+def _rotor_failures(args: argparse.Namespace, n_modules: int, duration_s: float | None) -> list[tuple[int, int, float]]:
+    """--fail-rotor MODULE:ROTOR@T as (0-based module, 0-based rotor, t s), T within the run (duration_s,
+    when the run has one): a later time would stop nothing, and one beyond 2^64 us would wrap to the start."""
     out = []
     for text in args.fail_rotor:
         m = re.fullmatch(r"\s*(\d+)\s*:\s*(\d+)\s*@\s*([0-9.eE+-]+)\s*", text)
@@ -422,6 +426,10 @@ def _rotor_failures(args: argparse.Namespace, n_modules: int) -> list[tuple[int,
             raise CliError(f"--fail-rotor {text!r}: rotor {rotor} outside 1..4 (M1..M4)")
         if not (math.isfinite(t) and t >= 0.0):
             raise CliError(f"--fail-rotor {text!r}: the time must be a finite number of seconds >= 0")
+        if duration_s is not None and t >= duration_s:
+            raise CliError(f"--fail-rotor {text!r}: {t:g} s is not within the run (--duration {duration_s:g} s)")
+        if t >= MAX_FAIL_S:
+            raise CliError(f"--fail-rotor {text!r}: {t:g} s is beyond any run (at most {MAX_FAIL_S:g} s)")
         out.append((module - 1, rotor - 1, t))
     return out
 

@@ -264,6 +264,8 @@ class CWorld(WithMocap):
         """Stop rotor 4 i + j for good from host time at_us on (it spins down with the rotor lag)."""
         if not 0 <= rotor < self._w.n_rotors:
             raise ValueError(f"rotor {rotor} outside 0..{self._w.n_rotors - 1}")
+        if not 0 <= int(at_us) < 2**64:  # a uint64 would silently keep it modulo 2^64 (0: stopped at once)
+            raise ValueError(f"rotor failure time {at_us} us outside the world's clock")
         self._w.rotor_fail_us[rotor] = max(1, int(at_us))
 
     # ---- for the motion capture and the log ----
