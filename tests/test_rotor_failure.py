@@ -210,3 +210,14 @@ def test_the_world_refuses_a_failure_time_its_clock_cannot_hold() -> None:
     with pytest.raises(ValueError):
         world.fail_rotor(4, 2**64)  # a uint64 would keep 0: the rotor would stop at once
     assert list(world._w.rotor_fail_us)[4] == 0
+
+
+@pytest.mark.parametrize("t_fail", [0.3, 0.45])
+def test_a_rotor_that_stops_while_the_watch_settles_is_found(t_fail: float) -> None:
+    """Review (issue 13): a rotor that stopped in the watch's first HMQ_DETECT_SETTLE_S (0.5 s after it
+    starts: in flight, after lift-off) went into the residual's baseline, which fills quickly then, and
+    was never found: rect6 flew the rest of its flight on the dead rotor (83 mm RMSE instead of 3 mm)."""
+    r = run(preset_structure("rect6"), preset_trajectory("rect6"), 6.0, fail_rotors=[(1, 0, t_fail)], seed=2)
+    assert r.rotor_reports and all(i == 1 and bits == 1 for i, bits, _ in r.rotor_reports)
+    assert all(m.failed_rotors == 1 << 4 for m in r.modules)
+    assert r.metrics["pos_rmse_m"] <= 0.02, r.metrics
