@@ -64,7 +64,9 @@ uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int
   }
   d->time_s += dt_s;
   float a = dt_s / (HMQ_DETECT_ROTOR_TAU + dt_s);
-  for (int c = 0; c < n; c++) d->u_lag[c] += a * (u[c] - d->u_lag[c]);
+  /* a rotor out of the allocation gives nothing from now on (it stopped, which is why it is out): its
+   * lagged command decaying instead looked like another rotor of the module stopping */
+  for (int c = 0; c < n; c++) d->u_lag[c] = ((failed >> c) & 1u) ? 0.0f : d->u_lag[c] + a * (u[c] - d->u_lag[c]);
 
   /* predicted: the wrench of the lagged commands */
   float w[6] = {0.0f};
@@ -81,17 +83,14 @@ uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int
   struct hmq_vec alpha_m = hmq_vscl(1.0f / dt_s, hmq_vsub(omega, d->prev_omega));
   d->prev_omega = omega;
   float meas[6] = {accel_S.x, accel_S.y, accel_S.z, alpha_m.x, alpha_m.y, alpha_m.z};
-  float r[6];
+  float r[6], res[6];
   static const float noise[6] = {HMQ_DETECT_NOISE_ACCEL, HMQ_DETECT_NOISE_ACCEL, HMQ_DETECT_NOISE_ACCEL,
                                  HMQ_DETECT_NOISE_ALPHA, HMQ_DETECT_NOISE_ALPHA, HMQ_DETECT_NOISE_ALPHA};
   for (int k = 0; k < 6; k++) {
     d->meas[k] = lowpass(d->meas[k], meas[k], dt_s, HMQ_DETECT_FAST_TAU);
     d->pred[k] = lowpass(d->pred[k], pred[k], dt_s, HMQ_DETECT_FAST_TAU);
-    float res = d->meas[k] - d->pred[k];
-    /* the first second fills the baseline quickly, then it moves slowly */
-    float slow_tau = d->time_s < HMQ_DETECT_SETTLE_S ? 0.05f : HMQ_DETECT_SLOW_TAU;
-    d->slow[k] = lowpass(d->slow[k], res, dt_s, slow_tau);
-    r[k] = (res - d->slow[k]) / noise[k];
+    res[k] = d->meas[k] - d->pred[k];
+    r[k] = (res[k] - d->slow[k]) / noise[k];
   }
   float rr = 0.0f;
   for (int k = 0; k < 6; k++) rr += r[k] * r[k];
@@ -116,6 +115,15 @@ uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int
       best_deficit = deficit;
       best_snr = deficit * sqrtf(ss);
     }
+  }
+  /* the baseline follows the residual: quickly for its first fill, then slowly, and not at all while a
+   * rotor looks stopped. (It used to follow quickly for the whole settling time: a rotor that stopped
+   * then went into it and was never found.) */
+  bool looks_stopped = best >= 0 && best_deficit >= HMQ_DETECT_MIN_DEFICIT &&
+                       best_explained >= HMQ_DETECT_MIN_EXPLAINED && best_snr >= HMQ_DETECT_MIN_SNR;
+  if (d->time_s < HMQ_DETECT_FILL_S || !looks_stopped) {
+    float slow_tau = d->time_s < HMQ_DETECT_FILL_S ? HMQ_DETECT_FILL_TAU : HMQ_DETECT_SLOW_TAU;
+    for (int k = 0; k < 6; k++) d->slow[k] = lowpass(d->slow[k], res[k], dt_s, slow_tau);
   }
   uint8_t newly = 0;
   int first = HMQ_ROTORS_PER_MODULE * module;

@@ -11,7 +11,8 @@
  * solves the whole allocation, so it knows them) through a first-order lag of
  * HMQ_DETECT_ROTOR_TAU. Both go through the same low-pass (HMQ_DETECT_FAST_TAU),
  * and the residual r = y - y_p is taken against its own slow average
- * (HMQ_DETECT_SLOW_TAU), so a steady mismatch (sensor bias, a mass or thrust
+ * (HMQ_DETECT_SLOW_TAU; filled in the first HMQ_DETECT_FILL_S, standing still
+ * while a rotor looks stopped), so a steady mismatch (sensor bias, a mass or thrust
  * error) never looks like a failure; a rotor that stops makes r jump to -s_k,
  * s_k = [A_f e_k / M + alpha_k x b; alpha_k = I^-1 A_tau e_k] u_l,k, what rotor k was giving.
  *
@@ -42,6 +43,10 @@
 #define HMQ_DETECT_MIN_SNR 8.0f
 #define HMQ_DETECT_CONFIRM_S 0.03f   /* s in a row */
 #define HMQ_DETECT_SETTLE_S 0.5f     /* s after the detector starts before anything counts */
+#define HMQ_DETECT_FILL_TAU 0.05f    /* s: the baseline's time constant for its first fill */
+#define HMQ_DETECT_FILL_S 0.2f       /* s: that fill (4 time constants: 98 % of the steady mismatch, whatever
+                                      * it looks like); after it the baseline moves with HMQ_DETECT_SLOW_TAU
+                                      * and stands still while a rotor looks stopped */
 #define HMQ_DETECT_MIN_HEIGHT 0.1f   /* m above land_z: below it the structure may be on the floor (no watch) */
 
 struct hmq_detect {
