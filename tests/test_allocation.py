@@ -183,3 +183,31 @@ def test_the_six_module_structure_flies() -> None:
     assert all(m == "flying" for m in r.modes)
     assert all(m.bounded_steps > 0 for m in r.modules)  # it flew on the bounded allocation
     report(f"six-module circle: {1e3 * r.metrics['pos_rmse_m']:.1f} mm RMSE, {r.metrics['att_rmse_deg']:.2f} deg")
+
+
+@pytest.mark.xfail(strict=True, reason="review of issue 13: continuity holds at convergence only; a module "
+                   "flies HMQ_ALLOC_STEP_ITER iterations per step from its own warm start, so two modules with "
+                   "the same wrench but different histories fly different iterates after a jump (up to a whole "
+                   "rotor's range). Running every step to convergence costs more than the M4's step budget for "
+                   "8 modules (docs/allocation.md: 157,601 instructions cold); not a small fix")
+def test_modules_with_different_histories_agree_in_the_step_they_fly() -> None:
+    """Two modules, the same wrench this step (1e-6 apart): one was already on the bounded allocation last
+    step (a wrench a little past the pseudo-inverse's range: warm), the other not (cold). Each flies the
+    iterate its 10 iterations reach, as hmq_control_module does."""
+    from hmodquad.allocation import STEP_ITER
+
+    s = build(preset_structure("rect6"))
+    h = hover_wrench(s)
+    rng = np.random.default_rng(2)
+    diffs = []
+    for _ in range(300):
+        push = rng.normal(0, 1, s.dof) * np.abs(h).max() * 0.3 * np.r_[1, 1, 1, 0.05, 0.05, 0.02]
+        warm, cold = Allocator(s, max_iter=STEP_ITER), Allocator(s, max_iter=STEP_ITER)
+        if not warm.allocate(h + 0.6 * push).bounded:
+            continue
+        a, b = warm.allocate(h + push), cold.allocate(h + push + 1e-6)
+        diffs.append(np.abs(a.thrusts - b.thrusts).max())
+    d = np.array(diffs)
+    report(f"different histories, same wrench: {len(d)} saturated cases, the two modules' rotors differ by p50 "
+           f"{1e3 * np.median(d):.1f} mN, p99 {1e3 * np.percentile(d, 99):.0f} mN, max {1e3 * d.max():.0f} mN")
+    assert len(d) > 100 and d.max() <= 0.01  # HMQ_ALLOC_SHORT: what the modules count as giving the wrench
