@@ -42,6 +42,7 @@ MAX_PACKET = 62  # a 64-byte frame less the two-byte header
 PRIORITY: dict[int, int] = {
     P.Emergency.TYPE: 0,  # the stop wins every arbitration
     P.SyncBeacon.TYPE: 1,  # waits least: its stamp ages while it waits for the bus
+    P.MocapBeacon.TYPE: 1,  # a beacon and a pose in one (issue 14): the beacon's stamp ages the same way
     P.SyncRequest.TYPE: 2, P.SyncRtt.TYPE: 2, P.SyncReply.TYPE: 2,  # round trips: the least one counts
     P.Mocap.TYPE: 3,
     P.Arm.TYPE: 4, P.Start.TYPE: 4, P.Land.TYPE: 4, P.Disarm.TYPE: 4, P.Ack.TYPE: 4,

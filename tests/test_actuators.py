@@ -287,8 +287,12 @@ def test_log_csv_gains_each_modules_battery_voltage(tmp_path) -> None:  # type: 
     with open(out / "log.csv") as f:
         rows = list(csv.DictReader(f))
     v = np.array([[float(r[f"vbat{i}"]) for i in range(1, 5)] for r in rows])
-    # 2 x 4.10 V open circuit at 90 %, less the sag of about 5 A through 0.12 ohm; falling as it drains
-    assert np.all((v > 7.5) & (v < 8.2)) and np.all(v[-1] < v[0])
+    t = np.array([float(r["t"]) for r in rows])
+    # 2 x 4.10 V open circuit at 90 %, less the sag of about 5 A through 0.12 ohm; falling as it drains.
+    # Compared over half a second at each end: one sample moves with the current (a module's share of the
+    # hover shifts by a few mV as the structure settles), the charge only one way
+    first, last = v[t < 0.5].mean(axis=0), v[t > t[-1] - 0.5].mean(axis=0)
+    assert np.all((v > 7.5) & (v < 8.2)) and np.all(last < first), (first, last)
     assert sum(1 for k in rows[0] if k.startswith("u")) == 16, "the rotor columns are as they were"
 
 
