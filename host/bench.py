@@ -109,6 +109,64 @@ def actuator_figures(quick: bool) -> dict[str, Any]:
                 })  # fmt: skip
     return {"what": "default imperfections, seed 1; a Bolt's thrust ~ (V / 7.6 V)^2 at one command",
             "cases": cases}  # fmt: skip
+def simulator_speed(seconds: float, repeats: int) -> dict[str, Any]:
+    """Single-run real-time factors, the C streams (the default) beside the Python ones, on one core.
+
+    rect6 (4 modules) on its rectangle and one module alone on a circle (r 0.5 m, 8 s), default
+    imperfections, seed 0: the whole session (set-up, uploads, 2 s sync, arming, the 0.3 s start delay,
+    the flight, a last STATUS round) and the flight alone, best of `repeats` runs (the least disturbed by
+    the machine's other jobs). loop_ceiling: simulated time over the wall-clock time spent inside the C
+    loop itself (physics, every module's step, the radio, the C streams), what no streams work can beat.
+    The cpu_ figures divide by this process's CPU time instead: what one core gives, whatever else runs.
+    """
+    import os
+
+    from .presets import preset_structure, preset_trajectory
+    from .sim.runner import run
+    from .structure import ModuleSpec, StructureSpec
+    from .trajectory_spec import parse_trajectory_spec
+
+    cases = {
+        "rect6": (preset_structure("rect6"), preset_trajectory("rect6")),
+        "one_module": (StructureSpec((ModuleSpec.r_module("m1", (0.0, 0.0)),), name="one"),
+                       parse_trajectory_spec("circle:z=1,radius=0.5,period=8")),  # fmt: skip
+    }
+    out: dict[str, Any] = {}
+    for name, (spec, trajectory) in cases.items():
+        run(spec, trajectory, 1.5)  # warm: libraries loaded, caches filled
+        entry: dict[str, Any] = {"flight_s": seconds, "runs": repeats}
+        for streams in ("c", "python"):
+            load_before = os.getloadavg()[0]
+            runs, cpu = [], []
+            for _ in range(repeats):
+                c0 = time.process_time()
+                runs.append(run(spec, trajectory, seconds, streams=streams))
+                cpu.append(time.process_time() - c0)
+            best = max(runs, key=lambda r: r.metrics["realtime_factor"])
+            fig: dict[str, Any] = {
+                "session_realtime_factor": round(best.metrics["realtime_factor"], 1),
+                "flight_realtime_factor": round(max(r.metrics["flight_realtime_factor"] for r in runs), 1),
+                "session_cpu_realtime_factor": round(best.metrics["simulated_s"] / min(cpu), 1),
+                "session_simulated_s": round(best.metrics["simulated_s"], 3),
+                "session_wall_s": round(best.metrics["wall_s"], 4),
+                "load_average_1min": round(max(load_before, os.getloadavg()[0]), 2),
+            }
+            if streams == "c":
+                c = best.stream_counts
+                fig["loop_ceiling_session"] = round(best.metrics["simulated_s"] / c["loop_wall_s"], 1)
+                fig["loop_ceiling_flight"] = round(c["flight_simulated_s"] / c["flight_loop_wall_s"], 1)
+                fig["loop_cpu_ceiling_session"] = round(best.metrics["simulated_s"] / c["loop_cpu_s"], 1)
+                fig["loop_cpu_ceiling_flight"] = round(c["flight_simulated_s"] / c["flight_loop_cpu_s"], 1)
+                fig["loop_share_of_session"] = round(c["loop_wall_s"] / best.metrics["wall_s"], 3)
+                fig["handbacks_to_python"] = int(c["handbacks"])
+            entry[streams] = fig
+        entry["speedup_session"] = round(entry["c"]["session_realtime_factor"] / entry["python"]["session_realtime_factor"], 2)
+        out[name] = entry
+    what = (f"default imperfections, seed 0, {seconds:g} s flights, best of {repeats} run(s): rect6 (4 modules, its rectangle) "
+            "and one module alone (a circle of 0.5 m in 8 s); the session is set-up, uploads, 2 s sync, arming, the 0.3 s "
+            "start delay, the flight and a last STATUS round; the C loop alone: simulated time over the CPU time spent "
+            "inside it (physics, every module's step, the radio, the C streams)")  # fmt: skip
+    return {"what": what, "target_session_realtime_factor": 1000, "cases": out}
 
 
 def bridge_figures(seconds: float) -> dict[str, Any]:
@@ -334,6 +392,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     out["simulator"] = simulator_figures(4.0 if args.quick else 10.0)
     out["actuators"] = actuator_figures(args.quick)
+    out["simulator_speed"] = simulator_speed(3.0 if args.quick else 10.0, 1 if args.quick else 3)
     out["bridge"] = bridge_figures(3.0 if args.quick else 10.0)
     out["can_vs_radio"] = can_figures(3.0 if args.quick else 20.0, 1 if args.quick else 5)
     out["campaign"] = campaign_figures(2 if args.quick else 16, 1.5 if args.quick else 5.0)

@@ -94,6 +94,22 @@ def _actuators(a: Mapping[str, Any]) -> list[str]:
     out = [f"Bolt-like modules on an ideal supply and on a sagging pack, {a.get('what', '')} ([actuators.md](actuators.md)).", ""]
     return out + _table(["flight", "supply", "ki (1/s^3)", "position RMSE", "position max", "z error, first 5 s",
                          "z error, last 5 s", "vbat"], rows)  # fmt: skip
+def _simulator_speed(s: Mapping[str, Any]) -> list[str]:
+    rows = []
+    for name, case in s.get("cases", {}).items():
+        for streams, label in (("c", "C loop"), ("python", "Python")):
+            k = case.get(streams, {})
+            ceiling = (_num(k.get("loop_cpu_ceiling_session")) + "x / " + _num(k.get("loop_cpu_ceiling_flight")) + "x"
+                       if streams == "c" else "-")  # fmt: skip
+            rows.append([name.replace("_", " "), label, _num(k.get("session_realtime_factor")) + "x / " +
+                         _num(k.get("flight_realtime_factor")) + "x", _num(k.get("session_cpu_realtime_factor")) + "x",
+                         ceiling, _num(k.get("load_average_1min"), 2)])  # fmt: skip
+    out = [f"Single runs, {s.get('what', '')}", ""]
+    out += _table(["structure", "streams", "real time x, session / flight (wall clock)", "session (CPU time)",
+                   "the C loop alone, session / flight (CPU time)", "load"], rows)  # fmt: skip
+    if "target_session_realtime_factor" in s:
+        out += ["", f"Target: {s['target_session_realtime_factor']}x real time for rect6's whole session."]
+    return out
 
 
 def _bridge(b: Mapping[str, Any]) -> list[str]:
@@ -231,6 +247,7 @@ SECTIONS: dict[str, tuple[str, Callable[[Any], list[str]]]] = {
     "clock_sync": ("Clock synchronisation", _clock),
     "simulator": ("Simulator", _simulator),
     "actuators": ("Actuators", _actuators),
+    "simulator_speed": ("Simulator speed: the streams in C beside Python", _simulator_speed),
     "bridge": ("Bridge", _bridge),
     "can_vs_radio": ("Clocks over CAN beside the radio", _can_vs_radio),
     "campaign": ("Campaigns", _campaign),

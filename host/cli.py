@@ -120,13 +120,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
     interrupted: BaseException | None = None
     try:
         result = run(spec, trajectory, seconds, imperfections=imperfections,
-                     seed=args.seed, progress=progress, gains=gains, fail_rotors=failures, **link)
+                     seed=args.seed, progress=progress, gains=gains, fail_rotors=failures, streams=args.streams, **link)
     except SimInterrupted as e:  # Ctrl-C or SIGTERM in flight: what was flown is written like a whole run
         result, interrupted = e.result, e.__cause__
         seconds = result.metrics["flown_s"]
     progress.done()
     if result.can_log_error:
         print(f"hmodquad: warning: the CAN log {args.can_log} stopped: {result.can_log_error}", file=sys.stderr)
+    if result.streams_note is not None:  # asked for the C streams, which cannot serve this session
+        print(f"note: the commander's streams ran in Python: {result.streams_note}", file=sys.stderr)
     files = write_outputs(result, Path(args.out), title) if args.out else []
     if args.json:
         json.dump(result.metrics, sys.stdout)
@@ -621,6 +623,9 @@ def parser() -> argparse.ArgumentParser:
     sm.add_argument("--unicast", action="store_true", help="beacons and poses to each module instead of one broadcast per radio")
     sm.add_argument("--pose-hz", type=float, default=120.0, metavar="HZ",
                     help="the most motion-capture poses per second relayed to the modules (default 120)")
+    sm.add_argument("--streams", choices=("c", "python"), default="c",
+                    help="where the commander's in-flight streams run: c, inside the simulator's loop (default), or "
+                         "python, in the commander (the same flight, bit for bit, slower; docs/simulator.md#the-fast-path)")  # fmt: skip
     sm.add_argument("--out", help="folder for log.csv, metrics.json and the plots")
     sm.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     sm.set_defaults(func=cmd_sim)

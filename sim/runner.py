@@ -17,7 +17,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hmodquad.commander import Commander
 from hmodquad.control import Controller, Gains, State
 from hmodquad.loopback import CONTROL_PERIOD_US, Link
 from hmodquad.protocol import MODES
@@ -31,6 +30,7 @@ from hmodquad.transport import Transport
 from .physics import matrix_to_quat, quat_to_matrix
 from .cradio import ChannelStats
 from .cworld import CWorld, reference_positions
+from .fast_streams import FastStreams, SimCommander, fast_path_refusal
 from .transport import SimTransport
 from .world import Imperfections, radio_links
 
@@ -39,7 +39,9 @@ if TYPE_CHECKING:
 
 METRICS_AFTER_S = 1.0  # metrics ignore the first second (the start's transient)
 START_DELAY_S = 0.3
+COLLECT_EVERY = 10  # pumps of 0.1 s between two reads of the C loop's log (it keeps 32 s)
 FLYING = MODES.index("flying")
+STREAMS = ("c", "python")  # where the commander's in-flight streams run (sim/fast_streams.py)
 
 
 class SimInterrupted(KeyboardInterrupt):
@@ -62,6 +64,11 @@ class SimResult:
     rotor_reports: list[tuple[int, int, float]] = field(default_factory=list)
     radios: list[ChannelStats] = field(default_factory=list)  # each simulated radio's statistics
     can_log_error: str | None = None  # why the simulated bus's log stopped (a full disk), if it did
+    mocap_rejected: int = 0  # poses the commander could not send (out of the packet's +-32.767 m, not finite)
+    streams: str = "python"  # where the commander's streams ran: "c" (the loop's) or "python"
+    streams_note: str | None = None  # why they ran in Python when C was asked for
+    # what the C streams sent and kept, the wall-clock time inside the loop (session, flight) (c only)
+    stream_counts: dict[str, float] = field(default_factory=dict)
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -89,6 +96,7 @@ def run(
     broadcast: bool = True,
     pose_hz: float = 120.0,
     radio: RadioParams | None = None,
+    streams: str = "c",
 ) -> SimResult:
     """Fly `trajectory` for duration_s seconds with the default imperfections unless told otherwise.
 
@@ -101,10 +109,15 @@ def run(
     report (else they fly on with the rotor in their allocation, as the paper's law would); radios: how
     many simulated Crazyradios serve the modules (contiguous blocks), radio their figures (default: a
     Crazyradio's, docs/radio.md); broadcast: beacons and poses as one broadcast per radio (else one unicast
-    per module); pose_hz: the most motion-capture poses relayed per second. Ctrl-C or SIGTERM during
-    the flight raises SimInterrupted with what was flown (its metrics gain flown_s) once more than the first
-    second is in the log; before that, the interrupt itself.
+    per module); pose_hz: the most motion-capture poses relayed per second; streams: "c" runs the
+    commander's waiting (beacons, pose relay, the STATUS it only stores) inside the C loop
+    (sim/fast_streams.py; the same flight bit for bit), "python" in the commander; a session the C
+    streams cannot serve (the CAN bus) runs them in Python and says why in result.streams_note. Ctrl-C or
+    SIGTERM during the flight raises SimInterrupted with what was flown (its metrics gain flown_s) once
+    more than the first second is in the log; before that, the interrupt itself.
     """
+    if streams not in STREAMS:
+        raise ValueError(f"streams must be one of {', '.join(STREAMS)}, got {streams!r}")
     imp = Imperfections() if imperfections is None else imperfections
     structure = build(spec)
     trajectory.validate(structure.dof)
@@ -118,8 +131,11 @@ def run(
     if gains is not None:  # the firmware takes them as parameters; here straight into each runtime
         for module in modules:
             module.set_gains(gains)
-    commander = Commander(transport, spec, mocap=world.mocap, rates=StreamRates(pose_hz=pose_hz))
+    commander = SimCommander(transport, spec, mocap=world.mocap, rates=StreamRates(pose_hz=pose_hz))
     commander.plan_streams()  # the streams fitted to the radios; refuses a flight that cannot fit
+    note = fast_path_refusal(transport, world, commander) if streams == "c" else None
+    if streams == "c" and note is None:
+        commander.fast_streams = FastStreams(world, transport, commander)
     commander.configure()
     commander.upload_program([(0.0, trajectory)], check=check, horizon_s=duration_s)
     commander.sync(2.0)
@@ -150,13 +166,18 @@ def run(
                                            s["vbat"][:, :n_modules]]))  # fmt: skip
 
     flight_wall0, flight_sim0 = time.perf_counter(), transport.now_us()
+    fast = commander.fast_streams
+    flight_loop0 = (fast.loop_wall_s, fast.loop_cpu_s) if fast is not None else (0.0, 0.0)
     clocks: list[list[int]] = []  # each module's structure time at one step, and that step's host time
     interrupted: KeyboardInterrupt | None = None
     pose_ages: list[int] = []  # us, the truth
+    pumps = 0
     try:
         while transport.now_us() < end_us:
             commander.pump(min(0.1, (end_us - transport.now_us()) / 1e6))
-            collect()
+            pumps += 1
+            if pumps % COLLECT_EVERY == 0:
+                collect()
             statuses = [m.status() for m in modules]
             clocks.append([st.structure_time_us for st in statuses] + [world.next_step_us - CONTROL_PERIOD_US])
             # the oldest pose on arrival in each module's current STATUS interval, less its clock's error
@@ -166,15 +187,19 @@ def run(
                 during(t_flown, world)
             if progress is not None:
                 progress(min(1.0, max(0.0, t_flown / duration_s)))
+        collect()
     except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM: keep what was flown, if there is enough for metrics
         interrupted = e
+        collect()
         if not chunks or chunks[-1][-1, 0] <= METRICS_AFTER_S:
             if network is not None:
                 network.close()
             raise
     simulated_s = transport.now_us() / 1e6
     wall_s = time.perf_counter() - wall0
-    flight_rtf = (transport.now_us() - flight_sim0) / 1e6 / (time.perf_counter() - flight_wall0)
+    flight_sim_s = (transport.now_us() - flight_sim0) / 1e6
+    flight_rtf = flight_sim_s / (time.perf_counter() - flight_wall0)
+    flight_loop = (fast.loop_wall_s - flight_loop0[0], fast.loop_cpu_s - flight_loop0[1]) if fast is not None else (0.0, 0.0)
     commander.refresh_status()
 
     logged = np.concatenate(chunks)
@@ -191,6 +216,13 @@ def run(
         result.metrics["pose_age_p50_ms"] = float(np.percentile(pose_ages, 50)) / 1e3
         result.metrics["pose_age_p99_ms"] = float(np.percentile(pose_ages, 99)) / 1e3
     result.modules = [m.status() for m in modules]
+    result.streams = "c" if commander.fast_streams is not None else "python"
+    result.streams_note = note
+    result.mocap_rejected = commander.mocap_rejected
+    if commander.fast_streams is not None:
+        result.stream_counts = vars(commander.fast_streams.counts())
+        result.stream_counts["flight_loop_wall_s"], result.stream_counts["flight_loop_cpu_s"] = flight_loop
+        result.stream_counts["flight_simulated_s"] = flight_sim_s
     if network is None:
         result.radios = world.channel_stats()
     else:

@@ -195,6 +195,7 @@ def test_the_bench_tables_render_every_section_of_a_bench_report() -> None:
     report["new_section"] = {"what": "a section nobody wrote a table for", "cases": [{"n": 8, "p99_us": 12.5}]}
     md = render(report, "a sample")
     for title in ("### Core (host C)", "### Clock synchronisation", "### Simulator", "### Bridge", "### Cortex-M4",
+                  "### Simulator speed: the streams in C beside Python",
                   "### Clocks over CAN beside the radio", "### Campaigns", "### New section"):  # fmt: skip
         assert title in md, title
     clock = report["clock_sync"]["cases"][0]
@@ -202,6 +203,8 @@ def test_the_bench_tables_render_every_section_of_a_bench_report() -> None:
     rect6 = next(c for c in report["simulator"]["cases"] if c["experiment"] == "rect6")
     assert f"{rect6['pos_rmse_m'] * 1e3:.1f} mm" in md
     assert f"{report['cortex_m4']['module_step_mean']:,}" in md
+    speed = report["simulator_speed"]["cases"]["rect6"]
+    assert f"| rect6 | C loop | {speed['c']['session_realtime_factor']:.0f}x / {speed['c']['flight_realtime_factor']:.0f}x |" in md
     assert "| `cases[0].p99_us` | 12.500 |" in md
     assert "| 2 | 16 | 0.81 | 14.3 s | 2.33 s | 0 |" in md  # the campaign's second case
     for line in md.splitlines():

@@ -52,6 +52,14 @@ def test_bench_prints_every_case_as_json() -> None:
     assert all(c["inter_module_skew_us"]["p99"] >= 0 and c["host_offset_us"]["max"] >= 0 for c in clock)
     assert {c["experiment"] for c in report["simulator"]["cases"]} == {"helix4", "rect5", "rect6"}
     assert all(c["realtime_factor"] > 0 for c in report["simulator"]["cases"])
+    speed = report["simulator_speed"]["cases"]
+    assert set(speed) == {"rect6", "one_module"}
+    for case in speed.values():
+        for streams in ("c", "python"):
+            assert case[streams]["session_realtime_factor"] > 0 and case[streams]["session_cpu_realtime_factor"] > 0
+            assert case[streams]["load_average_1min"] >= 0
+        # the loop alone is at least as fast as the whole session it is part of
+        assert case["c"]["loop_cpu_ceiling_session"] >= case["c"]["session_cpu_realtime_factor"]
     can = report["can_vs_radio"]
     assert can["can"]["clock_skew_p99_us"]["max"] >= 0 and can["radio"]["clock_skew_p99_us"]["max"] >= 0
     assert 0 < can["can"]["can_host_to_module_p50_us"] <= can["can"]["can_host_to_module_p99_us"]
