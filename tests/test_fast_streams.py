@@ -173,3 +173,17 @@ def test_clock_probes_in_flight_same_both_ways(monkeypatch: pytest.MonkeyPatch) 
     assert_same(fast, slow)
     # one broadcast SYNC_REQUEST per probe period besides the poses and beacons
     assert fast.radios[0].broadcasts > quiet.radios[0].broadcasts + 10
+
+
+def test_bolt_modules_on_a_sagging_battery_same_both_ways() -> None:
+    """The actuator chain (motor curve, battery) is the world's, in C: the streams' move changes nothing there."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from hmodquad.structure_file import load_structure_file
+
+    spec = load_structure_file(Path(__file__).resolve().parent.parent / "examples" / "rect6-bolt.yaml")
+    imp = replace(Imperfections(), battery_charge=1.0)
+    fast, slow = both(spec, preset_trajectory("rect6"), 2.0, seed=10, imperfections=imp)
+    assert_same(fast, slow)
+    assert fast.columns["vbat1"][-1] < fast.columns["vbat1"][0]  # the pack sagged as it flew
