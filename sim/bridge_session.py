@@ -91,7 +91,12 @@ def run_session(
         fly = subprocess.run(fly_cmd, capture_output=True, text=True, timeout=600, env=env)
     finally:
         bridge.send_signal(stop_signal)  # a clean stop: outputs, summary
-        out_text, bridge_err = bridge.communicate(timeout=120)
+        try:
+            out_text, bridge_err = bridge.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            bridge.kill()  # never leave a bridge running behind a failed session (it loads the next ones)
+            bridge.communicate()
+            raise
     flight = json.loads(fly.stdout) if fly.returncode in (0, 1) and fly.stdout.strip() else {"error": fly.stderr[-400:]}
     summary = json.loads(out_text.strip().splitlines()[-1]) if out_text.strip() else {}
     return SessionResult(fly.returncode, flight, summary, fly.stderr, bridge.returncode, bridge_err)

@@ -375,9 +375,13 @@ class CWorld(WithMocap):
     def drain_log(self) -> np.ndarray:
         """The steps logged since the last call, oldest first, as a structured array (fields of _Step)."""
         w = self._w
-        new = int(w.total_steps) - self._read
+        total = int(w.total_steps)
+        new = total - self._read
         if new > HISTORY:
             raise RuntimeError("the simulation log overflowed between two drains")
-        self._read = int(w.total_steps)
         ring = np.frombuffer((C.c_char * C.sizeof(w.hist)).from_address(C.addressof(w.hist)), dtype=_STEP_DTYPE)
-        return ring[(int(w.hist_head) - np.arange(new, 0, -1)) % HISTORY].copy()
+        steps = ring[(int(w.hist_head) - np.arange(new, 0, -1)) % HISTORY].copy()
+        # marked read only once copied: a Ctrl-C in the copy (the bridge stopped at its first drain, 1 s in)
+        # left them marked and lost, and the bridge wrote no log and no metrics
+        self._read = total
+        return steps
