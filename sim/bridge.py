@@ -36,7 +36,8 @@ from hmodquad.protocol import MODES
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.structure import StructureSpec, build
 
-from .cworld import CWorld
+from .board import motor_ratios
+from .cworld import HISTORY, CWorld
 from .endpoint import PLATFORM, CrazyflieEndpoint, packet
 from .world import Imperfections, radio_links
 
@@ -89,7 +90,10 @@ class Bridge:
         mocap_out: str | None = None,
         requires_arming: bool = True,
         fail_rotors: Sequence[tuple[int, int, float]] = (),
+        battery: Callable[[int], float] | None = None,
     ) -> None:
+        """battery(i): module i's battery voltage (V), what its endpoint reports as pm.vbat; default a full
+        pack of the platform (2S with arming, a Bolt; 1S without, a CF2) until the simulator models one."""
         self.spec = spec
         self.structure = build(spec)
         imp = Imperfections() if imperfections is None else imperfections
@@ -103,6 +107,7 @@ class Bridge:
         links = radio_links(imp, len(spec.modules), seed)
         self.modules = [ModuleRuntime() for _ in spec.modules]
         self.world.attach(self.modules, links)
+        self._battery = battery
         self._lib, self._wp = self.world._lib, C.byref(w)
         self.endpoints = [
             CrazyflieEndpoint(
@@ -110,6 +115,8 @@ class Bridge:
                 (lambda data, i=i: self._lib.hmq_world_send(self._wp, i, data, len(data), self._arrival_us)),
                 requires_arming=requires_arming,
                 on_arming=(lambda armed, i=i: self._lock_motors(i, not armed)),
+                battery_v=(lambda i=i: self.battery_voltage(i)),
+                motors=(lambda i=i: self.motor_ratios(i)),
             )
             for i, m in enumerate(self.modules)
         ]
@@ -142,6 +149,22 @@ class Bridge:
     def _sim_now_us(self) -> int:
         """The wall clock in simulated time: what the world's time should be now."""
         return self._sim0 + int((time.perf_counter() - self._wall0) * 1e6)
+
+    def battery_voltage(self, module: int) -> float:
+        """Module's battery voltage (V): the hook given, else a full pack of its platform."""
+        if self._battery is not None:
+            return float(self._battery(module))
+        return self.endpoints[module].platform.full_battery_v
+
+    def motor_ratios(self, module: int) -> tuple[int, int, int, int]:
+        """The 16-bit ratios module's motors got at the last step, as motor.m1..m4 report them."""
+        w = self.world._w
+        if w.hist_count == 0:
+            return (0, 0, 0, 0)
+        h = w.hist[(w.hist_head - 1) % HISTORY]
+        c0 = 4 * module
+        forces = [h.command[c0 + j] / self.structure.max_thrust[c0 + j] for j in range(4)]
+        return motor_ratios(forces, bool(w.motors_locked[module]))
 
     def _lock_motors(self, module: int, locked: bool) -> None:
         self.world._w.motors_locked[module] = int(locked)

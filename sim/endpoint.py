@@ -8,6 +8,14 @@ takes arming requests (supervisor port, and the legacy platform command),
 and hands app-channel packets to the module runtime through the simulated
 radio. Anything it cannot parse is dropped and counted, never raised.
 
+Besides the app's parameters and logs it serves the firmware's own groups that
+clients read (``deck``, ``pm``, ``motor``, ``stabilizer.thrust``, ``sys``,
+``supervisor.info``; see ``board.py``). Parameter writes answer as the
+firmware's ``param_logic.c`` does: the written value is echoed before the value
+is applied, so a write the module refuses (its callback puts the old value
+back) looks accepted until the parameter is read again; a write to a
+read-only parameter gets no answer; an unknown id gets ``PARAM_NOT_FOUND``.
+
 What it does not model: the commander and high-level commander ports (the
 module runtime ignores setpoints, as the firmware app does), memories (the
 list is empty), persistent parameters, the console.
@@ -17,13 +25,15 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from hmodquad._native import CoreError
 from hmodquad.runtime import ModuleRuntime
 
-from .module_vars import LOG_TYPES, LOGS, PARAM_READ_ONLY, PARAM_TYPES, PARAMS, STRUCT_CODES, LogVar
+from .board import BOARD_LOGS, BOARD_PARAMS, BOLT_2S, CF2_1S, BoardLogVar, BoardParamVar, BoardState, EmulatedBoard, Platform
+from .board import motor_ratios as _motor_ratios
+from .module_vars import LOG_TYPES, LOGS, PARAM_READ_ONLY, PARAM_TYPES, PARAMS, STRUCT_CODES, LogVar, ParamVar
 
 PROTOCOL_VERSION = 12  # >= 12: cflib uses the supervisor port for arming
 MAX_PAYLOAD = 30
@@ -35,6 +45,8 @@ CONSOLE, PARAM, COMMANDER, MEM, LOGGING, LOCALIZATION = 0x0, 0x2, 0x3, 0x4, 0x5,
 SETPOINT_GENERIC, SUPERVISOR, HL_COMMANDER, PLATFORM, LINKCTRL = 0x7, 0x9, 0x8, 0xD, 0xF
 IGNORED_PORTS = {CONSOLE, COMMANDER, LOCALIZATION, SETPOINT_GENERIC, HL_COMMANDER}
 ENOENT, E2BIG, ENOMEM, EEXIST = 2, 7, 12, 17
+PARAM_NOT_FOUND = 2  # param.h: the answer to a write of an unknown id
+BOARD_PERIOD_MS = 10.0  # RATE_SUPERVISOR: how often the firmware's supervisor looks
 
 
 def header(port: int, channel: int) -> int:
@@ -52,7 +64,7 @@ def _toc_crc(entries: list[tuple[int, str, str]]) -> int:
 @dataclass
 class _LogBlock:
     period_ms: int = 100
-    variables: list[tuple[LogVar, str]] = field(default_factory=list)  # with the type fetched as
+    variables: list[tuple[LogVar | BoardLogVar, str]] = field(default_factory=list)  # with the type fetched as
     running: bool = False
     next_ms: float = 0.0
 
@@ -80,19 +92,31 @@ class CrazyflieEndpoint:
         *,
         requires_arming: bool = True,
         on_arming: Callable[[bool], None] | None = None,
+        battery_v: Callable[[], float] | None = None,
+        motors: Callable[[], Sequence[int]] | None = None,
+        platform: Platform | None = None,
     ) -> None:
+        """battery_v: the battery voltage now (V; default a full pack); motors: the four 16-bit motor ratios
+        now (default: the module's forces, 0 while the platform is not armed); platform: Bolt-like (2S) when
+        arming is required, CF2-like (1S) otherwise."""
         self.runtime = runtime
         self.to_module = to_module
         self.requires_arming = requires_arming
         self.platform_armed = not requires_arming
         self._on_arming = on_arming
+        self.platform = platform or (BOLT_2S if requires_arming else CF2_1S)
+        full = self.platform.full_battery_v
+        self.board = EmulatedBoard(self.platform, not requires_arming, battery_v or (lambda: full))
+        self._motors = motors
         self.counters = EndpointCounters()
         self._blocks: dict[int, _LogBlock] = {}
-        self._log_toc = [(LOG_TYPES[v.ctype], v.group, v.name) for v in LOGS]
-        self._param_toc = [
-            (PARAM_TYPES[p.ctype] | (PARAM_READ_ONLY if p.write is None else 0), p.group, p.name) for p in PARAMS
-        ]
+        self._logs: tuple[LogVar | BoardLogVar, ...] = (*LOGS, *BOARD_LOGS)
+        self._params: tuple[ParamVar | BoardParamVar, ...] = (*PARAMS, *BOARD_PARAMS)
+        self._log_toc = [(LOG_TYPES[v.ctype], v.group, v.name) for v in self._logs]
+        self._param_toc = [(_param_type(p), p.group, p.name) for p in self._params]
         self._log_crc, self._param_crc = _toc_crc(self._log_toc), _toc_crc(self._param_toc)
+        self._board_state: BoardState | None = None
+        self._board_ms = 0.0
 
     # ---- in ----
 
@@ -228,28 +252,40 @@ class CrazyflieEndpoint:
                 return ENOENT
             block = existing
         fetch_names = {code: name for name, code in LOG_TYPES.items()}
-        added: list[tuple[LogVar, str]] = []
+        added: list[tuple[LogVar | BoardLogVar, str]] = []
         for k in range(0, len(items), 3):
             type_byte, ident = items[k], struct.unpack("<H", items[k + 1 : k + 3])[0]
-            if ident >= len(LOGS) or (type_byte & 0x0F) not in fetch_names:
+            if ident >= len(self._logs) or (type_byte & 0x0F) not in fetch_names:
                 return ENOENT
-            added.append((LOGS[ident], fetch_names[type_byte & 0x0F]))
+            added.append((self._logs[ident], fetch_names[type_byte & 0x0F]))
         candidate = _LogBlock(block.period_ms, block.variables + added, block.running, block.next_ms)
         if candidate.size() > LOG_PAYLOAD_MAX:
             return E2BIG
         self._blocks[block_id] = candidate
         return 0
 
+    def board_state(self, now_ms: float) -> BoardState:
+        """What the firmware around the app reports now, refreshed at the supervisor's 100 Hz."""
+        if self._board_state is None or now_ms - self._board_ms >= BOARD_PERIOD_MS or now_ms < self._board_ms:
+            status = self.runtime.status()
+            ratios = self._motors() if self._motors is not None else _motor_ratios(status.forces, not self.platform_armed)
+            self._board_state, self._board_ms = self.board.update(now_ms, self.platform_armed, ratios, status), now_ms
+        return self._board_state
+
     def due_log_packets(self, now_ms: float, timestamp_ms: int) -> list[bytes]:
         """The log-data packets whose period has come; values from the module's status now."""
+        board = self.board_state(now_ms)
         due = [(i, b) for i, b in self._blocks.items() if b.running and now_ms >= b.next_ms]
         if not due:
             return []
-        status = self.runtime.status()
+        status = self.runtime.status()  # the app's variables fresh, the board's from its last look
         out = []
         for block_id, block in due:
             block.next_ms = max(block.next_ms + block.period_ms, now_ms - block.period_ms)
-            body = b"".join(_pack(fetch, var.read(status)) for var, fetch in block.variables)
+            body = b"".join(
+                _pack(fetch, var.read(board) if isinstance(var, BoardLogVar) else var.read(status))
+                for var, fetch in block.variables
+            )
             ts = timestamp_ms & 0xFFFFFF
             out.append(packet(LOGGING, 2, bytes([block_id, ts & 0xFF, ts >> 8 & 0xFF, ts >> 16]) + body))
         self.counters.log_packets += len(out)
@@ -260,22 +296,33 @@ class CrazyflieEndpoint:
     def _param(self, channel: int, data: bytes) -> list[bytes] | None:
         if channel == 0:
             return self._toc(PARAM, data, self._param_toc, self._param_crc)
-        ident = struct.unpack("<H", data[0:2])[0]
-        if ident >= len(PARAMS):
+        if channel not in (1, 2):
             return None
-        p = PARAMS[ident]
-        code = "<" + STRUCT_CODES[p.ctype]
+        ident = struct.unpack("<H", data[0:2])[0]
+        if ident >= len(self._params):  # paramReadProcess / paramWriteProcess: unknown id
+            return [packet(PARAM, channel, data[0:2] + bytes([ENOENT if channel == 1 else PARAM_NOT_FOUND]))]
+        p = self._params[ident]
         if channel == 1:  # read: id, status, value
-            return [packet(PARAM, 1, data[0:2] + b"\x00" + _pack(p.ctype, p.read(self.runtime)))]
-        if channel == 2:  # write: id, value; the reply carries the value in effect
-            (value,) = struct.unpack(code, data[2 : 2 + struct.calcsize(code)])
-            if p.write is not None:
-                try:
-                    p.write(self.runtime, value)
-                except (CoreError, ValueError):
-                    pass  # the core refused (out of range, or flying): the old value stays and is echoed
-            return [packet(PARAM, 2, data[0:2] + _pack(p.ctype, p.read(self.runtime)))]
-        return None
+            value = p.value if isinstance(p, BoardParamVar) else p.read(self.runtime)
+            return [packet(PARAM, 1, data[0:2] + b"\x00" + _pack(p.ctype, value))]
+        # write: id, value. A read-only parameter gets no answer; otherwise the packet is echoed as it came
+        # (the value written), then the value is applied: a refusal puts the old value back, unseen
+        if isinstance(p, BoardParamVar) or p.write is None:
+            return []
+        code = "<" + STRUCT_CODES[p.ctype]
+        (value,) = struct.unpack(code, data[2 : 2 + struct.calcsize(code)])
+        try:
+            p.write(self.runtime, value)
+        except (CoreError, ValueError):
+            pass  # the core refused (out of range, or flying): the old value stays
+        return [packet(PARAM, 2, bytes(data))]
+
+
+def _param_type(p: ParamVar | BoardParamVar) -> int:
+    """The TOC's type byte: the C type, and the read-only and core flags."""
+    if isinstance(p, BoardParamVar):
+        return PARAM_TYPES[p.ctype] | PARAM_READ_ONLY | p.flags
+    return PARAM_TYPES[p.ctype] | (PARAM_READ_ONLY if p.write is None else 0)
 
 
 def _pack(ctype: str, value: float | int) -> bytes:

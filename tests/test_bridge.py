@@ -96,17 +96,6 @@ def test_garbage_datagrams_are_dropped_and_counted_and_the_endpoint_still_serves
     _check_endpoint(bridge.uris[0], bridge.modules[0], tmp_path / "cache")
 
 
-def test_endpoint_refused_parameter_write_echoes_the_value_kept() -> None:
-    m = ModuleRuntime()
-    e = CrazyflieEndpoint(m, lambda _d: None)
-    ident = next(k for k, p in enumerate(PARAMS) if p.full_name == "hmqGain.kp_x")
-    import struct
-
-    reply = e.handle(packet(PARAM, 2, struct.pack("<Hf", ident, -1.0)), 0.0)  # negative gain: refused by the core
-    assert struct.unpack("<Hf", reply[0][1:]) == (ident, pytest.approx(m.gains().kp[0]))
-    assert m.gains().kp[0] > 0
-
-
 def test_names_fit_the_firmware_limit_and_are_unique() -> None:
     names = [v.full_name for v in (*PARAMS, *LOGS)]
     assert len(set(names)) == len(names)

@@ -1,0 +1,181 @@
+"""The firmware around the app, as a simulated module's endpoint reports it: power, motors, supervisor, decks.
+
+A Crazyflie running the app also serves the firmware's own parameters and log
+variables, and clients read them without checking they exist: cfclient's flight
+tab reads ``deck.bcFlow``, ``deck.bcFlow2``, ... unguarded (a ``KeyError``
+otherwise) and logs ``stabilizer.thrust``, ``motor.m1..m4``, ``sys.canfly`` and
+``supervisor.info``; its main window logs ``pm.vbat`` and ``pm.state`` for the
+battery bar. The bridge's endpoints serve those groups with the names, types and
+meanings of crazyflie-firmware 2a18fc29 (``src/hal/src/pm_stm32f4.c``,
+``src/drivers/src/motors.c``, ``src/modules/src/stabilizer.c``,
+``src/modules/src/supervisor.c``, the deck drivers), computed from the simulated
+module instead of measured:
+
+- ``deck.*``: the deck group of a default build (``cf2_defconfig``: the 18 deck
+  drivers compiled in), every one 0: no deck is attached.
+- ``pm``: ``vbat`` (V) from the bridge's battery hook (a full battery until the
+  simulator models one), ``vbatMV``, ``batteryLevel`` from the firmware's LiPo
+  table (per cell, as the firmware applies it to every platform), ``state`` as
+  ``pmUpdateState()``: 0 battery, 3 low power once below the platform's
+  low-voltage threshold for 5 s (no USB, so never charging or charged).
+- ``motor.m1..m4``: the 16-bit ratio each motor gets (``f * 65535``), 0 while the
+  platform is not armed (``motorsStop()``).
+- ``stabilizer.thrust``: the firmware logs ``control.thrust``, the legacy field of
+  ``control_t``'s union; in ``controlModeForce`` it lies on
+  ``normalizedForces[2]``, so a board running the app logs M3's normalised force
+  (0..1) there, and so does the endpoint.
+- ``sys.canfly``, ``sys.isFlying``, ``sys.isTumbled`` and ``supervisor.info``
+  (bits: 0 can arm, 1 armed, 2 auto-arm, 3 can fly, 4 flying, 5 tumbled,
+  6 locked, 7 crashed, 8 high-level commander flying, 9 its trajectory finished,
+  10 it is disabled, 11 deck fault): a Bolt-like module (arming required) can
+  arm until armed, then can fly; a CF2-like one arms itself. "Flying" is the
+  supervisor's: a motor above idle (0 in the simulator) within the last 2 s. No
+  tumble, lock or crash is modelled (the module runtime has its own failsafes);
+  the high-level commander never ran, so its trajectory reads finished.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from hmodquad.runtime import RuntimeStatus
+
+Number = int | float
+
+PARAM_CORE = 0x20  # param.h: a core parameter (stable API)
+UINT16_MAX = 65535
+
+# pm_stm32f4.c: LiPoTypicalChargeCurve, the voltage at 0 %, 10 %, ... 90 % charge
+LIPO_CHARGE_CURVE_V = (3.00, 3.78, 3.83, 3.87, 3.89, 3.92, 3.96, 4.00, 4.04, 4.10)
+PM_BATTERY, PM_LOW_POWER = 0, 3  # PMStates
+PM_LOW_TIMEOUT_MS = 5000  # DEFAULT_BAT_LOW_DURATION_TO_TRIGGER_SEC
+IS_FLYING_HYSTERESIS_MS = 2000  # supervisor.c: low thrust this long before "not flying"
+
+
+@dataclass(frozen=True)
+class Platform:
+    """The battery a platform carries and the firmware's low-voltage threshold for it."""
+
+    name: str
+    full_battery_v: float  # V, a charged pack at rest
+    low_voltage_v: float  # DEFAULT_BAT_LOW_VOLTAGE (platform_defaults_*.h)
+
+
+BOLT_2S = Platform("bolt", 8.4, 6.4)  # the paper's modules: a Bolt on a 2S pack
+CF2_1S = Platform("cf2", 4.2, 3.2)
+
+
+def battery_level_percent(vbat: float) -> int:
+    """pmBatteryChargeFromVoltage() * 10: the firmware's charge estimate, in steps of 10 %."""
+    if vbat < LIPO_CHARGE_CURVE_V[0]:
+        return 0
+    if vbat > LIPO_CHARGE_CURVE_V[9]:
+        return 90
+    charge = 0
+    while vbat > LIPO_CHARGE_CURVE_V[charge]:
+        charge += 1
+    return 10 * charge
+
+
+@dataclass(frozen=True)
+class BoardState:
+    """One instant of the emulated firmware's view of its module."""
+
+    status: RuntimeStatus
+    vbat: float
+    pm_state: int
+    motor_ratios: tuple[int, int, int, int]
+    armed: bool
+    auto_arm: bool
+    is_flying: bool
+
+    @property
+    def can_fly(self) -> bool:
+        return self.armed
+
+    @property
+    def info(self) -> int:
+        """supervisor.info, updateLogData()'s bit field."""
+        bits = 0x0001 if not self.armed and not self.auto_arm else 0  # can arm: checks passed, not armed yet
+        bits |= 0x0002 if self.armed else 0
+        bits |= 0x0004 if self.auto_arm else 0
+        bits |= 0x0008 if self.can_fly else 0
+        bits |= 0x0010 if self.is_flying else 0
+        return bits | 0x0200  # no high-level trajectory: plan_is_finished() is true
+
+
+class EmulatedBoard:
+    """Tracks what the firmware's supervisor and power management would have seen of a simulated module."""
+
+    def __init__(self, platform: Platform, auto_arm: bool, battery_v: Callable[[], float]) -> None:
+        self.platform, self.auto_arm, self._battery_v = platform, auto_arm, battery_v
+        self._last_thrust_ms: float | None = None
+        self._above_low_ms: float | None = None
+
+    def update(self, now_ms: float, armed: bool, motor_ratios: Sequence[int], status: RuntimeStatus) -> BoardState:
+        ratios = tuple(int(r) for r in motor_ratios)
+        if any(r > 0 for r in ratios):  # isFlyingCheck(): any motor above the idle thrust (0 here)
+            self._last_thrust_ms = now_ms
+        vbat = float(self._battery_v())
+        if self._above_low_ms is None or vbat > self.platform.low_voltage_v:
+            self._above_low_ms = now_ms
+        low = now_ms - self._above_low_ms > PM_LOW_TIMEOUT_MS
+        flying = self._last_thrust_ms is not None and now_ms - self._last_thrust_ms < IS_FLYING_HYSTERESIS_MS
+        return BoardState(status, vbat, PM_LOW_POWER if low else PM_BATTERY, ratios[:4], armed, self.auto_arm, flying)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class BoardLogVar:
+    group: str
+    name: str
+    ctype: str
+    read: Callable[[BoardState], Number]
+
+    @property
+    def full_name(self) -> str:
+        return f"{self.group}.{self.name}"
+
+
+@dataclass(frozen=True)
+class BoardParamVar:
+    """A read-only firmware parameter (every one served here is)."""
+
+    group: str
+    name: str
+    ctype: str
+    value: Number
+    flags: int = PARAM_CORE
+
+    @property
+    def full_name(self) -> str:
+        return f"{self.group}.{self.name}"
+
+
+# the deck group of a default 2a18fc29 build, in its TOC order; bcOA and bcCamLink are not PARAM_CORE
+_DECKS = ("bcActiveMarker", "bcAI", "bcBuzzer", "bcFlow", "bcFlow2", "bcLedRing", "bcLighthouse4", "bcDWM1000",
+          "bcLoco", "bcMultiranger", "bcOA", "bcUSD", "bcZRanger", "bcZRanger2", "bcColorLedBot", "bcColorLedTop",
+          "bcCam", "bcCamLink")  # fmt: skip
+BOARD_PARAMS: tuple[BoardParamVar, ...] = tuple(
+    BoardParamVar("deck", d, "uint8_t", 0, 0 if d in ("bcOA", "bcCamLink") else PARAM_CORE) for d in _DECKS
+)
+
+BOARD_LOGS: tuple[BoardLogVar, ...] = (
+    BoardLogVar("pm", "vbat", "float", lambda b: b.vbat),
+    BoardLogVar("pm", "vbatMV", "uint16_t", lambda b: int(b.vbat * 1000)),
+    BoardLogVar("pm", "state", "int8_t", lambda b: b.pm_state),
+    BoardLogVar("pm", "batteryLevel", "uint8_t", lambda b: battery_level_percent(b.vbat)),
+    *(BoardLogVar("motor", f"m{j + 1}", "uint16_t", (lambda b, j=j: b.motor_ratios[j])) for j in range(4)),
+    BoardLogVar("stabilizer", "thrust", "float", lambda b: float(b.status.forces[2])),  # control.thrust = M3's force
+    BoardLogVar("sys", "canfly", "uint8_t", lambda b: int(b.can_fly)),
+    BoardLogVar("sys", "isFlying", "uint8_t", lambda b: int(b.is_flying)),
+    BoardLogVar("sys", "isTumbled", "uint8_t", lambda b: 0),
+    BoardLogVar("supervisor", "info", "uint16_t", lambda b: b.info),
+)
+
+
+def motor_ratios(forces: Sequence[float], locked: bool) -> tuple[int, int, int, int]:
+    """What motorsSetRatio() gets in controlModeForce: each force clipped to [0, 1] times 65535; 0 when stopped."""
+    if locked:
+        return (0, 0, 0, 0)
+    return tuple(int(min(max(float(f), 0.0), 1.0) * UINT16_MAX) for f in forces[:4])  # type: ignore[return-value]

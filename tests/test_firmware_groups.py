@@ -1,0 +1,214 @@
+"""The firmware's own groups on the bridge's endpoints (deck, pm, motor, stabilizer, sys, supervisor), as clients read them.
+
+The names, types and meanings are crazyflie-firmware 2a18fc29's (``sim/board.py`` cites the sources); the
+values a firmware-in-the-loop session reports are compared with these in ``tests/test_sitl.py``.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from hmodquad.presets import preset_structure
+from hmodquad.runtime import ModuleRuntime
+from hmodquad.sim.board import (
+    BOARD_LOGS,
+    BOARD_PARAMS,
+    BOLT_2S,
+    LIPO_CHARGE_CURVE_V,
+    PM_LOW_TIMEOUT_MS,
+    EmulatedBoard,
+    battery_level_percent,
+    motor_ratios,
+)
+from hmodquad.sim.bridge import Bridge
+from hmodquad.sim.bridge_session import free_port_base
+from hmodquad.sim.endpoint import PARAM, PARAM_NOT_FOUND, CrazyflieEndpoint, packet
+from hmodquad.sim.module_vars import NAME_LIMIT, PARAMS
+from hmodquad.sim.world import Imperfections
+
+# what cfclient reads on connect (its FlightTab, main window and pose logger), by name
+CFCLIENT_DECKS = ("bcFlow", "bcFlow2", "bcLighthouse4", "bcLoco", "bcDWM1000", "bcZRanger", "bcZRanger2")
+CFCLIENT_LOGS = ("pm.vbat", "pm.state", "stabilizer.thrust", "motor.m1", "motor.m2", "motor.m3", "motor.m4",
+                 "sys.canfly", "supervisor.info")  # fmt: skip
+
+
+def _serve(b: Bridge) -> Iterator[Bridge]:
+    stop = threading.Event()
+    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
+    thread.start()
+    try:
+        yield b
+    finally:
+        stop.set()
+        thread.join(5)
+        b.close()
+
+
+@pytest.fixture
+def bolt() -> Iterator[Bridge]:
+    yield from _serve(Bridge(preset_structure("rect5"), port=free_port_base(2), imperfections=Imperfections.ideal(),
+                             battery=lambda i: 7.9 - 0.1 * i))  # fmt: skip
+
+
+def _connect(uri: str, cache: Path):  # type: ignore[no-untyped-def]
+    from cflib.crazyflie import Crazyflie
+    from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+
+    from hmodquad.cflib_transport import _init_drivers
+
+    _init_drivers()
+    scf = SyncCrazyflie(uri, cf=Crazyflie(rw_cache=str(cache)))
+    scf.open_link()
+    deadline = time.monotonic() + 5
+    while not scf.is_params_updated() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert scf.is_params_updated()
+    return scf
+
+
+def _log_once(scf, names: tuple[str, ...]) -> dict[str, float]:  # type: ignore[no-untyped-def]
+    from cflib.crazyflie.log import LogConfig
+    from cflib.crazyflie.syncLogger import SyncLogger
+
+    conf = LogConfig(f"fw{time.monotonic_ns()}", 50)
+    for n in names:
+        conf.add_variable(n)
+    with SyncLogger(scf, conf) as logger:
+        for _, data, _ in logger:
+            return dict(data)
+    raise AssertionError("no log packet")
+
+
+def test_stock_cflib_reads_the_firmware_groups_with_the_firmwares_types(bolt: Bridge, tmp_path: Path) -> None:
+    scf = _connect(bolt.uris[1], tmp_path)
+    try:
+        cf = scf.cf
+        decks = cf.param.values["deck"]
+        assert set(CFCLIENT_DECKS) <= set(decks) and all(int(v) == 0 for v in decks.values())  # no deck attached
+        assert len(decks) == len(BOARD_PARAMS) == 18
+        for name in decks:
+            element = cf.param.toc.get_element_by_complete_name(f"deck.{name}")
+            assert element.ctype == "uint8_t" and element.access == element.RO_ACCESS
+        toc = cf.log.toc
+        types = {"pm.vbat": "float", "pm.state": "int8_t", "stabilizer.thrust": "float", "motor.m1": "uint16_t",
+                 "sys.canfly": "uint8_t", "supervisor.info": "uint16_t"}  # fmt: skip
+        for name, ctype in types.items():
+            assert toc.get_element_by_complete_name(name).ctype == ctype, name
+        disarmed = _log_once(scf, CFCLIENT_LOGS)
+        assert disarmed["pm.vbat"] == pytest.approx(7.8, abs=1e-6)  # module 2's battery hook
+        assert disarmed["pm.state"] == 0  # on battery, above the Bolt's 6.4 V
+        assert disarmed["sys.canfly"] == 0 and disarmed["supervisor.info"] == 0x0201  # can arm; no HL trajectory
+        assert all(disarmed[f"motor.m{j}"] == 0 for j in range(1, 5))
+        cf.supervisor.send_arming_request(True)
+        deadline = time.monotonic() + 2
+        while not bolt.endpoints[1].platform_armed and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.05)  # the board's view refreshes at 100 Hz
+        armed = _log_once(scf, CFCLIENT_LOGS)
+        assert armed["sys.canfly"] == 1 and armed["supervisor.info"] == 0x020A  # armed, can fly
+        assert all(armed[f"motor.m{j}"] == 0 for j in range(1, 5))  # nobody flies it: the module commands 0
+    finally:
+        scf.close_link()
+
+
+def test_cf2_like_endpoints_arm_themselves_and_report_a_1s_pack(tmp_path: Path) -> None:
+    for b in _serve(Bridge(preset_structure("rect5"), port=free_port_base(2), imperfections=Imperfections.ideal(),
+                           requires_arming=False)):  # fmt: skip
+        scf = _connect(b.uris[0], tmp_path)
+        try:
+            data = _log_once(scf, ("pm.vbat", "sys.canfly", "supervisor.info"))
+        finally:
+            scf.close_link()
+        assert data["pm.vbat"] == pytest.approx(4.2, abs=1e-6)
+        assert data["sys.canfly"] == 1 and data["supervisor.info"] == 0x020E  # armed, auto-arm, can fly
+
+
+def test_a_refused_write_is_echoed_with_the_written_value_and_reads_back_the_kept_one(bolt: Bridge, tmp_path: Path) -> None:
+    """param_logic.c: the write is echoed before the callback restores the old value; only a read shows it."""
+    module = bolt.modules[0]
+    kept = module.gains().kp[0]
+    scf = _connect(bolt.uris[0], tmp_path)
+    try:
+        cf, seen = scf.cf, []
+        cf.param.add_update_callback(group="hmqGain", name="kp_x", cb=lambda _n, v: seen.append(float(v)))
+        cf.param.set_value("hmqGain.kp_x", -1.0)  # a negative gain: the core refuses it
+        deadline = time.monotonic() + 2
+        while not seen and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert seen[:1] == [-1.0]  # the echo: cflib now believes -1
+        assert float(cf.param.get_value("hmqGain.kp_x")) == -1.0
+        assert module.gains().kp[0] == kept
+        cf.param.request_param_update("hmqGain.kp_x")
+        deadline = time.monotonic() + 2
+        while len(seen) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert seen[1] == pytest.approx(kept)  # reading it again shows the value in effect
+    finally:
+        scf.close_link()
+
+
+def test_endpoint_parameter_answers_follow_param_logic() -> None:
+    m = ModuleRuntime()
+    e = CrazyflieEndpoint(m, lambda _d: None)
+    kp_x = next(k for k, p in enumerate(PARAMS) if p.full_name == "hmqGain.kp_x")
+    index = next(k for k, p in enumerate(PARAMS) if p.full_name == "hmq.index")
+    deck = len(PARAMS)  # the board's parameters follow the app's
+    written = struct.pack("<Hf", kp_x, -1.0)
+    assert e.handle(packet(PARAM, 2, written), 0.0) == [packet(PARAM, 2, written)]  # the value written, echoed
+    assert m.gains().kp[0] > 0
+    read = e.handle(packet(PARAM, 1, struct.pack("<H", kp_x)), 0.0)[0]
+    assert struct.unpack("<HBf", read[1:]) == (kp_x, 0, pytest.approx(m.gains().kp[0]))
+    assert e.handle(packet(PARAM, 2, struct.pack("<HB", index, 3)), 0.0) == []  # read-only: no answer at all
+    assert e.handle(packet(PARAM, 2, struct.pack("<HB", deck, 1)), 0.0) == []
+    assert e.handle(packet(PARAM, 1, struct.pack("<H", deck)), 0.0) == [packet(PARAM, 1, struct.pack("<HBB", deck, 0, 0))]
+    unknown = 5000
+    assert e.handle(packet(PARAM, 2, struct.pack("<Hf", unknown, 1.0)), 0.0) == [
+        packet(PARAM, 2, struct.pack("<HB", unknown, PARAM_NOT_FOUND))]  # fmt: skip
+    assert e.handle(packet(PARAM, 1, struct.pack("<H", unknown)), 0.0) == [packet(PARAM, 1, struct.pack("<HB", unknown, 2))]
+    assert e.counters.dropped == 0
+
+
+def test_board_names_fit_the_firmware_limit() -> None:
+    names = [v.full_name for v in (*BOARD_PARAMS, *BOARD_LOGS)]
+    assert len(set(names)) == len(names)
+    assert all(len(n) <= NAME_LIMIT for n in names)
+
+
+def test_battery_level_follows_the_firmwares_lipo_table() -> None:
+    """pmBatteryChargeFromVoltage: the index of the first table voltage at or above vbat, 9 above the top."""
+    assert battery_level_percent(2.9) == 0 and battery_level_percent(3.0) == 0
+    for k, v in enumerate(LIPO_CHARGE_CURVE_V):
+        assert battery_level_percent(v) == 10 * k
+        if k < 9:
+            assert battery_level_percent(v + 1e-3) == 10 * (k + 1)
+    assert battery_level_percent(8.4) == 90  # a 2S Bolt's pack reads 90 %: the firmware's table is per cell
+
+
+def test_low_power_only_after_five_seconds_below_the_threshold() -> None:
+    v = [8.0]
+    board = EmulatedBoard(BOLT_2S, False, lambda: v[0])
+    status = ModuleRuntime().status()
+    assert board.update(0.0, True, (0, 0, 0, 0), status).pm_state == 0
+    v[0] = 6.3  # below the Bolt's 6.4 V: counted from the last look above it (t = 0)
+    assert board.update(100.0, True, (0, 0, 0, 0), status).pm_state == 0
+    assert board.update(PM_LOW_TIMEOUT_MS, True, (0, 0, 0, 0), status).pm_state == 0
+    assert board.update(PM_LOW_TIMEOUT_MS + 1.0, True, (0, 0, 0, 0), status).pm_state == 3
+    v[0] = 6.5
+    assert board.update(PM_LOW_TIMEOUT_MS + 2.0, True, (0, 0, 0, 0), status).pm_state == 0
+
+
+def test_flying_is_thrust_within_the_last_two_seconds_and_ratios_are_the_firmwares() -> None:
+    board = EmulatedBoard(BOLT_2S, False, lambda: 8.4)
+    status = ModuleRuntime().status()
+    assert not board.update(0.0, True, (0, 0, 0, 0), status).is_flying
+    assert board.update(10.0, True, (1, 0, 0, 0), status).info & 0x0010
+    assert board.update(2009.0, True, (0, 0, 0, 0), status).is_flying
+    assert not board.update(2010.0, True, (0, 0, 0, 0), status).is_flying
+    assert motor_ratios([0.5, -0.1, 1.2, 1e-6], locked=False) == (32767, 0, 65535, 0)  # f * 65535, truncated
+    assert motor_ratios([0.5, 0.5, 0.5, 0.5], locked=True) == (0, 0, 0, 0)  # motorsStop()
