@@ -89,17 +89,24 @@ $(BENCH_BIN): firmware/bench/hmq_bench.c firmware/bench/hmq_scenario.c firmware/
 	$(CC) -std=gnu11 -O2 -Wall -Wextra -Werror -Wdouble-promotion -fno-math-errno -I$(CORE_DIR) \
 	  -o $@ firmware/bench/hmq_bench.c firmware/bench/hmq_scenario.c $(CORE_SRC) -lm
 
-# The Crazyflie app against a firmware checkout (not in CI: it has none).
+# The Crazyflie app against a firmware checkout (not in CI: it has none). The firmware's whole build
+# output goes to build/crazyflie/PLATFORM.log; everything but Kbuild's progress lines ("  CC   file")
+# is printed, so every warning and error shows, with a count of the warnings.
 CRAZYFLIE_BASE ?=
 crazyflie: arm-toolchain
 	@if [ -z "$(CRAZYFLIE_BASE)" ] || [ ! -f "$(CRAZYFLIE_BASE)/tools/make/oot.mk" ]; then \
 	  echo "crazyflie: skipped: set CRAZYFLIE_BASE to a crazyflie-firmware checkout (git clone --recursive) to build the app"; \
 	else \
+	  mkdir -p $(BUILD)/crazyflie; \
 	  for platform in bolt cf2; do \
-	    rm -rf firmware/crazyflie/build && \
-	    $(MAKE) -C firmware/crazyflie CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) $${platform}_defconfig >/dev/null && \
-	    $(MAKE) -C firmware/crazyflie CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) -j2 2>&1 | grep -E '^(Flash|RAM|CCM) |error:' ; \
-	    mkdir -p $(BUILD)/crazyflie && cp firmware/crazyflie/build/$$platform.bin $(BUILD)/crazyflie/ && \
+	    log=$(BUILD)/crazyflie/$$platform.log; \
+	    rm -rf firmware/crazyflie/build; \
+	    { $(MAKE) -C firmware/crazyflie CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) $${platform}_defconfig && \
+	      $(MAKE) -C firmware/crazyflie CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) -j2; } > $$log 2>&1; rc=$$?; \
+	    grep -Ev '^  (CC|AS|AR|LD|HOSTCC|HOSTLD|GEN|CHK|UPD|SHIPPED|CPP)( |$$)|^make(\[[0-9]+\])?: (Entering|Leaving) directory' $$log; \
+	    echo "crazyflie: $$platform: $$(grep -c 'warning:' $$log) warning(s); full log $$log"; \
+	    [ $$rc -eq 0 ] || { echo "crazyflie: $$platform: the firmware build failed (exit $$rc)"; exit 1; }; \
+	    cp firmware/crazyflie/build/$$platform.bin $(BUILD)/crazyflie/ && \
 	    echo "crazyflie: built $(BUILD)/crazyflie/$$platform.bin" || exit 1; \
 	  done; \
 	fi

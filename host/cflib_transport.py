@@ -9,6 +9,12 @@ its beacons as not broadcast.
 Platform arming (the Bolt's ``CONFIG_MOTORS_REQUIRE_ARMING``) goes through
 ``cf.supervisor.send_arming_request``; :meth:`close` disarms every module
 before closing its link, whatever happened before.
+
+Parameters are written with :meth:`set_param`, which reads the value back: the
+firmware echoes a write with the value written before the parameter's callback
+runs, so a callback that refuses the value and puts the old one back
+(``param_logic.c``; the app does so for every gain or limit the core refuses)
+is invisible until the parameter is read again.
 """
 
 from __future__ import annotations
@@ -27,6 +33,10 @@ DEFAULT_CACHE = Path.home() / ".cache" / "hmodquad" / "cflib-toc"
 
 class ConnectError(RuntimeError):
     """One or more modules could not be connected; the message names them."""
+
+
+class ParamError(RuntimeError):
+    """A parameter the module lacks, or a write it did not keep; the message names the value in effect."""
 
 
 def _init_drivers() -> None:
@@ -144,6 +154,54 @@ class CflibTransport:
                 out.append(self._rx.get_nowait())
             except queue.Empty:
                 return out
+
+    # ---- parameters ----
+
+    def has_param(self, module: int, name: str) -> bool:
+        toc = self.cfs[module].param.toc
+        return toc is not None and toc.get_element_by_complete_name(name) is not None
+
+    def set_param(self, module: int, name: str, value: float, timeout_s: float = 2.0) -> float:
+        """Write a parameter, then read it back from the module; returns the value in effect.
+
+        Raises ParamError when the module lacks the parameter, does not answer, or kept another value
+        (the app's callback refused the write)."""
+        import struct
+
+        cf = self.cfs[module]
+        who = f"{self.names[module]} ({self.uris[module]})"
+        if not self.has_param(module, name):
+            raise ParamError(f"{who}: no parameter {name}")
+        element = cf.param.toc.get_element_by_complete_name(name)
+        group, _, short = name.partition(".")
+        seen: list[str] = []
+        got = threading.Condition()
+
+        def on_update(_name: str, v: str) -> None:
+            with got:
+                seen.append(v)
+                got.notify_all()
+
+        cf.param.add_update_callback(group=group, name=short, cb=on_update)
+        try:
+            cf.param.set_value(name, value)  # answered by the echo of the written value
+            with got:
+                if not got.wait_for(lambda: len(seen) >= 1, timeout_s):
+                    raise ParamError(f"{who}: no answer to the write of {name}")
+            cf.param.request_param_update(name)  # the read that tells what is in effect
+            with got:
+                if not got.wait_for(lambda: len(seen) >= 2, timeout_s):
+                    raise ParamError(f"{who}: no answer to the read-back of {name}")
+        finally:
+            cf.param.remove_update_callback(group=group, name=short, cb=on_update)
+        kept = float(seen[-1])
+        if element.ctype == "float":
+            wanted = struct.unpack("<f", struct.pack("<f", float(value)))[0]  # as the board stores it
+        else:
+            wanted = float(int(value))
+        if kept != wanted:
+            raise ParamError(f"{who}: {name} = {value:g} was refused; the module keeps {kept:g}")
+        return kept
 
     # ---- links and platform ----
 

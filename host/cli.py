@@ -223,7 +223,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff, check=not args.force)
             report = fly(commander, mocap.stream, trajectory, options, platform_arm=getattr(transport, "platform_arm", None),
                          lost_links=getattr(transport, "lost_links", None), battery=getattr(transport, "battery", None),
-                         status=status)  # fmt: skip
+                         status=status, params=transport if hasattr(transport, "set_param") else None)  # fmt: skip
             can_errors = dict(getattr(transport, "errors", {}))
             if getattr(transport, "log_error", None):
                 can_errors[f"the CAN log stopped: {transport.log_error}"] = 1  # type: ignore[attr-defined]
@@ -246,6 +246,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"  clock skew between modules {report.clock_skew_ms:.3f} ms")
         if can_uri is not None:
             print(f"  CAN bus errors: {', '.join(f'{k} x{v}' for k, v in can_errors.items()) or 'none'}")
+        if report.tumble_check:
+            print(f"  {report.tumble_check}")
         for m in report.modules:
             print(f"  {m.name}: {m.mode}, last error {m.last_error}, refused packets {m.rx_errors}, "
                   f"saturated steps {m.saturated_steps}")  # fmt: skip

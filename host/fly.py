@@ -2,9 +2,10 @@
 
 connect -> wait for healthy motion capture -> configure and verify every module
 -> upload the program (a take-off from where the structure stands to the
-trajectory's start, then the trajectory) -> synchronise clocks -> arm (platform
-and module) -> start every module at one structure time -> fly (a live status
-line) -> land -> disarm. On any failure (a refusal, a dropped link, stalled
+trajectory's start, then the trajectory) -> set each board's tumble check to
+what the program's attitude envelope needs (``tumble.py``), read back ->
+synchronise clocks -> arm (platform and module) -> start every module at one
+structure time -> fly (a live status line) -> land -> disarm. On any failure (a refusal, a dropped link, stalled
 motion capture, Ctrl-C or SIGTERM) it lands, or cuts the motors when landing
 cannot be commanded (or on a second Ctrl-C while it lands), then disarms; the transport's close() disarms the platform on every
 path.
@@ -17,13 +18,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from . import _native as N
+from . import tumble
+from .cflib_transport import ParamError
 from .commander import Commander, CommanderError
 from .mocap import MocapError, PoseStream
-from .structure import StructureSpec
+from .structure import StructureSpec, build
 from .trajectory import Trajectory
 from .termination import stopped_by
 
@@ -32,6 +36,14 @@ METRICS_AFTER_S = 1.0  # as in hmodquad sim: the trajectory's first second is le
 
 class FlightAborted(RuntimeError):
     """The flight stopped early; the message says why."""
+
+
+class BoardParams(Protocol):
+    """The firmware's parameters on each module (the cflib transport): written, then read back."""
+
+    def has_param(self, module: int, name: str) -> bool: ...
+
+    def set_param(self, module: int, name: str, value: float) -> float: ...
 
 
 @dataclass(frozen=True)
@@ -65,6 +77,7 @@ class FlightReport:
     pos_rmse_m: float = float("nan")
     pos_max_m: float = float("nan")
     clock_skew_ms: float = float("nan")
+    tumble_check: str = ""  # what was set on the boards and why ("" when no board has the check)
     flown_s: float = 0.0
     poses: int = 0
     modules: list[ModuleReport] = field(default_factory=list)
@@ -79,6 +92,7 @@ class FlightReport:
             "pos_rmse_m": num(self.pos_rmse_m),
             "pos_max_m": num(self.pos_max_m),
             "clock_skew_ms": num(self.clock_skew_ms),
+            "tumble_check": self.tumble_check,
             "flown_s": self.flown_s,
             "poses": self.poses,
             "modules": [m.__dict__ for m in self.modules],
@@ -133,6 +147,7 @@ def fly(
     lost_links: Callable[[], dict[int, str]] | None = None,
     battery: Callable[[], list[float | None]] | None = None,
     status: StatusLine | None = None,
+    params: BoardParams | None = None,
 ) -> FlightReport:
     """Fly the structure the commander drives. Never returns with motors armed."""
     spec: StructureSpec = commander.structure
@@ -176,6 +191,8 @@ def fly(
         program = [(options.takeoff_s, takeoff_segment(here.pos, trajectory, options.takeoff_s)),
                    (options.duration_s, trajectory)]  # fmt: skip
         commander.upload_program(program, check=options.check)
+        if params is not None:
+            report.tumble_check = _set_tumble_check(spec, program, params, say)
         sync_s = options.sync_s or (2.0 if commander.transport.supports_broadcast else 4.0)
         say(f"synchronising clocks ({sync_s:g} s)")
         commander.sync(sync_s)
@@ -206,7 +223,7 @@ def fly(
         commander.land(wait_s=options.land_wait_s)
         flying = False
         report.outcome = "landed"
-    except (CommanderError, FlightAborted, MocapError, KeyboardInterrupt) as e:
+    except (CommanderError, FlightAborted, MocapError, ParamError, KeyboardInterrupt) as e:
         report.outcome = f"interrupted ({stopped_by(e)})" if isinstance(e, KeyboardInterrupt) else str(e)
         if flying:
             _stop_safely(commander, options.land_wait_s, say)
@@ -235,6 +252,19 @@ def fly(
             )
         )  # fmt: skip
     return report
+
+
+def _set_tumble_check(spec: StructureSpec, program: list[tuple[float, Trajectory]], params: BoardParams,
+                      say: StatusLine) -> str:  # fmt: skip
+    """The supervisor's tumble check on every board that has it, as the program's envelope needs; read back."""
+    boards = [i for i in range(len(spec.modules)) if params.has_param(i, tumble.PARAM)]
+    if not boards:
+        return ""
+    decision = tumble.decide(build(spec), program)
+    for i in boards:
+        params.set_param(i, tumble.PARAM, int(decision.enable))  # raises ParamError if not kept
+    say(decision.describe())
+    return decision.describe()
 
 
 def _stop_safely(commander: Commander, wait_s: float, say: StatusLine) -> None:

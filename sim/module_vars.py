@@ -129,8 +129,10 @@ LOGS: tuple[LogVar, ...] = (
     LogVar("hmqCnt", "sat", "uint32_t", lambda s: s.saturated_steps),
     LogVar("hmqCnt", "tx_drop", "uint32_t", lambda s: s.tx_dropped),
     LogVar("hmqCnt", "mocap_drop", "uint32_t", lambda s: s.mocap_dropped),
-    # the board's glue counts these (stabilizer steps skipped while a commit held the lock, app-channel
-    # receive-queue overflows); a simulated endpoint has neither a lock nor that queue: always 0
+    # the board's glue counts these: stabilizer steps skipped while a commit held the lock; app-channel
+    # packets lost in the app channel's full receive queue, one per packet; replies the CRTP queue had no room
+    # for; the delay from a packet's arrival (CRTP rx task) to its hand-over (app task), last and largest;
+    # arrival notes forgotten. A simulated endpoint hands packets straight to the runtime: always 0 here
     LogVar("hmqCnt", "lock_skip", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "rx_overflow", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "gated", "uint32_t", lambda s: s.mocap_gated),
@@ -139,4 +141,8 @@ LOGS: tuple[LogVar, ...] = (
     LogVar("hmqCnt", "failsafes", "uint32_t", lambda s: s.failsafes),
     LogVar("hmqCnt", "emergencies", "uint32_t", lambda s: s.emergencies),
     LogVar("hmqCnt", "imu_reject", "uint32_t", lambda s: s.imu_rejected),
+    LogVar("hmqCnt", "tx_fail", "uint32_t", lambda s: 0),
+    LogVar("hmqCnt", "rx_delay_us", "uint32_t", lambda s: 0),
+    LogVar("hmqCnt", "rx_dly_max_us", "uint32_t", lambda s: 0),
+    LogVar("hmqCnt", "notes_lost", "uint32_t", lambda s: 0),
 )

@@ -212,3 +212,22 @@ def test_flying_is_thrust_within_the_last_two_seconds_and_ratios_are_the_firmwar
     assert not board.update(2010.0, True, (0, 0, 0, 0), status).is_flying
     assert motor_ratios([0.5, -0.1, 1.2, 1e-6], locked=False) == (32767, 0, 65535, 0)  # f * 65535, truncated
     assert motor_ratios([0.5, 0.5, 0.5, 0.5], locked=True) == (0, 0, 0, 0)  # motorsStop()
+
+
+def test_the_transport_reads_back_what_it_writes(bolt: Bridge, tmp_path: Path) -> None:
+    """Issue 12 fix 4: a refused write is caught by reading the parameter back, naming the value kept."""
+    from hmodquad.cflib_transport import CflibTransport, ParamError
+
+    transport = CflibTransport(bolt.uris, cache_dir=tmp_path / "cache")
+    try:
+        assert transport.set_param(0, "hmqGain.kp_z", 9.25) == pytest.approx(9.25)
+        assert bolt.modules[0].gains().kp[2] == pytest.approx(9.25)
+        kept = bolt.modules[1].gains().kp[0]
+        with pytest.raises(ParamError, match=rf"hmqGain.kp_x = -1 was refused; the module keeps {kept:g}"):
+            transport.set_param(1, "hmqGain.kp_x", -1.0)
+        assert bolt.modules[1].gains().kp[0] == kept
+        with pytest.raises(ParamError, match="no parameter supervisor.tmblChckEn"):  # an emulated board has none
+            transport.set_param(0, "supervisor.tmblChckEn", 0)
+        assert not transport.has_param(0, "supervisor.tmblChckEn") and transport.has_param(0, "deck.bcFlow2")
+    finally:
+        transport.close()

@@ -7,9 +7,11 @@
  *                            hmq_module_step() from the IMU, four normalised
  *                            forces out in controlModeForce (M1..M4: the
  *                            core's rotor order is the firmware's motor order)
+ *   CRTP rx task             appchannelArrival(): stamps each app-channel
+ *                            packet as it arrives from the radio link
  *   app task                 appMain(): app-channel packets into
- *                            hmq_module_receive(), the module's replies and
- *                            telemetry back out
+ *                            hmq_module_receive() with their arrival stamps,
+ *                            the module's replies and telemetry back out
  *
  * Handover: the module state is touched only under one FreeRTOS mutex. The
  * app task holds it for one packet's receive (a few us; a configuration commit,
@@ -23,11 +25,42 @@
  * packet may mix two consecutive snapshots (32-bit reads are atomic on the
  * M4), never a torn value.
  *
- * The firmware's supervisor stops the motors when no setpoint has come for 2 s
- * (COMMANDER_WDT_TIMEOUT_SHUTDOWN). The module runtime, not the commander,
- * drives the motors here and has its own host timeout (a silent host makes it
- * land), so the app task posts a setpoint the controller ignores every 100 ms
- * at the highest priority, unconditionally, to keep that watchdog quiet.
+ * The supervisor. Before every step the runtime is told whether the
+ * supervisor lets the motors run (supervisorAreMotorsAllowedToRun(): the 30 s
+ * preflight timeout, the landed timeout, a Bolt's disarm, the tumble check, an
+ * emergency stop all say no); a module that was flying then goes to EMERGENCY
+ * (HMQ_ERR_MOTORS_STOPPED), so nothing winds up meanwhile and no force returns
+ * by itself on re-arm.
+ *
+ * The supervisor's commander watchdog (a setpoint older than 2 s while flying
+ * locks the board: COMMANDER_WDT_TIMEOUT_SHUTDOWN) would cut a structure the
+ * runtime flies, since the runtime, not the commander, drives the motors. The
+ * app task therefore posts a setpoint the controller ignores every 100 ms at
+ * COMMANDER_PRIORITY_EXTRX, but only while the runtime is stepping (its step
+ * ran within KEEPALIVE_STEP_MS) and either the host link is healthy (a packet
+ * within the runtime's host_timeout_us) or the runtime is bringing the
+ * structure down on its own (FLYING, LANDING, FAILSAFE: its host timeout and
+ * failsafes act). A hung app task or a stalled step stops the posts, and the
+ * supervisor cuts 2 s later. While posted, the keep-alive locks out every
+ * other setpoint source (CRTP setpoints: cfclient, a joystick, cflib's
+ * commander; the commander's priority stays EXTRX until a client relaxes it)
+ * and stops the high-level commander at each post (commanderSetSetpoint calls
+ * crtpCommanderHighLevelStop() above HIGHLEVEL priority).
+ *
+ * The tumble check (supervisor.tmblChckEn: body acc.z below 0.5 g for 1 s,
+ * about 60 deg of tilt) is the host's to set: `hmodquad fly` turns it off only
+ * for a program whose attitude envelope needs more, and says so.
+ *
+ * Stamps. A packet's arrival time goes into the structure clock and the
+ * latency estimate, so it is taken where the packet arrives: a CRTP callback
+ * on the platform port (the CRTP rx task, priority 2, right after the radio
+ * link delivered it) notes each app-channel packet's time and digest in a
+ * queue; the app task (priority 1, behind the platform service task at
+ * priority 0 and the app channel's 10-packet queue) matches what it dequeues to
+ * those notes. The difference is logged (hmqCnt.rx_delay_us, rx_dly_max_us);
+ * an arrival that never reaches the app task was dropped by the app channel's
+ * full queue and is counted, one per packet (hmqCnt.rx_overflow). A reply
+ * appchannelSendDataPacket() could not queue is counted (hmqCnt.tx_fail).
  *
  * Frames and units: sensorData_t gyro is deg/s and acc is in g, both in the
  * body frame (x forward, y left, z up), which is the core's module frame; the
@@ -48,9 +81,11 @@
 #include "app_channel.h"
 #include "commander.h"
 #include "controller.h"
+#include "crtp.h"
 #include "log.h"
 #include "param.h"
 #include "stabilizer_types.h"
+#include "supervisor.h"
 #include "usec_time.h"
 
 #include "hmq_error.h"
@@ -60,6 +95,13 @@
 #define G_TO_M_S2 9.81f
 #define RX_TIMEOUT_MS 10
 #define KEEPALIVE_MS 100
+#define KEEPALIVE_STEP_MS 100  /* the runtime counts as stepping if a step ran this recently */
+#define APPCHANNEL_CRTP_CH 2   /* platformservice.c: the app channel is channel 2 of the platform port */
+#define ARRIVALS 32            /* notes of arrived packets: more than the platform queue (16) and the app channel's (10) */
+
+_Static_assert(HMQ_ROTORS_PER_MODULE == STABILIZER_NR_OF_MOTORS,
+               "the core's rotors M1..M4 are the firmware's motors: normalizedForces[] has one per motor");
+_Static_assert(HMQ_PROTO_MTU <= APPCHANNEL_MTU, "a protocol packet must fit one app-channel packet");
 
 static struct hmq_module module;          /* ~15 KB: the whole on-board program's state */
 static SemaphoreHandle_t lock;
@@ -71,7 +113,20 @@ static StaticSemaphore_t lockBuffer;
 static struct hmq_module_status status, fresh;
 static uint32_t timeMs;
 static float clockOffsetMs;
-static uint32_t lockSkips, rxOverflows;
+static uint32_t lockSkips;
+static volatile uint32_t steps;              /* runtime steps taken: the app task sees the runtime alive */
+static uint32_t rxOverflows, txFails;        /* packets: lost in the app channel's queue; not queued to send */
+static uint32_t rxDelayUs, rxDelayMaxUs;     /* arrival (CRTP rx) to hand-over (app task), last and largest */
+static uint32_t arrivalsLost;                /* arrival notes forgotten: more arrived than both queues hold */
+
+/* app-channel packets as the CRTP rx task saw them arrive, oldest first (a ring, under a critical section) */
+struct arrival {
+  uint64_t us;
+  uint32_t digest;
+  uint8_t size;
+};
+static struct arrival arrivals[ARRIVALS];
+static uint8_t arrivalsFirst, arrivalsCount;
 
 /* parameter shadows: written by the param task, applied through the core's validation */
 static struct hmq_gains gainsParam;
@@ -103,9 +158,11 @@ void controllerOutOfTree(control_t *control, const setpoint_t *setpoint, const s
     return;
   }
   float forces[HMQ_ROTORS_PER_MODULE];
+  hmq_module_set_motors_allowed(&module, supervisorAreMotorsAllowedToRun());
   hmq_module_step(&module, usecTimestamp(), gyro, accel, forces);
   hmq_module_get_status(&module, &fresh);
   xSemaphoreGive(lock);
+  steps++;
   status = fresh;
   timeMs = (uint32_t)(status.structure_time_us / 1000u);
   clockOffsetMs = (float)status.clock_offset_us / 1000.0f;
@@ -113,29 +170,104 @@ void controllerOutOfTree(control_t *control, const setpoint_t *setpoint, const s
   for (int i = 0; i < HMQ_ROTORS_PER_MODULE; i++) control->normalizedForces[i] = forces[i];
 }
 
+/* ---- arrivals: stamped in the CRTP rx task, matched in the app task ---- */
+
+static uint32_t digest(const uint8_t *data, uint8_t size) { /* FNV-1a */
+  uint32_t h = 2166136261u;
+  for (uint8_t i = 0; i < size; i++) h = (h ^ data[i]) * 16777619u;
+  return h;
+}
+
+/* crtp.c calls this for every platform-port packet, after queueing it for the platform service task */
+static void appchannelArrival(CRTPPacket *p) {
+  if (p->channel != APPCHANNEL_CRTP_CH) return;
+  struct arrival a = {usecTimestamp(), digest(p->data, p->size), p->size};
+  taskENTER_CRITICAL();
+  if (arrivalsCount == ARRIVALS) { /* more than both queues hold: forget the oldest note */
+    arrivalsFirst = (uint8_t)((arrivalsFirst + 1) % ARRIVALS);
+    arrivalsCount--;
+    arrivalsLost++;
+  }
+  arrivals[(arrivalsFirst + arrivalsCount) % ARRIVALS] = a;
+  arrivalsCount++;
+  taskEXIT_CRITICAL();
+}
+
+/*
+ * The arrival time of a packet just dequeued: the oldest note that matches it.
+ * Older notes are of packets that arrived and never reached the app task (the
+ * app channel's queue was full): each is counted. Without a match (its note
+ * was forgotten) nothing is consumed and the dequeue time stands.
+ */
+static uint64_t arrivalOf(const uint8_t *data, size_t n, uint64_t dequeuedUs) {
+  uint32_t d = digest(data, (uint8_t)n);
+  uint64_t us = dequeuedUs;
+  taskENTER_CRITICAL();
+  for (uint8_t k = 0; k < arrivalsCount; k++) {
+    const struct arrival *a = &arrivals[(arrivalsFirst + k) % ARRIVALS];
+    if (a->size == n && a->digest == d) {
+      us = a->us;
+      rxOverflows += k;
+      arrivalsFirst = (uint8_t)((arrivalsFirst + k + 1) % ARRIVALS);
+      arrivalsCount = (uint8_t)(arrivalsCount - k - 1);
+      break;
+    }
+  }
+  taskEXIT_CRITICAL();
+  return us;
+}
+
 /* ---- the app task: the radio side ---- */
+
+static bool runtimeOwnsTheMotors(uint8_t mode) {
+  return mode == HMQ_MODE_FLYING || mode == HMQ_MODE_LANDING || mode == HMQ_MODE_FAILSAFE;
+}
 
 void appMain(void) {
   static uint8_t rx[APPCHANNEL_MTU];
   static uint8_t out[HMQ_TX_QUEUE][HMQ_PROTO_MTU];
   static size_t outLen[HMQ_TX_QUEUE];
   static setpoint_t keepAlive; /* never read by controllerOutOfTree */
-  TickType_t lastKeepAlive = 0;
+  TickType_t lastKeepAlive = 0, lastStepSeen = 0;
+  uint32_t stepsSeen = 0;
+  uint64_t lastHostUs = 0;
+  bool hostSeen = false;
   while (lock == NULL) vTaskDelay(M2T(10)); /* the stabilizer initialises the controller */
+  crtpRegisterPortCB(CRTP_PORT_PLATFORM, appchannelArrival);
   for (;;) {
-    if (xTaskGetTickCount() - lastKeepAlive >= M2T(KEEPALIVE_MS)) {
-      commanderSetSetpoint(&keepAlive, COMMANDER_PRIORITY_EXTRX);
-      lastKeepAlive = xTaskGetTickCount();
-    }
     size_t n = appchannelReceiveDataPacket(rx, sizeof(rx), RX_TIMEOUT_MS);
-    uint64_t receivedUs = usecTimestamp();
+    uint64_t nowUs = usecTimestamp();
+    uint64_t arrivedUs = n > 0 ? arrivalOf(rx, n, nowUs) : nowUs;
+    if (n > 0) {
+      uint64_t delay = nowUs - arrivedUs;
+      rxDelayUs = delay > UINT32_MAX ? UINT32_MAX : (uint32_t)delay;
+      if (rxDelayUs > rxDelayMaxUs) rxDelayMaxUs = rxDelayUs;
+      lastHostUs = arrivedUs;
+      hostSeen = true;
+    }
     int count = 0;
     xSemaphoreTake(lock, portMAX_DELAY);
-    if (n > 0) hmq_module_receive(&module, rx, n, receivedUs);
+    if (n > 0) hmq_module_receive(&module, rx, n, arrivedUs);
     while (count < HMQ_TX_QUEUE && (outLen[count] = hmq_module_pop_tx(&module, out[count])) > 0) count++;
+    struct hmq_limits limits;
+    hmq_module_get_limits(&module, &limits);
     xSemaphoreGive(lock);
-    for (int k = 0; k < count; k++) appchannelSendDataPacket(out[k], outLen[k]); /* non-blocking */
-    if (appchannelHasOverflowOccurred()) rxOverflows++;
+    uint8_t mode = status.mode; /* the stabilizer's last snapshot */
+    for (int k = 0; k < count; k++)
+      if (appchannelSendDataPacket(out[k], outLen[k]) == 0) txFails++; /* non-blocking: the CRTP queue was full */
+    (void)appchannelHasOverflowOccurred(); /* the sticky flag says "some"; the notes above count them */
+
+    TickType_t now = xTaskGetTickCount();
+    if (steps != stepsSeen) {
+      stepsSeen = steps;
+      lastStepSeen = now;
+    }
+    bool stepping = now - lastStepSeen <= M2T(KEEPALIVE_STEP_MS);
+    bool hostHealthy = hostSeen && nowUs - lastHostUs <= limits.host_timeout_us;
+    if (stepping && (hostHealthy || runtimeOwnsTheMotors(mode)) && now - lastKeepAlive >= M2T(KEEPALIVE_MS)) {
+      commanderSetSetpoint(&keepAlive, COMMANDER_PRIORITY_EXTRX);
+      lastKeepAlive = now;
+    }
   }
 }
 
@@ -249,4 +381,8 @@ LOG_ADD(LOG_UINT32, clk_outlier, &status.clock_outliers)
 LOG_ADD(LOG_UINT32, failsafes, &status.failsafes)
 LOG_ADD(LOG_UINT32, emergencies, &status.emergencies)
 LOG_ADD(LOG_UINT32, imu_reject, &status.imu_rejected)
+LOG_ADD(LOG_UINT32, tx_fail, &txFails)
+LOG_ADD(LOG_UINT32, rx_delay_us, &rxDelayUs)
+LOG_ADD(LOG_UINT32, rx_dly_max_us, &rxDelayMaxUs)
+LOG_ADD(LOG_UINT32, notes_lost, &arrivalsLost)
 LOG_GROUP_STOP(hmqCnt)

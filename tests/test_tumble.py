@@ -1,0 +1,86 @@
+"""The supervisor's tumble check against a program's attitude envelope (host/tumble.py), and fly setting it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from hmodquad import tumble
+from hmodquad.fly import _set_tumble_check
+from hmodquad.presets import preset_structure
+from hmodquad.structure import build
+from hmodquad.trajectory import Trajectory
+
+RECT6 = build(preset_structure("rect6"))  # 6 DOF, F = S
+HELIX4 = build(preset_structure("helix4"))  # 4 DOF, F pitched 10 deg in S
+
+
+@given(st.floats(-80, 80), st.floats(-80, 80), st.floats(-180, 180))
+def test_6dof_at_rest_reads_cos_roll_cos_pitch(roll_deg: float, pitch_deg: float, yaw_deg: float) -> None:
+    """Still, the accelerometer reads g along world z: its z_S component is cos(pitch) cos(roll), whatever the yaw."""
+    r, p, y = np.radians([roll_deg, pitch_deg, yaw_deg])
+    ref = Trajectory(kind="hover", z=1.0, yaw=float(y), pitch=float(p), roll=float(r)).evaluate(5.0)
+    assert tumble.specific_force_z_g(RECT6, ref) == pytest.approx(math.cos(p) * math.cos(r), abs=1e-5)
+
+
+def test_4dof_reads_the_thrust_along_z_F_projected_on_z_S() -> None:
+    ref = Trajectory(kind="hover", z=1.0).evaluate(1.0)
+    assert tumble.specific_force_z_g(HELIX4, ref) == pytest.approx(math.cos(math.radians(10.0)), abs=1e-5)
+
+
+@pytest.mark.parametrize(("roll_deg", "enable"), [(0.0, True), (53.0, True), (54.0, False), (75.0, False)])
+def test_the_check_stays_on_only_with_margin_above_the_trip_level(roll_deg: float, enable: bool) -> None:
+    """0.5 g + 0.1 g margin: cos(roll) >= 0.6, i.e. up to 53.1 deg of roll held still."""
+    program = [(4.0, Trajectory(kind="hover", z=1.0, roll=math.radians(roll_deg)))]
+    d = tumble.decide(RECT6, program)
+    assert d.enable is enable and d.min_acc_z_g == pytest.approx(math.cos(math.radians(roll_deg)), abs=1e-4)
+    assert ("tumble check on" if enable else "tumble check off") in d.describe()
+
+
+def test_a_hard_deceleration_counts_not_only_the_attitude() -> None:
+    """Braking downward (a_z = -0.6 g) leaves 0.4 g along z_S even when level: the check would trip."""
+    ref = Trajectory(kind="hover", z=1.0).evaluate(1.0)
+    ref = type(ref)(ref.pos, ref.vel, np.array([0.0, 0.0, -0.6 * 9.81]))
+    assert tumble.specific_force_z_g(RECT6, ref) == pytest.approx(0.4, abs=1e-6)
+
+
+class _Boards:
+    def __init__(self, n: int, has: bool = True, refuse: bool = False) -> None:
+        self.values: dict[int, float] = {}
+        self.n, self.has, self.refuse = n, has, refuse
+
+    def has_param(self, module: int, name: str) -> bool:
+        assert name == "supervisor.tmblChckEn"
+        return self.has
+
+    def set_param(self, module: int, name: str, value: float) -> float:
+        from hmodquad.cflib_transport import ParamError
+
+        if self.refuse:
+            raise ParamError(f"module {module + 1}: {name} = {value:g} was refused; the module keeps 1")
+        self.values[module] = value
+        return value
+
+
+def test_fly_sets_every_board_and_says_why() -> None:
+    boards = _Boards(4)
+    said: list[str] = []
+    text = _set_tumble_check(preset_structure("rect6"), [(4.0, Trajectory(kind="hover", z=1.0, roll=math.radians(70)))],
+                             boards, said.append)  # fmt: skip
+    assert boards.values == {0: 0, 1: 0, 2: 0, 3: 0} and text.startswith("tumble check off") and said == [text]
+    boards = _Boards(4)
+    assert _set_tumble_check(preset_structure("rect6"), [(4.0, Trajectory(kind="hover", z=1.0))], boards, said.append)
+    assert boards.values == {0: 1, 1: 1, 2: 1, 3: 1}
+
+
+def test_boards_without_the_check_are_left_alone_and_a_refusal_raises() -> None:
+    from hmodquad.cflib_transport import ParamError
+
+    assert _set_tumble_check(preset_structure("rect5"), [(1.0, Trajectory(kind="hover", z=1.0))], _Boards(2, has=False),
+                             print) == ""  # fmt: skip
+    with pytest.raises(ParamError, match="refused"):
+        _set_tumble_check(preset_structure("rect5"), [(1.0, Trajectory(kind="hover", z=1.0))], _Boards(2, refuse=True), print)
