@@ -27,7 +27,7 @@ ARM_OBJS  := $(patsubst $(CORE_DIR)/%.c,$(FW_CHECK)/%.o,$(CORE_SRC))
 
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup lib test pytest firmware-check arm-toolchain bench bench-docs bench-m4 qemu crazyflie demo clean fuzz clang
+.PHONY: setup lib test pytest firmware-check arm-toolchain bench bench-docs bench-m4 qemu crazyflie demo clean fuzz clang sitl multilib
 
 setup: $(VENV)/.installed $(LIB) $(SIM_LIB)
 
@@ -109,6 +109,22 @@ crazyflie: arm-toolchain
 	    cp firmware/crazyflie/build/$$platform.bin $(BUILD)/crazyflie/ && \
 	    echo "crazyflie: built $(BUILD)/crazyflie/$$platform.bin" || exit 1; \
 	  done; \
+	fi
+
+# The firmware in the loop (docs/sitl.md): the firmware of the checkout, built natively (32-bit x86, FreeRTOS's
+# POSIX port) with this project's app and core and the hardware layer of firmware/sitl, out of tree into
+# build/sitl. Not in CI (it has no checkout); its tests skip without CRAZYFLIE_BASE.
+multilib:
+	@echo 'int main(void){return 0;}' | $(CC) -m32 -x c -o /dev/null - >/dev/null 2>&1 || { \
+	  echo "installing Debian's gcc-multilib (the firmware in the loop is a 32-bit x86 program)"; \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq gcc-multilib >/dev/null; }
+
+sitl:
+	@if [ -z "$(CRAZYFLIE_BASE)" ] || [ ! -f "$(CRAZYFLIE_BASE)/src/modules/src/stabilizer.c" ]; then \
+	  echo "sitl: skipped: set CRAZYFLIE_BASE to a crazyflie-firmware checkout (git clone --recursive) to build the firmware in the loop"; \
+	else \
+	  $(MAKE) --no-print-directory multilib && \
+	  $(MAKE) --no-print-directory -f firmware/sitl/Makefile CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) OUT=$(BUILD)/sitl -j2; \
 	fi
 
 # The core on a Cortex-M4F in qemu (netduinoplus2 = STM32F405), instructions counted; see firmware/bench/m4.

@@ -1,0 +1,130 @@
+/*
+ * sitl_sensors.c: the IMU (sensors.h), fed by the bridge's simulated IMU.
+ *
+ * What the firmware's BMI088 driver does with a sample, done here with the
+ * simulator's: on the data-ready interrupt the sensors task (priority
+ * SENSORS_TASK_PRI) removes the gyro bias found while still at boot (the mean
+ * of the first SENSORS_NBR_OF_BIAS_SAMPLES samples; the firmware also waits
+ * for their variance to settle, which a module resting on the floor meets),
+ * low-passes gyro and accelerometer with the firmware's own 2-pole filter at
+ * the driver's cutoffs (80 Hz, 30 Hz at 1 kHz), hands both to the estimator
+ * (estimatorEnqueue) and releases the stabilizer (sensorsWaitDataReady). No
+ * magnetometer, no barometer (imu_sensors.BMP3XX reads 0).
+ */
+#include <string.h>
+
+#include "FreeRTOS.h"
+#include "queue.h"
+#include "semphr.h"
+#include "task.h"
+
+#include "config.h"
+#include "estimator.h"
+#include "filter.h"
+#include "param.h"
+#include "sensors.h"
+#include "static_mem.h"
+#include "system.h"
+#include "usec_time.h"
+
+#include "sitl.h"
+
+#define IMU_RATE_HZ 1000
+#define GYRO_LPF_CUTOFF_HZ 80  /* sensors_bmi088_bmp3xx.c: GYRO_LPF_CUTOFF_FREQ */
+#define ACCEL_LPF_CUTOFF_HZ 30 /* ACCEL_LPF_CUTOFF_FREQ */
+#define BIAS_SAMPLES 512       /* SENSORS_NBR_OF_BIAS_SAMPLES */
+
+static bool isInit;
+static sensorData_t sensorData;
+static Axis3f rawGyro, rawAcc;
+static uint64_t sampleUs;
+static Axis3f gyroBias, gyroSum;
+static int biasSamples;
+static bool calibrated;
+static lpf2pData gyroLpf[3], accLpf[3];
+static uint8_t barometerPresent; /* 0: the simulator has no barometer */
+
+static xQueueHandle accelerometerDataQueue, gyroDataQueue;
+STATIC_MEM_QUEUE_ALLOC(accelerometerDataQueue, 1, sizeof(Axis3f));
+STATIC_MEM_QUEUE_ALLOC(gyroDataQueue, 1, sizeof(Axis3f));
+static SemaphoreHandle_t dataReady;
+static StaticSemaphore_t dataReadyBuffer;
+static TaskHandle_t sensorsTaskHandle;
+
+STATIC_MEM_TASK_ALLOC(sensorsTask, SENSORS_TASK_STACKSIZE);
+
+static void sensorsTask(void *param) {
+  systemWaitStart();
+  measurement_t m;
+  for (;;) {
+    ulTaskNotifyTake(pdTRUE, portMAX_DELAY);
+    sensorData.interruptTimestamp = sampleUs;
+    if (!calibrated) {
+      gyroSum.x += rawGyro.x, gyroSum.y += rawGyro.y, gyroSum.z += rawGyro.z;
+      if (++biasSamples == BIAS_SAMPLES) {
+        gyroBias.x = gyroSum.x / BIAS_SAMPLES, gyroBias.y = gyroSum.y / BIAS_SAMPLES, gyroBias.z = gyroSum.z / BIAS_SAMPLES;
+        calibrated = true;
+      }
+    }
+    const float g[3] = {rawGyro.x - gyroBias.x, rawGyro.y - gyroBias.y, rawGyro.z - gyroBias.z};
+    const float a[3] = {rawAcc.x, rawAcc.y, rawAcc.z};
+    for (int i = 0; i < 3; i++) {
+      sensorData.gyro.axis[i] = lpf2pApply(&gyroLpf[i], g[i]);
+      sensorData.acc.axis[i] = lpf2pApply(&accLpf[i], a[i]);
+    }
+    m.type = MeasurementTypeGyroscope;
+    m.data.gyroscope.gyro = sensorData.gyro;
+    estimatorEnqueue(&m);
+    m.type = MeasurementTypeAcceleration;
+    m.data.acceleration.acc = sensorData.acc;
+    estimatorEnqueue(&m);
+    xQueueOverwrite(accelerometerDataQueue, &sensorData.acc);
+    xQueueOverwrite(gyroDataQueue, &sensorData.gyro);
+    xSemaphoreGive(dataReady);
+  }
+}
+
+void sitlImuSample(const float gyro_dps[3], const float acc_g[3]) {
+  if (!isInit) return;
+  memcpy(rawGyro.axis, gyro_dps, sizeof(rawGyro.axis));
+  memcpy(rawAcc.axis, acc_g, sizeof(rawAcc.axis));
+  sampleUs = usecTimestamp();
+  xTaskNotifyGive(sensorsTaskHandle); /* the data-ready interrupt (from the idle task: never blocks) */
+}
+
+void sensorsInit(void) {
+  if (isInit) return;
+  for (int i = 0; i < 3; i++) {
+    lpf2pInit(&gyroLpf[i], IMU_RATE_HZ, GYRO_LPF_CUTOFF_HZ);
+    lpf2pInit(&accLpf[i], IMU_RATE_HZ, ACCEL_LPF_CUTOFF_HZ);
+  }
+  accelerometerDataQueue = STATIC_MEM_QUEUE_CREATE(accelerometerDataQueue);
+  gyroDataQueue = STATIC_MEM_QUEUE_CREATE(gyroDataQueue);
+  dataReady = xSemaphoreCreateBinaryStatic(&dataReadyBuffer);
+  sensorsTaskHandle = STATIC_MEM_TASK_CREATE(sensorsTask, sensorsTask, SENSORS_TASK_NAME, NULL, SENSORS_TASK_PRI);
+  isInit = true;
+}
+
+bool sensorsTest(void) { return isInit; }
+bool sensorsAreCalibrated(void) { return calibrated; }
+bool sensorsManufacturingTest(void) { return true; }
+
+void sensorsAcquire(sensorData_t *sensors) {
+  sensors->gyro = sensorData.gyro;
+  sensors->acc = sensorData.acc;
+  sensors->interruptTimestamp = sensorData.interruptTimestamp;
+}
+
+void sensorsWaitDataReady(void) { xSemaphoreTake(dataReady, portMAX_DELAY); }
+bool sensorsReadGyro(Axis3f *gyro) { return pdTRUE == xQueueReceive(gyroDataQueue, gyro, 0); }
+bool sensorsReadAcc(Axis3f *acc) { return pdTRUE == xQueueReceive(accelerometerDataQueue, acc, 0); }
+bool sensorsReadMag(Axis3f *mag) { return false; }
+bool sensorsReadBaro(baro_t *baro) { return false; }
+void sensorsSuspend(void) {}
+void sensorsResume(void) {}
+bool isSensorsSuspended(void) { return false; }
+void sensorsSetAccMode(accModes accMode) {}
+
+PARAM_GROUP_START(imu_sensors)
+PARAM_ADD(PARAM_UINT8 | PARAM_RONLY, BMP3XX, &barometerPresent)
+PARAM_GROUP_STOP(imu_sensors)
