@@ -45,9 +45,9 @@ $(LIB): $(CORE_SRC) $(CORE_HDR) Makefile
 	$(CC) $(HOST_CFLAGS) -shared -o $@ $(CORE_SRC) -lm
 
 # the simulator's inner loop: host-only C, with the core's module runtime linked in
-$(SIM_LIB): $(SIM_SRC) $(SIM_HDR) $(CORE_SRC) $(CORE_HDR) Makefile
+$(SIM_LIB): $(SIM_SRC) $(SIM_HDR) $(CORE_SRC) $(CORE_HDR) firmware/sitl/sitl_wire.h Makefile
 	@mkdir -p $(dir $@)
-	$(CC) $(HOST_CFLAGS) -I$(CORE_DIR) -shared -o $@ $(SIM_SRC) $(CORE_SRC) -lm
+	$(CC) $(HOST_CFLAGS) -I$(CORE_DIR) -Ifirmware/sitl -shared -o $@ $(SIM_SRC) $(CORE_SRC) -lm
 
 test: setup arm-toolchain
 	$(VPY) -m pytest

@@ -266,27 +266,52 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     if not 1 <= args.port <= 65535 - len(spec.modules):
         raise CliError(f"--port {args.port}: ports {args.port}..{args.port + len(spec.modules) - 1} must be valid")
     try:
-        bridge = Bridge(spec, imperfections=_imperfections(args), seed=args.seed,
-                        host=args.host, port=args.port, mocap_out=args.mocap_out, requires_arming=not args.no_arming,
-                        fail_rotors=_rotor_failures(args, len(spec.modules)))  # fmt: skip
+        fail_rotors = _rotor_failures(args, len(spec.modules))
+        if args.firmware:
+            from .sim.sitl import FirmwareBridge, FirmwareError
+
+            if args.no_arming:
+                raise CliError("--no-arming: with --firmware the firmware's own supervisor decides (a Bolt: arming required)")
+            try:
+                bridge = FirmwareBridge(spec, Path(args.firmware), imperfections=_imperfections(args), seed=args.seed,
+                                        host=args.host, port=args.port, mocap_out=args.mocap_out,
+                                        fail_rotors=fail_rotors)  # fmt: skip
+            except FirmwareError as e:
+                raise CliError(str(e)) from e
+        else:
+            bridge = Bridge(spec, imperfections=_imperfections(args), seed=args.seed,
+                            host=args.host, port=args.port, mocap_out=args.mocap_out, requires_arming=not args.no_arming,
+                            fail_rotors=fail_rotors)  # fmt: skip
     except OSError as e:
         raise CliError(str(e)) from e
     print(f"hmodquad bridge: {spec.name}, {len(spec.modules)} modules: {','.join(bridge.uris)}"
-          + (f"; mocap to {args.mocap_out}" if args.mocap_out else ""), flush=True)  # fmt: skip
+          + (f"; mocap to {args.mocap_out}" if args.mocap_out else "")
+          + (f"; firmware {args.firmware}" if args.firmware else ""), flush=True)  # fmt: skip
     status = _StatusLine(not args.json)
+    failure = None
     try:
         try:
             bridge.serve(duration_s=args.duration, status=status)
         except KeyboardInterrupt:
             pass  # Ctrl-C or SIGTERM: a clean stop, outputs still written
+        except RuntimeError as e:  # a firmware process died or hung (FirmwareError): stop, say so, keep the log
+            if not args.firmware:
+                raise
+            failure = str(e)
         status.done()
         files = bridge.write_outputs(Path(args.out)) if args.out else []
     finally:
         bridge.close()
     summary = bridge.stats.summary()
-    summary["datagrams_dropped"] = float(sum(e.counters.dropped for e in bridge.endpoints))
-    summary["datagrams_received"] = float(sum(e.counters.received for e in bridge.endpoints))
-    summary["modules"] = [bridge.module_counters(i) for i in range(len(bridge.modules))]
+    if args.firmware:
+        summary["datagrams_received"] = float(getattr(bridge, "datagrams_received", 0))
+        summary["datagrams_dropped"] = 0.0  # the firmware parses them itself
+        if failure:
+            summary["failure"] = failure  # type: ignore[assignment]
+    else:
+        summary["datagrams_dropped"] = float(sum(e.counters.dropped for e in bridge.endpoints))
+        summary["datagrams_received"] = float(sum(e.counters.received for e in bridge.endpoints))
+        summary["modules"] = [bridge.module_counters(i) for i in range(len(bridge.modules))]
     if args.json:
         json.dump(summary, sys.stdout)
         sys.stdout.write("\n")
@@ -296,6 +321,9 @@ def cmd_bridge(args: argparse.Namespace) -> int:
               f"{summary['datagrams_dropped']:.0f} of {summary['datagrams_received']:.0f} datagrams dropped")  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
+    if failure:
+        print(f"hmodquad: error: {failure}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -511,6 +539,8 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--port", type=int, default=19850, help="module i listens on PORT + i (default 19850, cflib's UDP scan)")
     b.add_argument("--mocap-out", help="publish the simulated motion capture as MAVLink ATT_POS_MOCAP, e.g. udpout:127.0.0.1:14550")
     b.add_argument("--no-arming", action="store_true", help="motors spin without platform arming (a CF2; default: the Bolt's arming)")
+    b.add_argument("--firmware", help="the firmware in the loop: a `make sitl` build (build/sitl/hmodquad-sitl), one process "
+                   "per module answering CRTP itself (docs/sitl.md)")  # fmt: skip
     b.add_argument("--duration", type=float, metavar="S", help="stop after this many s of wall-clock time (default: run until Ctrl-C or SIGTERM)")
     _add_world_options(b)
     b.add_argument("--out", help="folder for log.csv, metrics.json and the plots, written when it stops")

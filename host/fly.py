@@ -56,6 +56,7 @@ class FlyOptions:
     mocap_stall_s: float = 0.5  # no pose for this long in flight: abort (the modules fail safe at 0.1 s)
     min_mocap_hz: float = 30.0
     check: bool = True  # evaluate the program against what the rotors can give before uploading it
+    platform_arm_wait_s: float = 3.0  # for every platform to let its motors run after the arming request
 
 
 @dataclass
@@ -198,6 +199,7 @@ def fly(
         commander.sync(sync_s)
         if platform_arm is not None:
             platform_arm(True)
+            _wait_motors_allowed(commander, options.platform_arm_wait_s, say)
         flying = True  # from here a failure lands (LAND disarms a module still waiting to start)
         commander.arm()
         start_us = commander.start(options.start_delay_s)
@@ -252,6 +254,27 @@ def fly(
             )
         )  # fmt: skip
     return report
+
+
+MOTORS_ALLOWED = 0x20  # STATUS flags: the platform lets the motors run (contract 2)
+
+
+def _wait_motors_allowed(commander: Commander, timeout_s: float, say: StatusLine) -> None:
+    """Until every module says its platform lets the motors run. A Bolt's supervisor takes a few of its
+    10 ms steps from the arming request to a state where motors may run (Arming, ReadyToFly); a module armed
+    before that sees its motors stopped and disarms (contract 2)."""
+    say("waiting for the platforms to allow the motors")
+    deadline = time.monotonic() + timeout_s
+    while True:
+        commander.refresh_status()
+        waiting = [i for i in range(commander.n) if not (i in commander.statuses and commander.statuses[i].flags & MOTORS_ALLOWED)]
+        if not waiting:
+            return
+        if time.monotonic() > deadline:
+            i = waiting[0]
+            raise FlightAborted(f"module {i + 1} ({commander.structure.modules[i].name}): its platform did not let the "
+                                f"motors run within {timeout_s:g} s of the arming request")  # fmt: skip
+        commander.pump(0.05)
 
 
 def _set_tumble_check(spec: StructureSpec, program: list[tuple[float, Trajectory]], params: BoardParams,

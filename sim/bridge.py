@@ -145,6 +145,7 @@ class Bridge:
         self._from = C.c_int(0)
         self._wall0, self._sim0 = time.perf_counter(), 0
         self._arrival_us = 0  # the datagram being handled arrived at this simulated time
+        self._last_frame = -1  # the newest mocap frame sent (its time, us)
 
     def _sim_now_us(self) -> int:
         """The wall clock in simulated time: what the world's time should be now."""
@@ -189,7 +190,8 @@ class Bridge:
         w = self.world._w
         wall0, sim0 = time.perf_counter(), int(w.now_us)
         self._wall0, self._sim0 = wall0, sim0
-        last_frame, next_heartbeat, next_drain, next_skew, next_status = -1, sim0, sim0 + 1_000_000, sim0, sim0
+        next_heartbeat, next_drain, next_skew, next_status = sim0, sim0 + 1_000_000, sim0, sim0
+        self._last_frame = -1
         try:
             while not (stop is not None and stop.is_set()):
                 elapsed = time.perf_counter() - wall0
@@ -201,10 +203,7 @@ class Bridge:
                     self.stats.late_us.append(target - int(w.next_step_us))
                 self._advance(target)
                 now = int(w.now_us)
-                pose = self.world.mocap(now)
-                if pose is not None and pose.t_us != last_frame:
-                    last_frame = pose.t_us
-                    self._publish_pose(pose.t_us, pose.pos, pose.quat)
+                self._publish_mocap(now)
                 if self._mav is not None and now >= next_heartbeat:
                     self._mav.mav.heartbeat_send(2, 0, 0, 0, 0)  # MAV_TYPE_QUADROTOR, generic autopilot
                     next_heartbeat = now + 1_000_000
@@ -224,7 +223,7 @@ class Bridge:
                     next_status = now + 1_000_000
                 self.stats.busy_s += time.perf_counter() - busy0
                 # sleep until the next step is due or a module's packet reaches the host, whichever is first
-                due = min(int(w.next_step_us), self._next_uplink_us())
+                due = self._next_due_us()
                 wait = (due - sim0) / 1e6 - (time.perf_counter() - wall0)
                 self._receive(max(0.0, min(wait, 0.002)))
         finally:
@@ -250,6 +249,10 @@ class Bridge:
             while (n := self._lib.hmq_world_host_pop(self._wp, int(w.now_us), self._buf, C.byref(self._from))) > 0:
                 self._send(self._from.value, packet(PLATFORM, 2, self._buf.raw[:n]))
                 self.endpoints[self._from.value].counters.app_out += 1
+
+    def _next_due_us(self) -> int:
+        """When the loop must run the world next (simulated us)."""
+        return min(int(self.world._w.next_step_us), self._next_uplink_us())
 
     def _next_uplink_us(self) -> int:
         radio = self.world._w.radio
@@ -282,6 +285,13 @@ class Bridge:
             self.sockets[module].sendto(data, peer)
         except OSError:
             pass  # the client went away; the next datagram from it sets the peer again
+
+    def _publish_mocap(self, now_us: int) -> None:
+        """The motion capture's newest frame at now_us, if not sent yet."""
+        pose = self.world.mocap(now_us)
+        if pose is not None and pose.t_us != self._last_frame:
+            self._last_frame = pose.t_us
+            self._publish_pose(pose.t_us, pose.pos, pose.quat)
 
     def _publish_pose(self, t_us: int, pos: np.ndarray, quat: np.ndarray) -> None:
         if self._mav is None:

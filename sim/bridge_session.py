@@ -57,11 +57,15 @@ def run_session(
     out: Path | None = None,
     env: dict[str, str] | None = None,
     stop_signal: signal.Signals = signal.SIGINT,
+    firmware: str | None = None,
 ) -> SessionResult:
     """out: folders out/bridge and out/flight for their outputs; env: the processes' environment;
-    stop_signal: what stops the bridge at the end (SIGINT: Ctrl-C)."""
+    stop_signal: what stops the bridge at the end (SIGINT: Ctrl-C); firmware: a `make sitl` build to put in
+    the loop (`hmodquad bridge --firmware`)."""
     base, mav = free_port_base(n_modules), free_port_base(1)
     bridge_cmd = [*CLI, "bridge", structure, "--port", str(base), "--mocap-out", f"udpout:127.0.0.1:{mav}", "--json"]
+    if firmware is not None:
+        bridge_cmd += ["--firmware", firmware]
     fly_cmd = [*CLI, "fly", structure, "--uris", ",".join(f"udp://127.0.0.1:{base + i}" for i in range(n_modules)),
                "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--mocap-latency-ms", "10", "--duration", str(duration_s),
                "--json"]  # fmt: skip

@@ -95,18 +95,19 @@ INCLUDES := -I$(SITL)/include -I$(KCONFIG)/include/generated \
 ARCH := -m32 -msse2 -mfpmath=sse
 COMMON := $(ARCH) -std=gnu11 -g -O2 -fno-pie -fno-strict-aliasing -ffunction-sections -fdata-sections \
   -DCRAZYFLIE_FW -D__firmware__ -DSTM32F4XX -DSTM32F40_41xxx -DHSE_VALUE=8000000 -D__fp16=_Float16 \
-  -include $(AUTOCONF) -include $(SITL)/include/sitl_cpu.h $(INCLUDES)
+  -include $(AUTOCONF) -include $(SITL)/include/sitl_cpu.h $(INCLUDES) $(SITL_EXTRA_CFLAGS)
 FW_CFLAGS := $(COMMON) -Wall -Wmissing-braces -Wdouble-promotion -Wno-pointer-to-int-cast -Wno-int-to-pointer-cast \
   -Wno-unused-variable -Wno-unused-but-set-variable -Wno-unused-const-variable -Wno-pointer-sign -Wno-format \
   -Wno-array-bounds -Wno-stringop-overread -Wno-stringop-overflow -Wno-address-of-packed-member
 # The app and core: -Werror with the board's warnings, as on the board
 APP_CFLAGS := $(COMMON) -Werror -Wall -Wmissing-braces -Wdouble-promotion -fno-math-errno -I$(CORE)
 HW_CFLAGS := $(COMMON) -Werror -Wall -Wextra -Wdouble-promotion -Wno-unused-parameter
-# The POSIX port, unmodified; two of its calls into libc go to the hardware layer: setitimer (the tick comes
-# from simulated time, not a wall-clock timer) and pthread_attr_setstack (each task gets a native stack: the
-# board's word counts are too small for x86-64 frames)
-PORT_CFLAGS := $(FW_CFLAGS) -Dsetitimer=sitl_setitimer -Dgetitimer=sitl_getitimer \
-  -Dpthread_attr_setstack=sitl_pthread_attr_setstack
+# The POSIX port, unmodified; some of its calls into libc go to the hardware layer (sitl_cpu.c): the tick
+# comes from simulated time, not a wall-clock timer (setitimer, sigaction), critical sections need no signal
+# masking (pthread_sigmask: interrupts are raised only by the idle task, see sitl_loop.c), and each task gets
+# a native stack (pthread_attr_setstack: the board's word counts are too small for x86 frames)
+PORT_CFLAGS := $(FW_CFLAGS) -Dsetitimer=sitl_setitimer -Dgetitimer=sitl_getitimer -Dsigaction=sitl_sigaction \
+  -Dpthread_sigmask=sitl_pthread_sigmask -Dpthread_attr_setstack=sitl_pthread_attr_setstack
 
 FW_OBJ := $(patsubst %.c,$(OUT)/fw/%.o,$(FW_SRC) $(RTOS_SRC) $(DSP_SRC)) $(OUT)/fw/version_gen.o
 APP_OBJ := $(patsubst %.c,$(OUT)/app/%.o,$(APP_SRC) $(CORE_SRC))

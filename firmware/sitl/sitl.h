@@ -27,5 +27,6 @@ void sitlRadioReceive(const uint8_t *crtp, uint8_t len);
 /* sitl_cpu.c: the MCU */
 void sitlCpuInit(int module);
 void sitlCpuReset(const char *why) __attribute__((noreturn));
+void sitlRaiseTick(void); /* the SysTick interrupt: the POSIX port's tick handler */
 
 #endif /* SITL_H */

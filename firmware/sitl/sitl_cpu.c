@@ -11,14 +11,20 @@
  * - The system control block and core debug registers (the firmware asks
  *   whether it runs in an interrupt and whether a debugger is attached: no).
  * - A reset (NVIC_SystemReset after an assert): the process ends, saying why.
- * - The SysTick: the POSIX port asks setitimer() for a wall-clock timer; it
- *   gets none, the lockstep raises its tick (sitl_loop.c).
+ * - The SysTick and the interrupt mask: the POSIX port asks setitimer() for a
+ *   wall-clock timer and sigaction() to run its tick handler on SIGALRM; it
+ *   gets no timer, and the lockstep calls that handler at each TICK
+ *   (sitl_loop.c). Interrupts are only ever raised there, by the idle task
+ *   between two of its own calls, so the port's critical sections need not
+ *   mask signals (pthread_sigmask, a system call at every queue operation,
+ *   becomes a no-op; measured: 270 -> 95 us of CPU per tick of an idle module).
  * - Task stacks: the port runs each task on a thread whose stack is the
  *   task's FreeRTOS stack; the board's word counts are too small for x86-64,
  *   so each thread gets its own from a static pool.
  */
 #define _GNU_SOURCE
 #include <pthread.h>
+#include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -86,6 +92,24 @@ int sitl_setitimer(int which, const struct itimerval *value, struct itimerval *o
   (void)value;
   if (old) memset(old, 0, sizeof(*old));
   return 0; /* no wall-clock timer: the bridge's TICK is the SysTick */
+}
+
+static void (*tickHandler)(int);
+
+void sitlRaiseTick(void) {
+  if (tickHandler == NULL) sitlCpuReset("the POSIX port set no tick handler");
+  tickHandler(SIGALRM);
+}
+
+int sitl_sigaction(int signum, const struct sigaction *act, struct sigaction *old) {
+  if (old) memset(old, 0, sizeof(*old));
+  if (signum == SIGALRM && act && act->sa_handler != SIG_IGN && act->sa_handler != SIG_DFL) tickHandler = act->sa_handler;
+  return 0; /* SIGALRM is never raised: the lockstep calls the handler; SIG_RESUME ends the scheduler, never done */
+}
+
+int sitl_pthread_sigmask(int how, const sigset_t *set, sigset_t *old) {
+  if (old) sigemptyset(old);
+  return 0;
 }
 
 int sitl_getitimer(int which, struct itimerval *value) {

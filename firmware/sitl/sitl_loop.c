@@ -6,9 +6,9 @@
  * `wfi` lands here. Here the answer to the last message goes out (the CRTP
  * packets sent meanwhile, then DONE with the motors' ratios) and the next
  * message is read:
- *   TICK   the SysTick: the port's tick handler runs on this thread
- *          (SIGALRM, as its timer would raise it), then the IMU's data-ready
- *          interrupt; the tasks they wake run before this returns
+ *   TICK   the SysTick: the port's tick handler runs on this thread (what
+ *          its SIGALRM would run), then the IMU's data-ready interrupt; the
+ *          tasks they wake run before this returns
  *   RADIO  a CRTP packet from the radio, into the link's queue
  *   LINK   the radio's downlink opens or closes
  * Every task switch happens inside FreeRTOS's own calls on the tasks' own
@@ -134,7 +134,7 @@ void sitlWaitForInterrupt(void) {
       float gyro[3], acc[3];
       memcpy(gyro, m.tick.gyro_dps, sizeof(gyro));
       memcpy(acc, m.tick.acc_g, sizeof(acc));
-      raise(SIGALRM); /* the SysTick: FreeRTOS's tick handler, then whatever it wakes */
+      sitlRaiseTick(); /* the SysTick: FreeRTOS's tick handler, then whatever it wakes */
       sitlImuSample(gyro, acc);
       return;
     }

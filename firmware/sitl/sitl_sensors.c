@@ -2,13 +2,15 @@
  * sitl_sensors.c: the IMU (sensors.h), fed by the bridge's simulated IMU.
  *
  * What the firmware's BMI088 driver does with a sample, done here with the
- * simulator's: on the data-ready interrupt the sensors task (priority
- * SENSORS_TASK_PRI) removes the gyro bias found while still at boot (the mean
+ * simulator's, in the data-ready interrupt itself (the driver has a task for
+ * it because it reads the chip over SPI; nothing is read here, and a task
+ * would cost two thread switches of the POSIX port per sample): remove the
+ * gyro bias found while still at boot (the mean
  * of the first SENSORS_NBR_OF_BIAS_SAMPLES samples; the firmware also waits
  * for their variance to settle, which a module resting on the floor meets),
- * low-passes gyro and accelerometer with the firmware's own 2-pole filter at
- * the driver's cutoffs (80 Hz, 30 Hz at 1 kHz), hands both to the estimator
- * (estimatorEnqueue) and releases the stabilizer (sensorsWaitDataReady). No
+ * low-pass gyro and accelerometer with the firmware's own 2-pole filter at
+ * the driver's cutoffs (80 Hz, 30 Hz at 1 kHz), hand both to the estimator
+ * (estimatorEnqueue), release the stabilizer (sensorsWaitDataReady). No
  * magnetometer, no barometer (imu_sensors.BMP3XX reads 0).
  */
 #include <string.h>
@@ -36,8 +38,7 @@
 
 static bool isInit;
 static sensorData_t sensorData;
-static Axis3f rawGyro, rawAcc;
-static uint64_t sampleUs;
+static volatile bool systemStarted;
 static Axis3f gyroBias, gyroSum;
 static int biasSamples;
 static bool calibrated;
@@ -49,47 +50,41 @@ STATIC_MEM_QUEUE_ALLOC(accelerometerDataQueue, 1, sizeof(Axis3f));
 STATIC_MEM_QUEUE_ALLOC(gyroDataQueue, 1, sizeof(Axis3f));
 static SemaphoreHandle_t dataReady;
 static StaticSemaphore_t dataReadyBuffer;
-static TaskHandle_t sensorsTaskHandle;
 
-STATIC_MEM_TASK_ALLOC(sensorsTask, SENSORS_TASK_STACKSIZE);
-
-static void sensorsTask(void *param) {
-  systemWaitStart();
-  measurement_t m;
-  for (;;) {
-    ulTaskNotifyTake(pdTRUE, portMAX_DELAY);
-    sensorData.interruptTimestamp = sampleUs;
-    if (!calibrated) {
-      gyroSum.x += rawGyro.x, gyroSum.y += rawGyro.y, gyroSum.z += rawGyro.z;
-      if (++biasSamples == BIAS_SAMPLES) {
-        gyroBias.x = gyroSum.x / BIAS_SAMPLES, gyroBias.y = gyroSum.y / BIAS_SAMPLES, gyroBias.z = gyroSum.z / BIAS_SAMPLES;
-        calibrated = true;
-      }
+/* the data-ready interrupt: what the driver's sensors task does with a sample, here (see the top) */
+void sitlImuSample(const float gyro_dps[3], const float acc_g[3]) {
+  if (!isInit || !systemStarted) return; /* the driver's task waits for systemWaitStart() before its first sample */
+  sensorData.interruptTimestamp = usecTimestamp();
+  if (!calibrated) {
+    gyroSum.x += gyro_dps[0], gyroSum.y += gyro_dps[1], gyroSum.z += gyro_dps[2];
+    if (++biasSamples == BIAS_SAMPLES) {
+      gyroBias.x = gyroSum.x / BIAS_SAMPLES, gyroBias.y = gyroSum.y / BIAS_SAMPLES, gyroBias.z = gyroSum.z / BIAS_SAMPLES;
+      calibrated = true;
     }
-    const float g[3] = {rawGyro.x - gyroBias.x, rawGyro.y - gyroBias.y, rawGyro.z - gyroBias.z};
-    const float a[3] = {rawAcc.x, rawAcc.y, rawAcc.z};
-    for (int i = 0; i < 3; i++) {
-      sensorData.gyro.axis[i] = lpf2pApply(&gyroLpf[i], g[i]);
-      sensorData.acc.axis[i] = lpf2pApply(&accLpf[i], a[i]);
-    }
-    m.type = MeasurementTypeGyroscope;
-    m.data.gyroscope.gyro = sensorData.gyro;
-    estimatorEnqueue(&m);
-    m.type = MeasurementTypeAcceleration;
-    m.data.acceleration.acc = sensorData.acc;
-    estimatorEnqueue(&m);
-    xQueueOverwrite(accelerometerDataQueue, &sensorData.acc);
-    xQueueOverwrite(gyroDataQueue, &sensorData.gyro);
-    xSemaphoreGive(dataReady);
   }
+  const float g[3] = {gyro_dps[0] - gyroBias.x, gyro_dps[1] - gyroBias.y, gyro_dps[2] - gyroBias.z};
+  for (int i = 0; i < 3; i++) {
+    sensorData.gyro.axis[i] = lpf2pApply(&gyroLpf[i], g[i]);
+    sensorData.acc.axis[i] = lpf2pApply(&accLpf[i], acc_g[i]);
+  }
+  measurement_t m;
+  m.type = MeasurementTypeGyroscope;
+  m.data.gyroscope.gyro = sensorData.gyro;
+  estimatorEnqueue(&m);
+  m.type = MeasurementTypeAcceleration;
+  m.data.acceleration.acc = sensorData.acc;
+  estimatorEnqueue(&m);
+  xQueueOverwrite(accelerometerDataQueue, &sensorData.acc);
+  xQueueOverwrite(gyroDataQueue, &sensorData.gyro);
+  xSemaphoreGive(dataReady); /* the stabilizer's sensorsWaitDataReady() */
 }
 
-void sitlImuSample(const float gyro_dps[3], const float acc_g[3]) {
-  if (!isInit) return;
-  memcpy(rawGyro.axis, gyro_dps, sizeof(rawGyro.axis));
-  memcpy(rawAcc.axis, acc_g, sizeof(rawAcc.axis));
-  sampleUs = usecTimestamp();
-  xTaskNotifyGive(sensorsTaskHandle); /* the data-ready interrupt (from the idle task: never blocks) */
+/* the sensors task only waits for the system to start, as the driver's does before its first sample */
+STATIC_MEM_TASK_ALLOC(sensorsTask, SENSORS_TASK_STACKSIZE);
+static void sensorsTask(void *param) {
+  systemWaitStart();
+  systemStarted = true;
+  vTaskDelete(NULL);
 }
 
 void sensorsInit(void) {
@@ -101,7 +96,7 @@ void sensorsInit(void) {
   accelerometerDataQueue = STATIC_MEM_QUEUE_CREATE(accelerometerDataQueue);
   gyroDataQueue = STATIC_MEM_QUEUE_CREATE(gyroDataQueue);
   dataReady = xSemaphoreCreateBinaryStatic(&dataReadyBuffer);
-  sensorsTaskHandle = STATIC_MEM_TASK_CREATE(sensorsTask, sensorsTask, SENSORS_TASK_NAME, NULL, SENSORS_TASK_PRI);
+  STATIC_MEM_TASK_CREATE(sensorsTask, sensorsTask, SENSORS_TASK_NAME, NULL, SENSORS_TASK_PRI);
   isInit = true;
 }
 

@@ -364,6 +364,40 @@ void hmq_traj_sample_positions(const struct hmq_traj *t, const double *times, in
 
 unsigned long hmq_world_sizeof(void) { return (unsigned long)sizeof(struct hmq_world); }
 
+/* ---- for a firmware in the loop (hmq_sitl.c): the world without the modules' steps ---- */
+
+void hmq_world_sense_module(struct hmq_world *w, int module, double gyro[3], double accel[3]) {
+  struct hmq_vec g, a;
+  sense(w, module, &g, &a);
+  gyro[0] = g.x, gyro[1] = g.y, gyro[2] = g.z;
+  accel[0] = a.x, accel[1] = a.y, accel[2] = a.z;
+}
+
+uint64_t hmq_world_local_us(const struct hmq_world *w, int module, uint64_t host_us) { return local_us(w, module, host_us); }
+
+double hmq_world_uniform(struct hmq_world *w) { return uniform01(w->rng); }
+
+void hmq_world_physics(struct hmq_world *w, const double *command, double dt_s) {
+  bool any_thrust = false;
+  for (int c = 0; c < w->n_rotors; c++) any_thrust |= command[c] > 0.0;
+  if (w->held && any_thrust) w->held = false;
+  if (!w->held) physics_step(w, command, dt_s);
+}
+
+void hmq_world_log_step(struct hmq_world *w, uint64_t t_us, const double *command, uint8_t mode0, const float ref_pos[3]) {
+  struct hmq_world_step *h = &w->hist[w->hist_head];
+  h->t_us = t_us;
+  memcpy(h->pos, w->pos, sizeof(h->pos));
+  memcpy(h->quat, w->quat, sizeof(h->quat));
+  for (int c = 0; c < w->n_rotors; c++) h->command[c] = (float)command[c];
+  h->att_ref[0] = 1.0f, h->att_ref[1] = h->att_ref[2] = h->att_ref[3] = 0.0f; /* the firmware does not log it */
+  memcpy(h->ref_pos, ref_pos, sizeof(h->ref_pos));
+  h->mode0 = mode0;
+  w->hist_head = (w->hist_head + 1) % HMQ_WORLD_HISTORY;
+  if (w->hist_count < HMQ_WORLD_HISTORY) w->hist_count++;
+  w->total_steps++;
+}
+
 const struct hmq_world_step *hmq_world_at(const struct hmq_world *w, uint64_t t_us) {
   /* newest first: motion capture asks for the recent past */
   for (uint32_t k = 0; k < w->hist_count; k++) {

@@ -134,4 +134,16 @@ void hmq_world_deliver(struct hmq_world *w, struct hmq_module *const *modules, u
 size_t hmq_world_pop_sent(struct hmq_world *w, struct hmq_module *const *modules, uint8_t *out, int *module,
                           uint64_t *at_us);
 
+/*
+ * For a firmware in the loop (hmq_sitl.c), where the modules' steps run in
+ * other processes: module's sensors now (rad/s, m/s^2, its frame, with noise
+ * and bias), its local clock at a host time, one physics step under given
+ * rotor commands (N), and one entry of the step log (t_us: host time).
+ */
+void hmq_world_sense_module(struct hmq_world *w, int module, double gyro[3], double accel[3]);
+uint64_t hmq_world_local_us(const struct hmq_world *w, int module, uint64_t host_us);
+double hmq_world_uniform(struct hmq_world *w); /* [0, 1), from the world's seeded noise */
+void hmq_world_physics(struct hmq_world *w, const double *command, double dt_s);
+void hmq_world_log_step(struct hmq_world *w, uint64_t t_us, const double *command, uint8_t mode0, const float ref_pos[3]);
+
 #endif /* HMQ_WORLD_H */
