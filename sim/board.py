@@ -174,6 +174,13 @@ BOARD_LOGS: tuple[BoardLogVar, ...] = (
 )
 
 
+def board_param_type(p: BoardParamVar) -> int:
+    """The TOC's type byte of a board parameter: its C type, read-only, and its flags."""
+    from .module_vars import PARAM_READ_ONLY, PARAM_TYPES
+
+    return PARAM_TYPES[p.ctype] | PARAM_READ_ONLY | p.flags
+
+
 def motor_ratios(forces: Sequence[float], locked: bool) -> tuple[int, int, int, int]:
     """What motorsSetRatio() gets in controlModeForce: each force clipped to [0, 1] times 65535; 0 when stopped."""
     if locked:

@@ -32,6 +32,7 @@ from hmodquad._native import CoreError
 from hmodquad.runtime import ModuleRuntime
 
 from .board import BOARD_LOGS, BOARD_PARAMS, BOLT_2S, CF2_1S, BoardLogVar, BoardParamVar, BoardState, EmulatedBoard, Platform
+from .board import board_param_type
 from .board import motor_ratios as _motor_ratios
 from .module_vars import LOG_TYPES, LOGS, PARAM_READ_ONLY, PARAM_TYPES, PARAMS, STRUCT_CODES, LogVar, ParamVar
 
@@ -321,7 +322,7 @@ class CrazyflieEndpoint:
 def _param_type(p: ParamVar | BoardParamVar) -> int:
     """The TOC's type byte: the C type, and the read-only and core flags."""
     if isinstance(p, BoardParamVar):
-        return PARAM_TYPES[p.ctype] | PARAM_READ_ONLY | p.flags
+        return board_param_type(p)
     return PARAM_TYPES[p.ctype] | (PARAM_READ_ONLY if p.write is None else 0)
 
 

@@ -132,7 +132,8 @@ LOGS: tuple[LogVar, ...] = (
     # the board's glue counts these: stabilizer steps skipped while a commit held the lock; app-channel
     # packets lost in the app channel's full receive queue, one per packet; replies the CRTP queue had no room
     # for; the delay from a packet's arrival (CRTP rx task) to its hand-over (app task), last and largest;
-    # arrival notes forgotten. A simulated endpoint hands packets straight to the runtime: always 0 here
+    # arrival notes forgotten; keep-alive setpoints posted. A simulated endpoint hands packets straight to the
+    # runtime and has no supervisor: always 0 here
     LogVar("hmqCnt", "lock_skip", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "rx_overflow", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "gated", "uint32_t", lambda s: s.mocap_gated),
@@ -145,4 +146,5 @@ LOGS: tuple[LogVar, ...] = (
     LogVar("hmqCnt", "rx_delay_us", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "rx_dly_max_us", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "notes_lost", "uint32_t", lambda s: 0),
+    LogVar("hmqCnt", "keep_alive", "uint32_t", lambda s: 0),  # the supervisor's keep-alive posts (no supervisor here)
 )

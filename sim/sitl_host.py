@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 from .sitl import FirmwareBridge
 
-PARAM, COMMANDER, LOGGING, SUPERVISOR, PLATFORM, LINKCTRL = 0x2, 0x3, 0x5, 0x9, 0xD, 0xF
+PARAM, COMMANDER, LOGGING, COMMANDER_GENERIC, SUPERVISOR, PLATFORM, LINKCTRL = 0x2, 0x3, 0x5, 0x7, 0x9, 0xD, 0xF
 APP_CHANNEL = 2
 STRUCT = {0x08: "B", 0x09: "H", 0x0A: "I", 0x00: "b", 0x01: "h", 0x02: "i", 0x06: "f"}  # param types (low nibble)
 LOG_STRUCT = {1: "B", 2: "H", 3: "I", 4: "b", 5: "h", 6: "i", 7: "f"}
@@ -39,7 +39,13 @@ class FirmwareTimeout(RuntimeError):
 
 
 class SimTimeLink:
-    """Every firmware process of a FirmwareBridge, driven by a host in this process, in simulated time."""
+    """Every firmware process of a FirmwareBridge, driven by a host in this process, in simulated time.
+
+    Like cflib's link statistics it pings each module every 100 ms (CRTP link echo): the firmware calls a
+    link without a packet for CONFIG_RADIO_ACTIVITY_TIMEOUT_MS (1 s) disconnected, and then drops every log
+    block and flushes its CRTP queues (log.c)."""
+
+    PING_US = 100_000
 
     def __init__(self, bridge: FirmwareBridge) -> None:
         self.bridge = bridge
@@ -50,6 +56,8 @@ class SimTimeLink:
         self._buf = C.create_string_buffer(32)
         self._from = C.c_int(0)
         self.on_step: Callable[[], None] | None = None  # called after every run (e.g. to feed the battery)
+        self.ping = True
+        self._next_ping_us = 0
 
     def now_us(self) -> int:
         return int(self.bridge.world._w.now_us)
@@ -62,13 +70,20 @@ class SimTimeLink:
         b = self.bridge
         b._set_batteries()
         while self.now_us() < until_us:
-            if b._sitl_lib.hmq_sitl_run(b._sp, self._w, until_us) < 0:
+            if self.ping and self.now_us() >= self._next_ping_us:
+                for i in range(self.n):
+                    self.send(i, bytes([header(LINKCTRL, 0)]) + b"\x00")
+                self._next_ping_us = self.now_us() + self.PING_US
+            segment_end = min(until_us, self._next_ping_us) if self.ping else until_us
+            if b._sitl_lib.hmq_sitl_run(b._sp, self._w, segment_end) < 0:
                 b._raise_failure()
             got = False
             while (n := b._sitl_lib.hmq_sitl_host_pop(b._sp, self.now_us(), self._buf, C.byref(self._from))) > 0:
                 data, i = self._buf.raw[:n], self._from.value
                 if data[0] >> 4 == PLATFORM and data[0] & 0x3 == APP_CHANNEL:
                     self.app.append((i, data[1:]))
+                elif data[0] >> 4 == LINKCTRL and data[0] & 0x3 == 0:
+                    pass  # a ping's echo
                 else:
                     self.crtp[i].append(data)
                 got = True
@@ -241,6 +256,10 @@ class CrtpHost:
         """The supervisor's arming request (cflib's send_arming_request); returns whether it answered armed."""
         r = self.request(SUPERVISOR, 1, bytes([0x01, int(armed)]), lambda d: d[:1] == b"\x81")
         return bool(r[2]) if len(r) > 2 else False
+
+    def notify_setpoint_stop(self) -> None:
+        """cflib's send_notify_setpoint_stop: the commander's priority relaxes, any source may set again."""
+        self.link.send(self.module, bytes([header(COMMANDER_GENERIC, 1)]) + struct.pack("<BI", 0, 0))
 
     def send_setpoint(self, roll: float, pitch: float, yawrate: float, thrust: int) -> None:
         """A legacy RPYT setpoint (cflib's cf.commander.send_setpoint): CRTP priority, no answer."""

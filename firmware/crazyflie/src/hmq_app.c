@@ -38,9 +38,10 @@
  * app task therefore posts a setpoint the controller ignores every 100 ms at
  * COMMANDER_PRIORITY_EXTRX, but only while the runtime is stepping (its step
  * ran within KEEPALIVE_STEP_MS) and either the host link is healthy (a packet
- * within the runtime's host_timeout_us) or the runtime is bringing the
- * structure down on its own (FLYING, LANDING, FAILSAFE: its host timeout and
- * failsafes act). A hung app task or a stalled step stops the posts, and the
+ * within the runtime's host_timeout_us) or the runtime is flying the
+ * structure on its own (FLYING, LANDING or FAILSAFE with forces on the
+ * motors: its host timeout and failsafes bring it down), and until the
+ * supervisor has seen it land. A hung app task or a stalled step stops the posts, and the
  * supervisor cuts 2 s later. While posted, the keep-alive locks out every
  * other setpoint source (CRTP setpoints: cfclient, a joystick, cflib's
  * commander; the commander's priority stays EXTRX until a client relaxes it)
@@ -118,6 +119,7 @@ static volatile uint32_t steps;              /* runtime steps taken: the app tas
 static uint32_t rxOverflows, txFails;        /* packets: lost in the app channel's queue; not queued to send */
 static uint32_t rxDelayUs, rxDelayMaxUs;     /* arrival (CRTP rx) to hand-over (app task), last and largest */
 static uint32_t arrivalsLost;                /* arrival notes forgotten: more arrived than both queues hold */
+static uint32_t keepAlives;                  /* keep-alive setpoints posted */
 
 /* app-channel packets as the CRTP rx task saw them arrive, oldest first (a ring, under a critical section) */
 struct arrival {
@@ -219,8 +221,13 @@ static uint64_t arrivalOf(const uint8_t *data, size_t n, uint64_t dequeuedUs) {
 
 /* ---- the app task: the radio side ---- */
 
-static bool runtimeOwnsTheMotors(uint8_t mode) {
-  return mode == HMQ_MODE_FLYING || mode == HMQ_MODE_LANDING || mode == HMQ_MODE_FAILSAFE;
+/* the runtime is flying the structure (its own host timeout and failsafes bring it down): a mode that drives
+ * the motors, and forces on them (a failsafe's last phase, motors off, is not) */
+static bool runtimeFlies(const struct hmq_module_status *s) {
+  bool driving = s->mode == HMQ_MODE_FLYING || s->mode == HMQ_MODE_LANDING || s->mode == HMQ_MODE_FAILSAFE;
+  bool forces = false;
+  for (int i = 0; i < HMQ_ROTORS_PER_MODULE; i++) forces |= s->forces[i] > 0.0f;
+  return driving && forces;
 }
 
 void appMain(void) {
@@ -252,7 +259,7 @@ void appMain(void) {
     struct hmq_limits limits;
     hmq_module_get_limits(&module, &limits);
     xSemaphoreGive(lock);
-    uint8_t mode = status.mode; /* the stabilizer's last snapshot */
+    bool flies = runtimeFlies(&status); /* the stabilizer's last snapshot */
     for (int k = 0; k < count; k++)
       if (appchannelSendDataPacket(out[k], outLen[k]) == 0) txFails++; /* non-blocking: the CRTP queue was full */
     (void)appchannelHasOverflowOccurred(); /* the sticky flag says "some"; the notes above count them */
@@ -264,9 +271,12 @@ void appMain(void) {
     }
     bool stepping = now - lastStepSeen <= M2T(KEEPALIVE_STEP_MS);
     bool hostHealthy = hostSeen && nowUs - lastHostUs <= limits.host_timeout_us;
-    if (stepping && (hostHealthy || runtimeOwnsTheMotors(mode)) && now - lastKeepAlive >= M2T(KEEPALIVE_MS)) {
+    /* after the runtime's own landing or failsafe the supervisor still counts the board as flying for 2 s
+     * (IS_FLYING_HYSTERESIS_THRESHOLD): posts until it has landed, else its watchdog would lock the board */
+    if (stepping && (hostHealthy || flies || supervisorIsFlying()) && now - lastKeepAlive >= M2T(KEEPALIVE_MS)) {
       commanderSetSetpoint(&keepAlive, COMMANDER_PRIORITY_EXTRX);
       lastKeepAlive = now;
+      keepAlives++;
     }
   }
 }
@@ -385,4 +395,5 @@ LOG_ADD(LOG_UINT32, tx_fail, &txFails)
 LOG_ADD(LOG_UINT32, rx_delay_us, &rxDelayUs)
 LOG_ADD(LOG_UINT32, rx_dly_max_us, &rxDelayMaxUs)
 LOG_ADD(LOG_UINT32, notes_lost, &arrivalsLost)
+LOG_ADD(LOG_UINT32, keep_alive, &keepAlives)
 LOG_GROUP_STOP(hmqCnt)

@@ -1,0 +1,449 @@
+"""The real Crazyflie firmware with this project's app and core in the loop (make sitl; docs/sitl.md).
+
+These tests need a crazyflie-firmware checkout in CRAZYFLIE_BASE (they build `make sitl` first) and skip,
+saying so, without one: CI has none. Most run the firmware in simulated time with the host in this process
+(sim/sitl_host.py), so what they assert does not depend on how loaded the machine is; two talk to it as a
+user does, over UDP paced to the wall clock (stock cflib; `hmodquad bridge --firmware` + `hmodquad fly`).
+Each numbered fix is issue 12's: the app's glue, shown in the loop.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hmodquad.protocol as P
+from hmodquad.commander import Commander
+from hmodquad.fly import takeoff_segment
+from hmodquad.presets import preset_structure, preset_trajectory
+from hmodquad.sim.board import BOARD_PARAMS, board_param_type
+from hmodquad.sim.bridge_session import free_port_base, run_session
+from hmodquad.sim.module_vars import LOGS, PARAMS
+from hmodquad.sim.sitl import FirmwareBridge
+from hmodquad.sim.sitl_host import CrtpHost, SimTimeLink, SimTimeTransport
+from hmodquad.sim.world import Imperfections
+from hmodquad.trajectory import Trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+MOTORS_STOPPED = -53  # HMQ_ERR_MOTORS_STOPPED
+INFO_CAN_ARM, INFO_ARMED, INFO_TUMBLED, INFO_LOCKED = 0x1, 0x2, 0x20, 0x40
+BOOT_S = 2.5  # the firmware's start-up and gyro calibration, simulated
+
+
+@pytest.fixture(scope="module")
+def firmware() -> Path:
+    base = os.environ.get("CRAZYFLIE_BASE")
+    if not base:
+        pytest.skip("CRAZYFLIE_BASE is not set: the firmware-in-the-loop tests need a crazyflie-firmware checkout "
+                    "(git clone --recursive; then make sitl CRAZYFLIE_BASE=DIR)")  # fmt: skip
+    proc = subprocess.run(["make", "-s", "sitl", f"CRAZYFLIE_BASE={base}"], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    exe = ROOT / "build" / "sitl" / "hmodquad-sitl"
+    assert exe.is_file()
+    return exe
+
+
+@dataclass
+class Loop:
+    bridge: FirmwareBridge
+    link: SimTimeLink
+    transport: SimTimeTransport
+    hosts: list[CrtpHost]
+
+    def commander(self) -> Commander:
+        return Commander(self.transport, self.bridge.spec, mocap=self.bridge.world.mocap)
+
+    def info(self, i: int) -> int:
+        return self.bridge.supervisor_info(i)
+
+
+@contextmanager
+def loop(firmware: Path, preset: str, imperfections: Imperfections | None = None, tilt_deg: float = 0.0) -> Iterator[Loop]:
+    spec = preset_structure(preset)
+    bridge = FirmwareBridge(spec, firmware, port=free_port_base(len(spec.modules)),
+                            imperfections=imperfections or Imperfections.ideal())  # fmt: skip
+    try:
+        if tilt_deg:  # a structure lying tilted on the floor (about x): what its accelerometers read
+            h = math.radians(tilt_deg) / 2
+            for k, v in enumerate((math.cos(h), math.sin(h), 0.0, 0.0)):
+                bridge.world._w.quat[k] = v
+        link = SimTimeLink(bridge)
+        link.advance(BOOT_S)
+        yield Loop(bridge, link, SimTimeTransport(link), [CrtpHost(link, i) for i in range(link.n)])
+    finally:
+        bridge.close()
+
+
+def take_off(lp: Loop, trajectory: Trajectory, seconds: float, takeoff_s: float = 2.0) -> tuple[Commander, int]:
+    """configure, program, sync, arm the platforms and the modules, start: what hmodquad fly does."""
+    c = lp.commander()
+    c.configure()
+    c.upload_program([(takeoff_s, takeoff_segment(np.zeros(3), trajectory, takeoff_s)), (seconds, trajectory)])
+    c.sync(4.0)
+    assert all(h.arm(True) for h in lp.hosts)
+    c.pump(0.3)  # the supervisor steps to a state where the motors may run
+    c.arm()
+    return c, c.start(0.5)
+
+
+def position_errors(lp: Loop, c: Commander, trajectory: Trajectory, start_us: int, takeoff_s: float, until_s: float) -> np.ndarray:
+    errors = []
+    while (lp.transport.now_us() - start_us) / 1e6 < until_s:
+        c.pump(0.05)
+        tau = (lp.transport.now_us() - start_us) / 1e6 - takeoff_s
+        if tau >= 1.0:
+            pos = np.array(lp.bridge.world.pose_at(lp.transport.now_us())[0])
+            errors.append(np.linalg.norm(pos - trajectory.evaluate(tau).pos))
+    return np.array(errors)
+
+
+# ---- what the firmware serves ----
+
+
+def test_the_firmware_serves_its_own_groups_and_the_apps(firmware: Path) -> None:
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        params, logs = h.params(), h.logs()
+        assert h.get("stabilizer.controller") == 6  # ControllerTypeOot: the app flies
+        assert h.get("supervisor.tmblChckEn") == 1
+        for p in PARAMS:  # every parameter the app declares, with its type (sim/module_vars.py is the bridge's table)
+            assert p.full_name in params, p.full_name
+        for v in LOGS:
+            assert v.full_name in logs, v.full_name
+        decks = {n: e for n, e in params.items() if n.startswith("deck.")}
+        assert {f"deck.{p.name}": board_param_type(p) for p in BOARD_PARAMS} == {n: e.type for n, e in decks.items()}
+        assert all(h.get(n) == 0 for n in decks)  # no deck attached
+        for name in ("pm.vbat", "pm.state", "stabilizer.thrust", "motor.m1", "sys.canfly", "supervisor.info"):
+            assert name in logs, name
+        print(f"firmware TOC: {len(params)} parameters, {len(logs)} log variables")
+
+
+def test_the_emulated_board_says_what_the_firmware_says(firmware: Path) -> None:
+    """supervisor.info and sys.canfly, disarmed and armed, and pm.vbat: the bridge's emulation (sim/board.py)
+    against the firmware's own supervisor and power management."""
+    from hmodquad.sim.board import BOLT_2S, EmulatedBoard
+    from hmodquad.runtime import ModuleRuntime
+
+    board = EmulatedBoard(BOLT_2S, False, lambda: 8.4)
+    status = ModuleRuntime().status()
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        h.log_block(1, ["supervisor.info", "sys.canfly", "pm.vbat", "pm.state", "motor.m1"], 20)
+        lp.link.advance(0.3)
+        fw = h.log_values(1)
+        emulated = board.update(0.0, False, (0, 0, 0, 0), status)
+        assert fw["supervisor.info"] == emulated.info == 0x0201
+        assert fw["sys.canfly"] == int(emulated.can_fly) == 0
+        assert fw["pm.vbat"] == pytest.approx(8.4, abs=1e-5) and fw["pm.state"] == 0 and fw["motor.m1"] == 0
+        assert h.arm(True)
+        lp.link.advance(0.3)
+        fw = h.log_values(1)
+        emulated = board.update(300.0, True, (0, 0, 0, 0), status)
+        assert fw["supervisor.info"] == emulated.info == 0x020A
+        assert fw["sys.canfly"] == int(emulated.can_fly) == 1
+        assert fw["motor.m1"] == 7000  # a Bolt's armed motors idle at powerDist.idleThrust (the emulation has none yet)
+
+
+# ---- flights ----
+
+
+def test_rect6_flies_its_rectangle_through_the_firmware(firmware: Path) -> None:
+    trajectory = preset_trajectory("rect6")
+    with loop(firmware, "rect6", Imperfections()) as lp:
+        c, start = take_off(lp, trajectory, 12.0)
+        err = position_errors(lp, c, trajectory, start, 2.0, 13.5)
+        assert c.modes() == ["flying"] * 4
+        c.land(wait_s=10)
+        assert c.modes() == ["synced"] * 4
+    rmse = float(np.sqrt(np.mean(err**2)))
+    print(f"rect6 through the firmware (default imperfections): {rmse * 1e3:.2f} mm RMSE over {len(err)} samples")
+    assert rmse < 0.05 and len(err) > 150
+
+
+def test_fix1_the_runtime_learns_the_supervisor_stopped_the_motors(firmware: Path) -> None:
+    """A platform disarmed in flight: the module goes to EMERGENCY (motors stopped), and re-arming the platform
+    brings no force back; the others keep flying until the commander lands them."""
+    trajectory = Trajectory(kind="hover", z=1.0)
+    with loop(firmware, "rect5") as lp:
+        c, start = take_off(lp, trajectory, 20.0)
+        c.pump(4.0)
+        assert c.modes() == ["flying", "flying"]
+        lp.hosts[0].arm(False)  # the supervisor: PreFlChecksNotPassed, motors not allowed
+        c.pump(0.2)
+        c.refresh_status()
+        s = c.statuses[0]
+        assert P.MODES[s.mode] == "emergency" and s.last_error == MOTORS_STOPPED and not s.flags & 0x20
+        assert lp.bridge.motor_ratios(0) == (0, 0, 0, 0)
+        lp.hosts[0].arm(True)  # allowed again: forces must not come back by themselves
+        c.pump(0.5)
+        c.refresh_status()
+        assert P.MODES[c.statuses[0].mode] == "emergency" and c.statuses[0].flags & 0x20
+        assert lp.bridge.motor_ratios(0) == (7000,) * 4  # only the supervisor's idle
+        assert P.MODES[c.statuses[1].mode] == "flying"
+
+
+def test_fix1_the_preflight_timeout_disarms_an_armed_module(firmware: Path) -> None:
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        assert h.set("supervisor.prefltTimeout", 500) == 500
+        c = lp.commander()
+        c.configure()
+        c.upload_program([(5.0, Trajectory(kind="hover", z=1.0))])
+        c.sync(3.0)
+        assert h.arm(True)
+        c.pump(0.05)
+        c.arm()
+        c.refresh_status()
+        assert c.modes() == ["armed"]
+        c.pump(1.0)  # never started: the supervisor's preflight timeout (0.5 s) disarms the platform
+        c.refresh_status()
+        assert c.modes() == ["synced"] and not c.statuses[0].flags & 0x20
+        assert not lp.info(0) & INFO_ARMED
+
+
+def _log(lp: Loop, block: int, seconds: float = 0.05) -> dict[str, float]:
+    lp.link.advance(seconds)
+    values = lp.hosts[0].log_values(block)
+    assert values is not None
+    return values
+
+
+def test_fix2_the_keep_alive_runs_only_while_the_host_link_is_healthy(firmware: Path) -> None:
+    """Without a host there is no keep-alive and the firmware's commander takes CRTP setpoints; while the host
+    talks to the module the app posts one every 100 ms at EXTRX priority, which locks CRTP setpoints out;
+    once the host has been silent for the runtime's host timeout (1 s) the posts stop, so the supervisor's
+    commander watchdog protects the board again."""
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        assert h.arm(True)  # a Bolt: setpoints only count once it can fly
+        h.log_block(2, ["ctrltarget.roll", "hmqCnt.keep_alive"], 20)
+        h.send_setpoint(10.0, 0.0, 0.0, 0)
+        v = _log(lp, 2)
+        assert v["ctrltarget.roll"] == pytest.approx(10.0) and v["hmqCnt.keep_alive"] == 0  # no host
+        c = lp.commander()
+        c.configure()
+        c.pump(1.0)  # the host link is healthy: about ten posts
+        posted = _log(lp, 2)["hmqCnt.keep_alive"]
+        assert 8 <= posted <= 13
+        h.send_setpoint(20.0, 0.0, 0.0, 0)
+        assert _log(lp, 2)["ctrltarget.roll"] == pytest.approx(0.0)  # locked out: the keep-alive's setpoint stands
+        silent = _log(lp, 2, 1.2)["hmqCnt.keep_alive"]  # the host falls silent: posts for 1 s more, then none
+        assert silent <= posted + 12
+        assert _log(lp, 2, 2.0)["hmqCnt.keep_alive"] == silent
+
+
+def test_fix2_a_host_that_dies_in_flight_leaves_the_runtime_flying_down_unlocked(firmware: Path) -> None:
+    """The runtime owns the motors in flight: its keep-alive goes on while it fails safe (hold, blind descent)
+    and until the supervisor has seen it land, so the supervisor's watchdog never locks the board; then the
+    posts stop. The structure ends on the floor, motors at the supervisor's idle."""
+    with loop(firmware, "rect5") as lp:
+        c, _ = take_off(lp, Trajectory(kind="hover", z=0.8), 20.0)
+        c.pump(4.0)
+        assert c.modes() == ["flying", "flying"]
+        lp.hosts[0].log_block(5, ["hmqCnt.keep_alive", "hmq.mode"], 50)
+        posts = []
+        for _ in range(80):  # 8 s with no packet from the host: no beacon, no pose, no request
+            lp.link.advance(0.1)
+            assert not any(lp.info(i) & INFO_LOCKED for i in range(2))
+            posts.append(lp.hosts[0].log_values(5)["hmqCnt.keep_alive"])
+        assert posts[45] - posts[5] >= 35  # the runtime fails safe on its own (hold 1 s, descent 3 s): posts go on
+        # down, motors off (about 4.1 s), and 2 s later landed for the supervisor too: the posts stopped
+        assert posts[-1] == posts[-10]
+        assert lp.bridge.world._w.on_ground
+        assert all(lp.bridge.motor_ratios(i) == (7000,) * 4 for i in range(2))  # the runtime stopped: idle only
+
+
+class _Boards:
+    """hmodquad fly's view of the boards (fly.BoardParams) over the CRTP host: written, then read back."""
+
+    def __init__(self, hosts: list[CrtpHost]) -> None:
+        self.hosts = hosts
+
+    def has_param(self, module: int, name: str) -> bool:
+        return name in self.hosts[module].params()
+
+    def set_param(self, module: int, name: str, value: float) -> float:
+        from hmodquad.cflib_transport import ParamError
+
+        self.hosts[module].set(name, value)
+        kept = self.hosts[module].get(name)
+        if kept != value:
+            raise ParamError(f"module {module + 1}: {name} = {value:g} was refused; the module keeps {kept:g}")
+        return kept
+
+
+def test_fix3_fly_sets_the_tumble_check_the_program_needs(firmware: Path) -> None:
+    from hmodquad.fly import _set_tumble_check
+
+    with loop(firmware, "rect6") as lp:
+        boards = _Boards(lp.hosts)
+        steep = [(4.0, Trajectory(kind="hover", z=1.0, roll=math.radians(60)))]
+        said = _set_tumble_check(lp.bridge.spec, steep, boards, print)
+        assert said.startswith("tumble check off") and all(h.get("supervisor.tmblChckEn") == 0 for h in lp.hosts)
+        level = [(4.0, preset_trajectory("rect6"))]
+        assert _set_tumble_check(lp.bridge.spec, level, boards, print).startswith("tumble check on")
+        assert all(h.get("supervisor.tmblChckEn") == 1 for h in lp.hosts)
+
+
+@pytest.mark.parametrize("check", [1, 0])
+def test_fix3_the_supervisors_tumble_check_acts_beyond_60_degrees(firmware: Path, check: int) -> None:
+    """A structure held at 70 deg (its accelerometers read 0.34 g along z): with the check on the supervisor
+    calls it tumbled and refuses to arm; off, it arms. What fly's decision turns on or off."""
+    with loop(firmware, "helix4", tilt_deg=70.0) as lp:
+        h = lp.hosts[0]
+        h.set("supervisor.tmblChckEn", check)
+        lp.link.advance(1.5)
+        assert bool(lp.info(0) & INFO_TUMBLED) is bool(check)
+        assert h.arm(True) is (not check)
+
+
+def test_fix4_a_refused_write_echoes_the_value_written_and_reads_back_the_kept_one(firmware: Path) -> None:
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        kept = h.get("hmqGain.kp_x")
+        assert h.set("hmqGain.kp_x", -1.0) == -1.0  # param_logic.c: the echo, before the app's callback refuses
+        assert h.get("hmqGain.kp_x") == kept
+        from hmodquad.cflib_transport import ParamError
+
+        with pytest.raises(ParamError, match="was refused; the module keeps"):
+            _Boards(lp.hosts).set_param(0, "hmqGain.kp_x", -1.0)
+
+
+def test_fix5_packets_are_stamped_where_they_arrive_and_the_delay_is_logged(firmware: Path) -> None:
+    """The platform service task (priority 0) hands app-channel packets to the app task: the app measures the
+    delay from the CRTP rx task's stamp, and the clock is fed the arrival stamps."""
+    with loop(firmware, "rect5", Imperfections()) as lp:
+        h = lp.hosts[0]
+        h.log_block(3, ["hmqCnt.rx_delay_us", "hmqCnt.rx_dly_max_us", "hmqCnt.notes_lost", "hmqCnt.rx_overflow"], 50)
+        c = lp.commander()
+        c.configure()
+        report = c.sync(4.0)
+        lp.link.advance(0.1)
+        v = h.log_values(3)
+        print(f"arrival -> app task: last {v['hmqCnt.rx_delay_us']} us, max {v['hmqCnt.rx_dly_max_us']} us; "
+              f"clock skew {report.skew_us:.0f} us")  # fmt: skip
+        # the loop's CPU takes no simulated time, so the platform task hands each packet on at once: what the
+        # board adds (its priority-0 wait behind the stabilizer and estimator) reads 0 here; the notes matched
+        assert 0 <= v["hmqCnt.rx_dly_max_us"] <= 1000
+        assert v["hmqCnt.notes_lost"] == 0 and v["hmqCnt.rx_overflow"] == 0
+        assert all(report.synced) and report.skew_us < 500
+
+
+def test_fix6_failed_sends_are_counted_one_per_packet(firmware: Path) -> None:
+    """The radio takes nothing for a while: every reply the app could not queue is counted, and the replies
+    that arrive plus those counted are the requests sent."""
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        assert h.set("hmqLimit.status_us", 0) == 0  # no unsolicited status: one reply per request
+        h.log_block(4, ["hmqCnt.tx_fail", "hmqCnt.rx_ok", "hmqCnt.rx_overflow"], 50)
+        lp.link.advance(0.2)
+        before = h.log_values(4)
+        lp.bridge.set_downlink(0, False)
+        requests = 300
+        for _ in range(requests):
+            lp.transport.send(0, P.StatusRequest().encode())
+            lp.link.advance(0.002)
+        lp.bridge.set_downlink(0, True)
+        replies = 0
+        for _ in range(20):
+            replies += sum(1 for _, pkt in lp.transport.receive(0.05) if P.decode(pkt).__class__ is P.Status)
+        v = h.log_values(4)
+        failed = v["hmqCnt.tx_fail"] - before["hmqCnt.tx_fail"]
+        print(f"{requests} status requests with the downlink closed: {replies} replies, {failed} sends failed")
+        assert failed > 0 and replies + failed == requests
+        assert v["hmqCnt.rx_ok"] - before["hmqCnt.rx_ok"] == requests and v["hmqCnt.rx_overflow"] == 0
+
+
+# ---- as a user runs it: stock cflib and hmodquad fly over UDP, paced to the wall clock ----
+
+
+def test_stock_cflib_sees_the_firmwares_parameters_and_logs_over_udp(firmware: Path, tmp_path: Path) -> None:
+    from cflib.crazyflie import Crazyflie
+    from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+
+    from hmodquad.cflib_transport import CflibTransport, ParamError, _init_drivers
+
+    _init_drivers()
+    b = FirmwareBridge(preset_structure("helix4"), firmware, port=free_port_base(1), imperfections=Imperfections.ideal())
+    stop = threading.Event()
+    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
+    thread.start()
+    try:
+        time.sleep(BOOT_S)
+        with SyncCrazyflie(b.uris[0], cf=Crazyflie(rw_cache=str(tmp_path))) as scf:
+            deadline = time.monotonic() + 60
+            while not scf.is_params_updated() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            cf = scf.cf
+            assert int(cf.param.get_value("stabilizer.controller")) == 6
+            assert int(cf.param.get_value("supervisor.tmblChckEn")) == 1
+            assert set(cf.param.values["deck"]) == {p.name for p in BOARD_PARAMS}
+            for name in ("pm.vbat", "supervisor.info", "hmq.mode", "hmqEst.z", "hmqCnt.rx_delay_us"):
+                assert cf.log.toc.get_element_by_complete_name(name) is not None, name
+        transport = CflibTransport(b.uris, cache_dir=tmp_path)
+        try:
+            with pytest.raises(ParamError, match="hmqGain.kp_x = -1 was refused; the module keeps 6"):
+                transport.set_param(0, "hmqGain.kp_x", -1.0)
+        finally:
+            transport.close()
+    finally:
+        stop.set()
+        thread.join(10)
+        b.close()
+
+
+def test_firmware_processes_die_with_the_bridge(firmware: Path) -> None:
+    """Ctrl-C (a clean stop), SIGTERM and SIGKILL: no firmware process outlives its bridge."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        cmd = [sys.executable, "-m", "hmodquad.cli", "bridge", "rect5", "--firmware", str(firmware),
+               "--port", str(free_port_base(2)), "--json"]  # fmt: skip
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+        try:
+            assert proc.stdout is not None and proc.stdout.readline().startswith("hmodquad bridge:")
+            time.sleep(1.0)
+            children = [int(p) for p in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()]
+            assert len(children) == 2
+            proc.send_signal(sig)
+            proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        deadline = time.monotonic() + 5
+        while any(Path(f"/proc/{c}").exists() and "zombie" not in _state(c) for c in children) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(Path(f"/proc/{c}").exists() and "zombie" not in _state(c) for c in children), sig
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/status").read_text().split("State:")[1].split("\n")[0]
+    except (OSError, IndexError):
+        return "gone"
+
+
+def test_hmodquad_fly_lands_rect6_through_the_firmware_over_udp(firmware: Path, tmp_path: Path) -> None:
+    """The issue's done-when: `hmodquad bridge rect6 --firmware` and `hmodquad fly rect6`, two processes, stock
+    cflib between them. Paced to the wall clock: four firmware processes need about 0.8 of a core (measured
+    idle); a machine too loaded to give it makes the bridge fall behind and the modules fail safe."""
+    env = {**os.environ, "HOME": str(tmp_path)}
+    session = run_session("rect6", 4, 22.0, out=tmp_path, env=env, firmware=str(firmware))
+    print(json.dumps({k: session.bridge.get(k) for k in ("late_p99_us", "late_max_us", "headroom")}))
+    assert session.fly_returncode == 0, session.fly_stderr[-2000:]
+    assert session.flight["outcome"] == "landed"
+    assert session.flight["pos_rmse_m"] < 0.05, session.flight
+    assert session.bridge_returncode == 0, session.bridge_stderr[-2000:]
