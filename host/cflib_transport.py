@@ -159,7 +159,8 @@ class CflibTransport:
 
     def has_param(self, module: int, name: str) -> bool:
         toc = self.cfs[module].param.toc
-        return toc is not None and toc.get_element_by_complete_name(name) is not None
+        group, _, short = name.partition(".")
+        return toc is not None and short in toc.toc.get(group, {})  # (cflib's lookup by name prints a miss)
 
     def set_param(self, module: int, name: str, value: float, timeout_s: float = 2.0) -> float:
         """Write a parameter, then read it back from the module; returns the value in effect.

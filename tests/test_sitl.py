@@ -39,7 +39,7 @@ from hmodquad.sim.world import Imperfections
 from hmodquad.trajectory import Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
-MOTORS_STOPPED = -53  # HMQ_ERR_MOTORS_STOPPED
+MOTORS_STOPPED = -54  # HMQ_ERR_MOTORS_STOPPED
 INFO_CAN_ARM, INFO_ARMED, INFO_TUMBLED, INFO_LOCKED = 0x1, 0x2, 0x20, 0x40
 BOOT_S = 2.5  # the firmware's start-up and gyro calibration, simulated
 
@@ -186,7 +186,7 @@ def test_fix1_the_runtime_learns_the_supervisor_stopped_the_motors(firmware: Pat
         c.pump(0.2)
         c.refresh_status()
         s = c.statuses[0]
-        assert P.MODES[s.mode] == "emergency" and s.last_error == MOTORS_STOPPED and not s.flags & 0x20
+        assert P.MODES[s.mode] == "emergency" and s.safety_reason == MOTORS_STOPPED and not s.flags & 0x20
         assert lp.bridge.motor_ratios(0) == (0, 0, 0, 0)
         lp.hosts[0].arm(True)  # allowed again: forces must not come back by themselves
         c.pump(0.5)
@@ -438,8 +438,9 @@ def _state(pid: int) -> str:
 
 def test_hmodquad_fly_lands_rect6_through_the_firmware_over_udp(firmware: Path, tmp_path: Path) -> None:
     """The issue's done-when: `hmodquad bridge rect6 --firmware` and `hmodquad fly rect6`, two processes, stock
-    cflib between them. Paced to the wall clock: four firmware processes need about 0.8 of a core (measured
-    idle); a machine too loaded to give it makes the bridge fall behind and the modules fail safe."""
+    cflib between them. Paced to the wall clock: four firmware processes and the bridge need about 0.65 of a
+    core (measured on the ground); a machine too loaded to give it makes the bridge fall behind and the modules
+    fail safe (docs/sitl.md, Load)."""
     env = {**os.environ, "HOME": str(tmp_path)}
     session = run_session("rect6", 4, 22.0, out=tmp_path, env=env, firmware=str(firmware))
     print(json.dumps({k: session.bridge.get(k) for k in ("late_p99_us", "late_max_us", "headroom")}))

@@ -5,7 +5,8 @@
 #   make -f firmware/sitl/Makefile CRAZYFLIE_BASE=DIR OUT=build/sitl      (the top Makefile's `make sitl`)
 #
 # Out of tree: everything built goes under $(OUT); the checkout is only read (its Kconfig runs with
-# KBUILD_OUTPUT=$(OUT)/kconfig, its version template writes $(OUT)/fw/version_gen.c).
+# KBUILD_OUTPUT=$(OUT)/kconfig, its version template writes $(OUT)/fw/version_gen.c). One line per file
+# ("  CC file"); every compiler warning and error shows in full.
 
 CRAZYFLIE_BASE ?=
 OUT ?= build/sitl
@@ -118,38 +119,45 @@ all: $(EXE)
 
 $(OUT)/fw/vendor/FreeRTOS/portable/ThirdParty/GCC/Posix/port.o: $(B)/vendor/FreeRTOS/portable/ThirdParty/GCC/Posix/port.c $(AUTOCONF)
 	@mkdir -p $(dir $@)
-	$(CC) $(PORT_CFLAGS) -MMD -c -o $@ $<
+	@echo "  CC $<"
+	@$(CC) $(PORT_CFLAGS) -MMD -c -o $@ $<
 	@$(SITL)/tables.sh $@
 
 $(OUT)/fw/%.o: $(B)/%.c $(AUTOCONF)
 	@mkdir -p $(dir $@)
-	$(CC) $(FW_CFLAGS) -MMD -c -o $@ $<
+	@echo "  CC $<"
+	@$(CC) $(FW_CFLAGS) -MMD -c -o $@ $<
 	@$(SITL)/tables.sh $@
 
 $(OUT)/fw/version_gen.c: $(B)/src/utils/src/version.vtpl
 	@mkdir -p $(dir $@)
-	$(PYTHON) $(B)/tools/make/versionTemplate.py --crazyflie-base $(B) $< $@
+	@$(PYTHON) $(B)/tools/make/versionTemplate.py --crazyflie-base $(B) $< $@
 
 $(OUT)/fw/version_gen.o: $(OUT)/fw/version_gen.c $(AUTOCONF)
-	$(CC) $(FW_CFLAGS) -c -o $@ $<
+	@echo "  CC $<"
+	@$(CC) $(FW_CFLAGS) -c -o $@ $<
 	@$(SITL)/tables.sh $@
 
 $(OUT)/app/%.o: %.c $(AUTOCONF)
 	@mkdir -p $(dir $@)
-	$(CC) $(APP_CFLAGS) -MMD -c -o $@ $<
+	@echo "  CC $<"
+	@$(CC) $(APP_CFLAGS) -MMD -c -o $@ $<
 	@$(SITL)/tables.sh $@
 
 $(OUT)/hw/%.o: %.c $(AUTOCONF)
 	@mkdir -p $(dir $@)
-	$(CC) $(HW_CFLAGS) -MMD -c -o $@ $<
+	@echo "  CC $<"
+	@$(CC) $(HW_CFLAGS) -MMD -c -o $@ $<
 	@$(SITL)/tables.sh $@
 
 $(OUT)/hw/%.o: %.S
 	@mkdir -p $(dir $@)
-	$(CC) $(ARCH) -c -o $@ $<
+	@echo "  AS $<"
+	@$(CC) $(ARCH) -c -o $@ $<
 
 $(EXE): $(FW_OBJ) $(APP_OBJ) $(HW_OBJ) $(SITL)/sitl.ld
-	$(CC) $(ARCH) -no-pie -o $@ $(FW_OBJ) $(APP_OBJ) $(HW_OBJ) -Wl,-T,$(SITL)/sitl.ld -Wl,--gc-sections -lpthread -lm
+	@echo "  LD $@"
+	@$(CC) $(ARCH) -no-pie -o $@ $(FW_OBJ) $(APP_OBJ) $(HW_OBJ) -Wl,-T,$(SITL)/sitl.ld -Wl,--gc-sections -lpthread -lm
 	@echo "sitl: built $@"
 
 -include $(DEPS)
