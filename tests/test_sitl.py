@@ -176,21 +176,23 @@ def test_rect6_flies_its_rectangle_through_the_firmware(firmware: Path) -> None:
 
 def test_fix1_the_runtime_learns_the_supervisor_stopped_the_motors(firmware: Path) -> None:
     """A platform disarmed in flight: the module goes to EMERGENCY (motors stopped), and re-arming the platform
-    brings no force back; the others keep flying until the commander lands them."""
+    brings no force back; the other module keeps flying. With half its rotors stopped rect5 turns over within
+    about 0.3 s of the disarm (then the supervisors see it tumble and crash), so the checks come before that."""
     trajectory = Trajectory(kind="hover", z=1.0)
     with loop(firmware, "rect5") as lp:
         c, start = take_off(lp, trajectory, 20.0)
         c.pump(4.0)
         assert c.modes() == ["flying", "flying"]
         lp.hosts[0].arm(False)  # the supervisor: PreFlChecksNotPassed, motors not allowed
-        c.pump(0.2)
+        c.pump(0.1)
         c.refresh_status()
         s = c.statuses[0]
         assert P.MODES[s.mode] == "emergency" and s.safety_reason == MOTORS_STOPPED and not s.flags & 0x20
         assert lp.bridge.motor_ratios(0) == (0, 0, 0, 0)
-        lp.hosts[0].arm(True)  # allowed again: forces must not come back by themselves
-        c.pump(0.5)
+        assert lp.hosts[0].arm(True)  # allowed again: forces must not come back by themselves
+        c.pump(0.1)
         c.refresh_status()
+        assert lp.info(0) & INFO_ARMED and not lp.info(0) & INFO_TUMBLED
         assert P.MODES[c.statuses[0].mode] == "emergency" and c.statuses[0].flags & 0x20
         assert lp.bridge.motor_ratios(0) == (7000,) * 4  # only the supervisor's idle
         assert P.MODES[c.statuses[1].mode] == "flying"
