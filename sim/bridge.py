@@ -123,6 +123,7 @@ class Bridge:
         for i, e in enumerate(self.endpoints):
             self._lock_motors(i, not e.platform_armed)
         self.sockets: list[socket.socket] = []
+        self._mav = None  # before the sockets: close() after a failed bind reads it
         try:
             for i in range(len(spec.modules)):
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -134,7 +135,6 @@ class Bridge:
             raise OSError(f"cannot bind UDP {host}:{port + len(self.sockets)} for module {len(self.sockets) + 1}: {e}") from e
         self.peers: list[tuple[str, int] | None] = [None] * len(spec.modules)
         self.uris = [f"udp://{host}:{port + i}" for i in range(len(spec.modules))]
-        self._mav = None
         if mocap_out:
             from pymavlink import mavutil
 

@@ -103,6 +103,23 @@ def test_names_fit_the_firmware_limit_and_are_unique() -> None:
         assert len(v.group) + len(v.name) + 1 <= NAME_LIMIT, v.full_name
 
 
+def test_a_port_in_use_is_named_in_one_line_with_exit_2() -> None:
+    """The second module's port taken: the bridge says which and exits 2 (close() after a failed bind once
+    raised AttributeError on the MAVLink socket not made yet)."""
+    base = free_port_base(2)
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", base + 1))
+    try:
+        with pytest.raises(OSError, match=f"cannot bind UDP 127.0.0.1:{base + 1} for module 2"):
+            Bridge(preset_structure("rect5"), port=base)
+        proc = subprocess.run([sys.executable, "-m", "hmodquad.cli", "bridge", "rect5", "--port", str(base)],
+                              capture_output=True, text=True, timeout=60)  # fmt: skip
+    finally:
+        taken.close()
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"127.0.0.1:{base + 1}" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
 def test_platform_arming_gates_the_motors_and_the_floor_holds_the_structure() -> None:
     b = Bridge(preset_structure("rect5"), port=free_port_base(2), imperfections=Imperfections.ideal())
     try:
