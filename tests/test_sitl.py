@@ -34,7 +34,7 @@ from hmodquad.sim.board import BOARD_PARAMS, board_param_type
 from hmodquad.sim.bridge_session import free_port_base, run_session
 from hmodquad.sim.module_vars import LOGS, PARAMS
 from hmodquad.sim.sitl import FirmwareBridge
-from hmodquad.sim.sitl_host import CrtpHost, SimTimeLink, SimTimeTransport
+from hmodquad.sim.sitl_host import LOGGING, CrtpHost, SimTimeLink, SimTimeTransport, header
 from hmodquad.sim.world import Imperfections
 from hmodquad.trajectory import Trajectory
 
@@ -406,6 +406,33 @@ def test_stock_cflib_sees_the_firmwares_parameters_and_logs_over_udp(firmware: P
         stop.set()
         thread.join(10)
         b.close()
+
+
+def test_log_blocks_survive_the_link_dropping_and_coming_back(firmware: Path) -> None:
+    """A host that goes silent for more than the firmware's 1 s link timeout (cflib disconnecting) and comes back,
+    again and again, with several 10 ms blocks running: log.c resets its blocks each time while runs of them are
+    still queued on the worker; on Linux such a stale run read address 0 and killed the module (SIGSEGV), on the
+    board it reads the flash alias (firmware/sitl/sitl_log_guard.c drops it, as the board's outcome)."""
+    names = [["stabilizer.roll", "stabilizer.pitch", "stabilizer.yaw"], ["pm.vbat", "motor.m1"],
+             ["stateEstimate.x", "stateEstimate.z"], ["supervisor.info", "sys.canfly"]]  # fmt: skip
+    cycles = 8
+    with loop(firmware, "rect5") as lp:
+        h = lp.hosts[0]
+        for cycle in range(cycles):
+            for k, block in enumerate(names):
+                h.log_block(k + 1, block, 10)
+            for k in range(len(names)):  # restarted in one go, their timers fire in the same tick (as cflib's do)
+                lp.link.send(0, bytes([header(LOGGING, 1), 3, k + 1, 1]))
+            lp.link.advance(0.3)
+            h._log_data.clear()
+            lp.link.advance(0.1)
+            assert all(h.log_values(k + 1) is not None for k in range(len(names))), f"cycle {cycle}"
+            lp.link.ping = False  # silence: the firmware calls the link down after 1 s and resets its logging
+            lp.link.advance(1.5)
+            lp.link.ping = True
+            lp.link.advance(0.1)
+        assert all(p.poll() is None for p in lp.bridge._procs)
+    print(f"{cycles} link drops with {len(names)} blocks at 10 ms: every module alive, logging restarted each time")
 
 
 def test_firmware_processes_die_with_the_bridge(firmware: Path) -> None:

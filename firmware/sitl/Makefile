@@ -157,7 +157,8 @@ $(OUT)/hw/%.o: %.S
 
 $(EXE): $(FW_OBJ) $(APP_OBJ) $(HW_OBJ) $(SITL)/sitl.ld
 	@echo "  LD $@"
-	@$(CC) $(ARCH) -no-pie -o $@ $(FW_OBJ) $(APP_OBJ) $(HW_OBJ) -Wl,-T,$(SITL)/sitl.ld -Wl,--gc-sections -lpthread -lm
+	@$(CC) $(ARCH) -no-pie -o $@ $(FW_OBJ) $(APP_OBJ) $(HW_OBJ) -Wl,-T,$(SITL)/sitl.ld -Wl,--gc-sections \
+	  -Wl,--wrap=workerSchedule -Wl,--wrap=crtpReset -lpthread -lm  # sitl_log_guard.c
 	@echo "sitl: built $@"
 
 -include $(DEPS)
