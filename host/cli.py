@@ -107,10 +107,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
         raise CliError(f"--duration must be more than 1 s (metrics start after 1 s), got {seconds:g}")
     if not args.force:
         _check_feasible(structure, [(0.0, trajectory)], seconds)
-    failures = _rotor_failures(args, len(spec.modules))
+    failures = _rotor_failures(args, len(spec.modules), seconds)
     progress = _Progress(f"sim {title}", seconds, not args.json)
+    if not 1 <= args.radios <= min(8, len(spec.modules)):
+        raise CliError(f"--radios {args.radios}: 1 to {min(8, len(spec.modules))} for {len(spec.modules)} modules")
+    if not 1.0 <= args.pose_hz <= 500.0:
+        raise CliError(f"--pose-hz must be within 1..500 Hz, got {args.pose_hz:g}")
     link = _sim_link(args)
-    imperfections, gains = _imperfections(args), _gains(args)
+    if "can" not in link:
+        link.update(radios=args.radios, broadcast=not args.unicast, pose_hz=args.pose_hz)
+    imperfections, gains = _check_actuators(_imperfections(args), spec), _gains(args)
     interrupted: BaseException | None = None
     try:
         result = run(spec, trajectory, seconds, imperfections=imperfections,
@@ -119,6 +125,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         result, interrupted = e.result, e.__cause__
         seconds = result.metrics["flown_s"]
     progress.done()
+    if result.can_log_error:
+        print(f"hmodquad: warning: the CAN log {args.can_log} stopped: {result.can_log_error}", file=sys.stderr)
     files = write_outputs(result, Path(args.out), title) if args.out else []
     if args.json:
         json.dump(result.metrics, sys.stdout)
@@ -133,9 +141,22 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(f"  real-time factor {m['realtime_factor']:.1f}, modules ended {', '.join(result.modes)}")
         if "can" in link:
             _print_can_sim(m)
+        elif "clock_skew_p99_us" in m:
+            print(f"  clocks: modules apart by {m['clock_skew_p50_us']:.0f} / {m['clock_skew_p99_us']:.0f} us "
+                  f"(p50 / p99), off the host by {m['clock_host_offset_p99_us']:.0f} us p99; poses "
+                  f"{m.get('pose_age_p50_ms', float('nan')):.1f} ms old on arrival (p50)")  # fmt: skip
         for module, rotor, t in failures:
             print(f"  module {module + 1} M{rotor + 1} stopped at {t:g} s; its module reported it "
                   f"{m.get('detect_latency_s', float('nan')) * 1e3:.0f} ms later")  # fmt: skip
+        if imperfections.battery_charge is not None or imperfections.true_thrust_curve is not None:
+            c = result.columns
+            vbat = [c[k] for k in c if k.startswith("vbat")]
+            print(f"  actuators: true thrust curve {imperfections.true_thrust_curve or 'as configured'}; battery "
+                  + (f"from {100 * imperfections.battery_charge:.0f} %: {min(v[0] for v in vbat):.2f} V at the start, "
+                     f"{min(v.min() for v in vbat):.2f} V lowest" if imperfections.battery_charge is not None else "ideal"))  # fmt: skip
+        for r in result.radios:
+            print(f"  radio {r.radio}: traffic {100 * r.traffic_utilisation:.0f} % of its time ({100 * r.utilisation:.0f} % "
+                  f"with cflib's polls), {r.broadcasts} broadcasts, {r.unicasts} unicasts, {r.queue_drops} dropped")  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
     return exit_code(interrupted) if interrupted is not None else 0
@@ -186,6 +207,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from .commander import Commander
     from .fly import FlyOptions, fly, write_outputs
     from .mocap import MocapError, open_source
+    from .streams import StreamRates
 
     spec, source = resolve_structure(args.structure)
     structure = build_from_spec(spec, source)
@@ -205,6 +227,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         _check_feasible(structure, [(duration, trajectory)], duration)
     if args.mocap_latency_ms < 0:
         raise CliError(f"--mocap-latency-ms must be >= 0, got {args.mocap_latency_ms:g}")
+    if not 1.0 <= args.pose_hz <= 500.0:
+        raise CliError(f"--pose-hz must be within 1..500 Hz, got {args.pose_hz:g}")
     try:
         mocap = open_source(args.mocap, latency_us=int(args.mocap_latency_ms * 1000))
     except MocapError as e:
@@ -215,11 +239,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
         try:
             transport = (_open_can(can_uri, spec, args) if can_uri is not None else
                          CflibTransport(uris, cache_dir=Path(args.cache) if args.cache else DEFAULT_CACHE,
-                                        names=[m.name for m in spec.modules], connect_timeout_s=args.connect_timeout))  # fmt: skip
+                                        names=[m.name for m in spec.modules], connect_timeout_s=args.connect_timeout,
+                                        broadcast=not args.unicast))  # fmt: skip
         except ConnectError as e:
             raise CliError(str(e)) from e
         try:
-            commander = Commander(transport, spec, mocap=mocap.stream)
+            for warning in getattr(transport, "warnings", []):
+                status(warning)
+            commander = Commander(transport, spec, mocap=mocap.stream, rates=StreamRates(pose_hz=args.pose_hz))
+            commander.plan_streams(probes=True)  # refuses, exit 2, a flight whose traffic cannot fit
             options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff, check=not args.force)
             report = fly(commander, mocap.stream, trajectory, options, platform_arm=getattr(transport, "platform_arm", None),
                          lost_links=getattr(transport, "lost_links", None), battery=getattr(transport, "battery", None),
@@ -243,14 +271,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"{spec.name}: {report.outcome}")
         print(f"  position RMSE {report.pos_rmse_m * 1e3:.1f} mm, max {report.pos_max_m * 1e3:.1f} mm "
               f"(mocap against the reference, {report.poses} poses after {METRICS_AFTER_FLY_S:g} s)")  # fmt: skip
-        print(f"  clock skew between modules {report.clock_skew_ms:.3f} ms")
+        print(f"  clock skew between modules {report.clock_skew_ms:.3f} ms (the host's estimate, from {report.clock_skew_method})")
         if can_uri is not None:
             print(f"  CAN bus errors: {', '.join(f'{k} x{v}' for k, v in can_errors.items()) or 'none'}")
         if report.tumble_check:
             print(f"  {report.tumble_check}")
         for m in report.modules:
             print(f"  {m.name}: {m.mode}, last error {m.last_error}, refused packets {m.rx_errors}, "
-                  f"saturated steps {m.saturated_steps}")  # fmt: skip
+                  f"saturated steps {m.saturated_steps}, poses {m.poses_delivered * 100:.0f}% "
+                  f"(the oldest {m.pose_age_max_ms:.0f} ms on arrival)")  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
     if report.outcome.startswith("interrupted"):
@@ -263,25 +292,30 @@ def cmd_bridge(args: argparse.Namespace) -> int:
 
     spec, source = resolve_structure(args.structure)
     build_from_spec(spec, source)  # a clear error for a structure that cannot fly
-    if not 1 <= args.port <= 65535 - len(spec.modules):
-        raise CliError(f"--port {args.port}: ports {args.port}..{args.port + len(spec.modules) - 1} must be valid")
+    if not 1 <= args.radios <= min(8, len(spec.modules)):
+        raise CliError(f"--radios {args.radios}: 1 to {min(8, len(spec.modules))} for {len(spec.modules)} modules")
+    last = args.port + len(spec.modules) + args.radios - 1  # module endpoints, then one broadcast endpoint per radio
+    if not 1 <= args.port <= last <= 65535:
+        raise CliError(f"--port {args.port}: ports {args.port}..{last} must be valid")
     try:
-        fail_rotors = _rotor_failures(args, len(spec.modules))
+        fail_rotors = _rotor_failures(args, len(spec.modules), args.duration)
+        imperfections = _check_actuators(_imperfections(args), spec)
         if args.firmware:
             from .sim.sitl import FirmwareBridge, FirmwareError
 
             if args.no_arming:
                 raise CliError("--no-arming: with --firmware the firmware's own supervisor decides (a Bolt: arming required)")
             try:
-                bridge = FirmwareBridge(spec, Path(args.firmware), imperfections=_imperfections(args), seed=args.seed,
+                bridge = FirmwareBridge(spec, Path(args.firmware), imperfections=imperfections, seed=args.seed,
                                         host=args.host, port=args.port, mocap_out=args.mocap_out,
-                                        fail_rotors=fail_rotors)  # fmt: skip
+                                        fail_rotors=fail_rotors, radios=args.radios)  # fmt: skip
             except FirmwareError as e:
                 raise CliError(str(e)) from e
         else:
-            bridge = Bridge(spec, imperfections=_imperfections(args), seed=args.seed,
-                            host=args.host, port=args.port, mocap_out=args.mocap_out, requires_arming=not args.no_arming,
-                            fail_rotors=fail_rotors)  # fmt: skip
+            bridge = Bridge(spec, imperfections=imperfections, seed=args.seed,
+                            host=args.host, port=args.port, mocap_out=args.mocap_out,
+                            requires_arming=False if args.no_arming else None,
+                            fail_rotors=fail_rotors, radios=args.radios)  # fmt: skip
     except OSError as e:
         raise CliError(str(e)) from e
     print(f"hmodquad bridge: {spec.name}, {len(spec.modules)} modules: {','.join(bridge.uris)}"
@@ -302,16 +336,17 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         files = bridge.write_outputs(Path(args.out)) if args.out else []
     finally:
         bridge.close()
-    summary = bridge.stats.summary()
+    summary: dict[str, object] = {**bridge.stats.summary()}
     if args.firmware:
         summary["datagrams_received"] = float(getattr(bridge, "datagrams_received", 0))
         summary["datagrams_dropped"] = 0.0  # the firmware parses them itself
         if failure:
-            summary["failure"] = failure  # type: ignore[assignment]
+            summary["failure"] = failure
     else:
         summary["datagrams_dropped"] = float(sum(e.counters.dropped for e in bridge.endpoints))
         summary["datagrams_received"] = float(sum(e.counters.received for e in bridge.endpoints))
         summary["modules"] = [bridge.module_counters(i) for i in range(len(bridge.modules))]
+    summary["radios"] = bridge.stats.radios
     if args.json:
         json.dump(summary, sys.stdout)
         sys.stdout.write("\n")
@@ -319,6 +354,10 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         print(f"hmodquad bridge: {summary['simulated_s']:.1f} s simulated; steps late p50 {summary['late_p50_us']:.0f} us, "
               f"p99 {summary['late_p99_us']:.0f} us; headroom {summary['headroom']:.0f}x real time; "
               f"{summary['datagrams_dropped']:.0f} of {summary['datagrams_received']:.0f} datagrams dropped")  # fmt: skip
+        for r in bridge.stats.radios:
+            print(f"  radio {r['radio']}: busy {100 * float(r['utilisation']):.0f} %, {r['broadcasts']} broadcasts, "  # type: ignore[arg-type]
+                  f"{r['unicasts']} unicasts, {r['polls']} polls, {r['retransmits']} retransmissions, "
+                  f"{r['queue_drops']} dropped (queue full), {r['failed']} given up")  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
     if failure:
@@ -427,19 +466,52 @@ def _add_decode_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore
     dec.set_defaults(func=cmd_decode)
 
 
+def cmd_motor_fit(args: argparse.Namespace) -> int:
+    from .motor_fit import MotorFitError, fit, read_samples, report, to_json
+
+    if args.idle is not None and not 0.0 <= args.idle < 1.0:
+        raise CliError(f"--idle: the idle command lies in [0, 1), got {args.idle:g}")
+    if args.voltage_ref is not None and not args.voltage_ref > 0.0:
+        raise CliError(f"--voltage-ref must be > 0 V, got {args.voltage_ref:g}")
+    try:
+        samples = read_samples(args.csv)
+        if args.voltage_ref is not None and samples.voltage_v is None:
+            raise CliError(f"--voltage-ref: {args.csv} has no voltage_V column")
+        result = fit(samples, idle=args.idle, v_ref=args.voltage_ref, source=args.csv)
+    except MotorFitError as e:
+        raise CliError(str(e)) from e
+    if args.json:
+        json.dump(to_json(result), sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(report(result, args.csv))
+    return 0
+
+
 def _add_world_options(p: argparse.ArgumentParser) -> None:
     """The simulated world's options, the same for hmodquad sim and hmodquad bridge."""
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the imperfections (default 0)")
-    p.add_argument("--ideal", action="store_true", help="turn every imperfection off")
+    p.add_argument("--ideal", action="store_true",
+                   help="turn every imperfection off (--true-thrust-curve and --battery still apply)")  # fmt: skip
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="one Imperfections field, after --ideal, e.g. mass_error=0.1 (repeatable; docs/campaigns.md)")  # fmt: skip
     p.add_argument("--fail-rotor", action="append", default=[], metavar="MODULE:ROTOR@T",
                    help="stop a rotor in the simulated world: 1-based module, rotor 1-4 (M1-M4), at T s of the "
                         "log's time (repeatable)")  # fmt: skip
+    p.add_argument("--true-thrust-curve", metavar="C0,C1,C2",
+                   help="every rotor's true thrust, N at the command u: c0 + c1 u + c2 u^2 (default: the configured "
+                        "curve; not for a CF2); docs/actuators.md")  # fmt: skip
+    p.add_argument("--battery", type=float, metavar="CHARGE",
+                   help="fly on a LiPo charged to this fraction (0..1] that sags with charge and current "
+                        "(default: an ideal supply); needs a board in the structure file; docs/actuators.md")  # fmt: skip
 
 
-def _rotor_failures(args: argparse.Namespace, n_modules: int) -> list[tuple[int, int, float]]:
-    """--fail-rotor MODULE:ROTOR@T as (0-based module, 0-based rotor, t s)."""
+MAX_FAIL_S = 1e9  # s: far beyond any run, and within the world's uint64 microseconds
+
+
+def _rotor_failures(args: argparse.Namespace, n_modules: int, duration_s: float | None) -> list[tuple[int, int, float]]:
+    """--fail-rotor MODULE:ROTOR@T as (0-based module, 0-based rotor, t s), T within the run (duration_s,
+    when the run has one): a later time would stop nothing, and one beyond 2^64 us would wrap to the start."""
     out = []
     for text in args.fail_rotor:
         m = re.fullmatch(r"\s*(\d+)\s*:\s*(\d+)\s*@\s*([0-9.eE+-]+)\s*", text)
@@ -452,18 +524,65 @@ def _rotor_failures(args: argparse.Namespace, n_modules: int) -> list[tuple[int,
             raise CliError(f"--fail-rotor {text!r}: rotor {rotor} outside 1..4 (M1..M4)")
         if not (math.isfinite(t) and t >= 0.0):
             raise CliError(f"--fail-rotor {text!r}: the time must be a finite number of seconds >= 0")
+        if duration_s is not None and t >= duration_s:
+            raise CliError(f"--fail-rotor {text!r}: {t:g} s is not within the run (--duration {duration_s:g} s)")
+        if t >= MAX_FAIL_S:
+            raise CliError(f"--fail-rotor {text!r}: {t:g} s is beyond any run (at most {MAX_FAIL_S:g} s)")
         out.append((module - 1, rotor - 1, t))
     return out
 
 
 def _imperfections(args: argparse.Namespace) -> Imperfections:
+    """--ideal, --set and the actuator options as the simulated world's Imperfections (spec-free, so a
+    campaign's replay command reads back as its run; _check_actuators then holds them to the file)."""
+    from dataclasses import replace
+
     from .sim.overrides import OverrideError, apply_imperfections, parse_assignments
     from .sim.world import Imperfections  # numpy and the simulator only for the commands that simulate
 
     try:
-        return apply_imperfections(Imperfections.ideal() if args.ideal else Imperfections(), parse_assignments(args.set, gains=False))
+        imp = apply_imperfections(Imperfections.ideal() if args.ideal else Imperfections(), parse_assignments(args.set, gains=False))
     except OverrideError as e:
         raise CliError(f"--set {e}") from None
+    if args.true_thrust_curve is not None:
+        imp = replace(imp, true_thrust_curve=_true_thrust_curve(args.true_thrust_curve))
+    if args.battery is not None:
+        if not 0.0 < args.battery <= 1.0:
+            raise CliError(f"--battery: a state of charge in (0, 1], got {args.battery:g}")
+        imp = replace(imp, battery_charge=args.battery)
+    return imp
+
+
+def _check_actuators(imp: Imperfections, spec: StructureSpec) -> Imperfections:
+    """The actuator options against the structure file's boards."""
+    from .boards import BOARDS
+
+    if imp.battery_charge is not None:
+        boardless = [m.name for m in spec.modules if m.params.board is None]
+        if boardless:
+            raise CliError(f"--battery: module {boardless[0]!r} has no board (give board: bolt or cf2 in the structure "
+                           "file); the ideal actuator has no battery")  # fmt: skip
+    if imp.true_thrust_curve is not None:
+        for m in spec.modules:
+            if m.params.board is not None and BOARDS[m.params.board].compensated:
+                raise CliError(f"--true-thrust-curve: module {m.name!r} is a {m.params.board}, whose thrust is its "
+                               "firmware's motor-voltage fit (battery compensation), not a curve in u")  # fmt: skip
+    return imp
+
+
+def _true_thrust_curve(text: str) -> tuple[float, float, float]:
+    from .motor import curve_problem
+
+    try:
+        curve = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise CliError(f"--true-thrust-curve: {text!r} is not three numbers c0,c1,c2 (N)") from None
+    if len(curve) != 3:
+        raise CliError(f"--true-thrust-curve: {text!r} is not three numbers c0,c1,c2 (N)")
+    problem = curve_problem(curve)
+    if problem is not None:
+        raise CliError(f"--true-thrust-curve: {problem}")
+    return curve  # type: ignore[return-value]
 
 
 def _gains(args: argparse.Namespace) -> Gains | None:
@@ -490,6 +609,7 @@ Reference (in the repository's docs/ folder):
   docs/flying.md            bridge and fly: the real-flight runbook, motion capture
   docs/runtime.md           what each module does: modes, limits, failsafes
   docs/can.md               a CAN bus: fly over can://, sim --link can, decode, joining a board
+  docs/actuators.md         motor curves, boards, the battery, motor-fit and calibration
   docs/README.md            every page"""
 
 
@@ -527,6 +647,11 @@ def parser() -> argparse.ArgumentParser:
                     help="a gain: kp, kv, kR, kw, ki (all axes) or one axis, e.g. ki_z=3 (1/s^2, 1/s, 1/s^3; repeatable; docs/campaigns.md)")  # fmt: skip
     sm.add_argument("--force", action="store_true",
                     help="fly a trajectory even if the rotors cannot give the wrench it needs somewhere (refused otherwise)")  # fmt: skip
+    sm.add_argument("--radios", type=int, default=1, metavar="N",
+                    help="simulated Crazyradios serving the modules, in blocks (default 1; docs/radio.md)")
+    sm.add_argument("--unicast", action="store_true", help="beacons and poses to each module instead of one broadcast per radio")
+    sm.add_argument("--pose-hz", type=float, default=120.0, metavar="HZ",
+                    help="the most motion-capture poses per second relayed to the modules (default 120)")
     sm.add_argument("--out", help="folder for log.csv, metrics.json and the plots")
     sm.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     sm.set_defaults(func=cmd_sim)
@@ -538,14 +663,31 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     b.add_argument("--port", type=int, default=19850, help="module i listens on PORT + i (default 19850, cflib's UDP scan)")
     b.add_argument("--mocap-out", help="publish the simulated motion capture as MAVLink ATT_POS_MOCAP, e.g. udpout:127.0.0.1:14550")
-    b.add_argument("--no-arming", action="store_true", help="motors spin without platform arming (a CF2; default: the Bolt's arming)")
+    b.add_argument("--no-arming", action="store_true",
+                   help="motors spin without platform arming (default: as each module's board: a CF2 needs none, a Bolt "
+                        "or a module without a board does)")  # fmt: skip
     b.add_argument("--firmware", help="the firmware in the loop: a `make sitl` build (build/sitl/hmodquad-sitl), one process "
                    "per module answering CRTP itself (docs/sitl.md)")  # fmt: skip
     b.add_argument("--duration", type=float, metavar="S", help="stop after this many s of wall-clock time (default: run until Ctrl-C or SIGTERM)")
+    b.add_argument("--radios", type=int, default=1, metavar="N",
+                   help="Crazyradios serving the modules, in blocks (default 1); each has a broadcast endpoint on "
+                        "the port after the modules' (docs/radio.md)")  # fmt: skip
     _add_world_options(b)
     b.add_argument("--out", help="folder for log.csv, metrics.json and the plots, written when it stops")
     b.add_argument("--json", action="store_true", help="print the timing summary as one JSON object")
     b.set_defaults(func=cmd_bridge)
+    mf = sub.add_parser("motor-fit", help="fit a rotor's thrust curve (N at the command u) from thrust-stand samples",
+                        **_page("Fit a rotor's thrust curve T(u) = c0 + c1 u + c2 u^2 (N at the board's command u in [0, 1]) "
+                                "from thrust-stand samples, with the residual and, given voltages (V), thrust's dependence on "
+                                "the battery; prints the structure file's motor block.",
+                                "docs/actuators.md#calibrating-a-bolt-module"))  # fmt: skip
+    mf.add_argument("csv", help="a CSV with a header: command (0..1), thrust_N (N), and optionally voltage_V (V)")
+    mf.add_argument("--idle", type=float, metavar="U",
+                    help="the board's idle command (0..1): samples below it are left out and it goes in the block")  # fmt: skip
+    mf.add_argument("--voltage-ref", type=float, metavar="V",
+                    help="with voltage_V: the voltage (V) whose curve is printed (default: the samples' median)")  # fmt: skip
+    mf.add_argument("--json", action="store_true", help="print the fit as one JSON object")
+    mf.set_defaults(func=cmd_motor_fit)
     f = sub.add_parser("fly", help="fly a structure of real (or bridged) modules under motion capture",
                        **_page("Fly a structure of real (or bridged) modules running the app: connect, configure, take off, fly the "
                                "trajectory, land, disarm; on any failure land and disarm. Exit 0 landed, 1 stopped early, "
@@ -566,6 +708,10 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--can-log", metavar="FILE", help="with a can:// URI: write the bus traffic to FILE (.log candump, .asc, .blf)")
     f.add_argument("--force", action="store_true",
                    help="fly a trajectory even if the rotors cannot give the wrench it needs somewhere (refused otherwise)")  # fmt: skip
+    f.add_argument("--unicast", action="store_true",
+                   help="send beacons and poses to each module, even where one broadcast would reach them all (docs/radio.md)")
+    f.add_argument("--pose-hz", type=float, default=120.0, metavar="HZ",
+                   help="the most motion-capture poses per second relayed to the modules (default 120)")
     f.add_argument("--out", help="folder for flight.json, flight.csv and position_error.png")
     f.add_argument("--json", action="store_true", help="print the flight report as one JSON object")
     f.set_defaults(func=cmd_fly)

@@ -23,7 +23,8 @@ VERSION = 1
 MTU = 30
 HEADER = 2
 CHUNK_DATA = 25
-UPLOAD_FORMAT = 1
+UPLOAD_FORMAT = 1  # the program's format, and the configuration's without motor models
+CONFIG_FORMAT_LINEAR, CONFIG_FORMAT = 1, 2  # 2: a has_motor byte per module (hmq_upload.h)
 UPLOAD_CONFIG, UPLOAD_PROGRAM = 1, 2
 PROGRAM_MAX = 8
 MOCAP_RANGE_M = 32.767  # int16 millimetres
@@ -96,6 +97,7 @@ class UploadCommit(Message):
 
 
 BEACON_BROADCAST = 1
+BEACON_STAMP_AT = 4  # byte offset of SYNC_BEACON's host_us in the packet (a transport may stamp it as it leaves)
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,26 @@ class Mocap(Message):
             raise ProtocolError(f"mocap position {list(pos_m)} m outside +-{MOCAP_RANGE_M} m or not finite")
         mm = [int(_round_half_away(float(v) * 1000.0)) for v in pos_m]  # only the host encodes poses
         return cls(t_us & 0xFFFFFFFF, mm[0], mm[1], mm[2], quat_pack(quat_wxyz))
+
+
+@dataclass(frozen=True)
+class MocapBeacon(Message):
+    """A sync beacon and a pose in one packet: one broadcast per pose carries both (docs/radio.md)."""
+
+    TYPE = 0x60
+    FORMAT = "HQBIhhhI"
+    seq: int
+    host_us: int  # as SYNC_BEACON's: stamped as it leaves
+    flags: int
+    t_us: int  # then MOCAP's fields
+    x_mm: int
+    y_mm: int
+    z_mm: int
+    quat: int
+
+    @classmethod
+    def of(cls, seq: int, host_us: int, flags: int, pose: Mocap) -> MocapBeacon:
+        return cls(seq, host_us, flags, pose.t_us, pose.x_mm, pose.y_mm, pose.z_mm, pose.quat)
 
 
 @dataclass(frozen=True)
@@ -228,7 +250,7 @@ class RotorFailed(Message):
 @dataclass(frozen=True)
 class Status(Message):
     TYPE = 0x84
-    FORMAT = "BbBBHHHHHQb3sBB"
+    FORMAT = "BbBBHHHHHQbBHBB"
     mode: int
     last_error: int
     flags: int  # 1 configured, 2 program, 4 synced, 8 mocap fresh, 16 started, 32 motors allowed
@@ -240,7 +262,8 @@ class Status(Message):
     rx_errors: int
     structure_time_us: int
     safety_reason: int = 0  # hmq_error code of the last failsafe, emergency or forced landing (0: none)
-    reserved: bytes = bytes(3)  # bytes 25..27 (issue 14)
+    poses_rx: int = 0  # byte 25: poses received, modulo 256 (issue 14)
+    pose_age_max_100us: int = 0  # bytes 26-27: the oldest pose on arrival since the last STATUS, 0.1 ms
     rotors: int = 0  # low nibble: own rotors out of the allocation; high: own rotors found stopped
     rotors_out: int = 0  # how many rotors of the structure the module's allocation leaves out
 
@@ -264,8 +287,8 @@ MESSAGES: dict[int, type[Message]] = {
     m.TYPE: m
     for m in (
         StatusRequest, UploadBegin, UploadChunk, UploadCommit, SyncBeacon, SyncRequest, SyncRtt, Mocap,
-        Arm, Start, Land, Disarm, Emergency, RotorFailed, Ack, ChunkAck, CommitResult, SyncReply, Status,
-        RotorReport,
+        Arm, Start, Land, Disarm, Emergency, RotorFailed, MocapBeacon, Ack, ChunkAck, CommitResult, SyncReply,
+        Status, RotorReport,
     )
 }
 
@@ -407,13 +430,17 @@ def _f32(*values: float) -> bytes:
 
 
 def encode_config(spec: StructureSpec, module_index: int) -> bytes:
-    """The configuration upload for one module (hmq_upload.h's layout)."""
+    """The configuration upload for one module (hmq_upload.h's layout).
+
+    Format 1 when no module has a motor model (what modules without motor models take), else 2.
+    """
     n = len(spec.modules)
     if not 1 <= n <= 8:
         raise ProtocolError(f"a structure has 1 to 8 modules, got {n}")
     if not 0 <= module_index < n:
         raise ProtocolError(f"module index {module_index} outside 0..{n - 1}")
-    out = bytearray((UPLOAD_FORMAT, module_index, n))
+    fmt = CONFIG_FORMAT if any(m.params.motor is not None for m in spec.modules) else CONFIG_FORMAT_LINEAR
+    out = bytearray((fmt, module_index, n))
     for m in spec.modules:
         p = m.params
         out += _f32(m.position[0], m.position[1], m.yaw)
@@ -426,6 +453,14 @@ def encode_config(spec: StructureSpec, module_index: int) -> bytes:
             I = p.inertia
             out.append(1)
             out += _f32(I[0][0], I[1][1], I[2][2], I[0][1], I[0][2], I[1][2])
+        if fmt == CONFIG_FORMAT:
+            if p.motor is None:
+                out.append(0)
+            else:
+                out.append(1)
+                out += _f32(p.motor.idle)
+                for curve in p.motor.curves:
+                    out += _f32(*curve)
     return bytes(out)
 
 

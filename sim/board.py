@@ -13,13 +13,13 @@ module instead of measured:
 
 - ``deck.*``: the deck group of a default build (``cf2_defconfig``: the 18 deck
   drivers compiled in), every one 0: no deck is attached.
-- ``pm``: ``vbat`` (V) from the bridge's battery hook (a full battery until the
-  simulator models one), ``vbatMV``, ``batteryLevel`` from the firmware's LiPo
-  table (per cell, as the firmware applies it to every platform), ``state`` as
-  ``pmUpdateState()``: 0 battery, 3 low power once below the platform's
-  low-voltage threshold for 5 s (no USB, so never charging or charged).
-- ``motor.m1..m4``: the 16-bit ratio each motor gets (``f * 65535``), 0 while the
-  platform is not armed (``motorsStop()``).
+- ``pm``: ``vbat`` (V) and ``state`` from the bridge's power hook: the simulated
+  battery (``sim/actuators.py``: its terminal voltage, and ``pmUpdateState()``'s
+  0 battery / 3 low power once below the board's low-voltage threshold for 5 s;
+  no USB, so never charging or charged), ``vbatMV``, ``batteryLevel`` from the
+  firmware's LiPo table (per cell, as the firmware applies it to every platform).
+- ``motor.m1..m4``: the 16-bit ratio each motor gets (the command ``u * 65535``),
+  0 while the platform is not armed (``motorsStop()``).
 - ``stabilizer.thrust``: the firmware logs ``control.thrust``, the legacy field of
   ``control_t``'s union; in ``controlModeForce`` it lies on
   ``normalizedForces[2]``, so a board running the app logs M3's normalised force
@@ -41,6 +41,8 @@ from dataclasses import dataclass
 
 from hmodquad.runtime import RuntimeStatus
 
+from .module_vars import Power
+
 Number = int | float
 
 PARAM_CORE = 0x20  # param.h: a core parameter (stable API)
@@ -48,22 +50,7 @@ UINT16_MAX = 65535
 
 # pm_stm32f4.c: LiPoTypicalChargeCurve, the voltage at 0 %, 10 %, ... 90 % charge
 LIPO_CHARGE_CURVE_V = (3.00, 3.78, 3.83, 3.87, 3.89, 3.92, 3.96, 4.00, 4.04, 4.10)
-PM_BATTERY, PM_LOW_POWER = 0, 3  # PMStates
-PM_LOW_TIMEOUT_MS = 5000  # DEFAULT_BAT_LOW_DURATION_TO_TRIGGER_SEC
 IS_FLYING_HYSTERESIS_MS = 2000  # supervisor.c: low thrust this long before "not flying"
-
-
-@dataclass(frozen=True)
-class Platform:
-    """The battery a platform carries and the firmware's low-voltage threshold for it."""
-
-    name: str
-    full_battery_v: float  # V, a charged pack at rest
-    low_voltage_v: float  # DEFAULT_BAT_LOW_VOLTAGE (platform_defaults_*.h)
-
-
-BOLT_2S = Platform("bolt", 8.4, 6.4)  # the paper's modules: a Bolt on a 2S pack
-CF2_1S = Platform("cf2", 4.2, 3.2)
 
 
 def battery_level_percent(vbat: float) -> int:
@@ -106,23 +93,19 @@ class BoardState:
 
 
 class EmulatedBoard:
-    """Tracks what the firmware's supervisor and power management would have seen of a simulated module."""
+    """Tracks what the firmware's supervisor would have seen of a simulated module; its power as the hook says."""
 
-    def __init__(self, platform: Platform, auto_arm: bool, battery_v: Callable[[], float]) -> None:
-        self.platform, self.auto_arm, self._battery_v = platform, auto_arm, battery_v
+    def __init__(self, auto_arm: bool, power: Callable[[], Power]) -> None:
+        self.auto_arm, self._power = auto_arm, power
         self._last_thrust_ms: float | None = None
-        self._above_low_ms: float | None = None
 
     def update(self, now_ms: float, armed: bool, motor_ratios: Sequence[int], status: RuntimeStatus) -> BoardState:
         ratios = tuple(int(r) for r in motor_ratios)
         if any(r > 0 for r in ratios):  # isFlyingCheck(): any motor above the idle thrust (0 here)
             self._last_thrust_ms = now_ms
-        vbat = float(self._battery_v())
-        if self._above_low_ms is None or vbat > self.platform.low_voltage_v:
-            self._above_low_ms = now_ms
-        low = now_ms - self._above_low_ms > PM_LOW_TIMEOUT_MS
+        power = self._power()
         flying = self._last_thrust_ms is not None and now_ms - self._last_thrust_ms < IS_FLYING_HYSTERESIS_MS
-        return BoardState(status, vbat, PM_LOW_POWER if low else PM_BATTERY, ratios[:4], armed, self.auto_arm, flying)  # type: ignore[arg-type]
+        return BoardState(status, float(power.vbat), int(power.state), ratios[:4], armed, self.auto_arm, flying)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -181,8 +164,8 @@ def board_param_type(p: BoardParamVar) -> int:
     return PARAM_TYPES[p.ctype] | PARAM_READ_ONLY | p.flags
 
 
-def motor_ratios(forces: Sequence[float], locked: bool) -> tuple[int, int, int, int]:
-    """What motorsSetRatio() gets in controlModeForce: each force clipped to [0, 1] times 65535; 0 when stopped."""
+def motor_ratios(commands: Sequence[float], locked: bool) -> tuple[int, int, int, int]:
+    """What motorsSetRatio() gets in controlModeForce: each command u clipped to [0, 1] times 65535; 0 when stopped."""
     if locked:
         return (0, 0, 0, 0)
-    return tuple(int(min(max(float(f), 0.0), 1.0) * UINT16_MAX) for f in forces[:4])  # type: ignore[return-value]
+    return tuple(int(min(max(float(f), 0.0), 1.0) * UINT16_MAX) for f in commands[:4])  # type: ignore[return-value]

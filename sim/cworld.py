@@ -15,11 +15,15 @@ import numpy as np
 
 from hmodquad import _native as N
 from hmodquad.loopback import Link
+from hmodquad.radio import RadioParams
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.structure import Structure
 from hmodquad.trajectory import Trajectory
 
 from .vibration import ROTOR_HZ_AT_FULL_THRUST, rotor_disks, rotor_phases
+from .actuators import VOLTAGE_EXPONENT, ModuleActuators, module_actuators
+from . import cradio
+from .cradio import RadioC
 from .world import Imperfections, MocapFrames, TrueModel, WithMocap, _rot_z
 
 MAX_M, MAX_R, HISTORY = N.MAX_MODULES, N.MAX_ROTORS, 16384
@@ -34,43 +38,80 @@ class _Step(C.Structure):
         ("att_ref", C.c_float * 4),
         ("ref_pos", C.c_float * 3),
         ("mode0", C.c_uint8),
+        ("vbat", C.c_float * MAX_M),
     ]
 
 
 _M3 = (C.c_double * 3) * 3
 
 # the same record as numpy sees it, at the offsets ctypes computed
+_STEP_NAMES = ("t_us", "pos", "quat", "command", "att_ref", "ref_pos", "mode0", "vbat")
 _STEP_DTYPE = np.dtype(
     {
-        "names": ["t_us", "pos", "quat", "command", "att_ref", "ref_pos", "mode0"],
-        "formats": ["<u8", ("<f8", 3), ("<f8", 4), ("<f4", MAX_R), ("<f4", 4), ("<f4", 3), "u1"],
-        "offsets": [getattr(_Step, n).offset for n in ("t_us", "pos", "quat", "command", "att_ref", "ref_pos", "mode0")],
+        "names": list(_STEP_NAMES),
+        "formats": ["<u8", ("<f8", 3), ("<f8", 4), ("<f4", MAX_R), ("<f4", 4), ("<f4", 3), "u1", ("<f4", MAX_M)],
+        "offsets": [getattr(_Step, n).offset for n in _STEP_NAMES],
         "itemsize": C.sizeof(_Step),
     }
 )
 
 
-class _Packet(C.Structure):
-    _fields_ = [("at_us", C.c_uint64), ("module", C.c_uint8), ("len", C.c_uint8), ("data", C.c_uint8 * 30)]
-
-
-RADIO_QUEUE = 256
-
-
-class _Radio(C.Structure):
+class _Battery(C.Structure):
     _fields_ = [
-        ("latency_us", C.c_uint32 * MAX_M),
-        ("jitter_us", C.c_uint32 * MAX_M),
-        ("spread_us", C.c_uint32 * MAX_M),
-        ("loss", C.c_double * MAX_M),
-        ("down", _Packet * RADIO_QUEUE),
-        ("up", _Packet * RADIO_QUEUE),
-        ("n_down", C.c_uint32),
-        ("n_up", C.c_uint32),
-        ("sent", C.c_uint32),
-        ("lost", C.c_uint32),
-        ("overflow", C.c_uint32),
+        ("enabled", C.c_bool),
+        ("cells", C.c_uint8),
+        ("pm_state", C.c_uint8),
+        ("capacity_c", C.c_double),
+        ("charge", C.c_double),
+        ("r_ohm", C.c_double),
+        ("avionics_a", C.c_double),
+        ("v_ref", C.c_double),
+        ("low_voltage", C.c_double),
+        ("voltage", C.c_double),
+        ("current", C.c_double),
+        ("above_low_us", C.c_uint64),
     ]
+
+
+class _Actuator(C.Structure):
+    _fields_ = [
+        ("board", C.c_uint8),
+        ("idle_thrust", C.c_uint16),
+        ("cfg_curve", (C.c_double * 3) * 4),
+        ("true_curve", (C.c_double * 3) * 4),
+        ("voltage_exponent", C.c_double),
+        ("power_per_thrust", C.c_double),
+        ("thrust_max", C.c_float),
+        ("thrust_min", C.c_float),
+        ("vmotor2thrust", C.c_float * 4),
+        ("supply_filtered", C.c_float),
+        ("battery", _Battery),
+        ("ratio", C.c_uint16 * 4),
+    ]
+
+
+def fill_actuator(a: _Actuator, setup: ModuleActuators) -> None:
+    """The C chain set up as the Python one is (sim/actuators.py); the state as a board starts."""
+    a.board = setup.kind
+    a.idle_thrust = setup.idle_thrust
+    for j in range(4):
+        _set(a.cfg_curve[j], setup.cfg_curves[j])
+        _set(a.true_curve[j], setup.true_curves[j])
+    a.voltage_exponent = VOLTAGE_EXPONENT
+    b = setup.board
+    bat = a.battery
+    bat.enabled = setup.battery_charge is not None
+    bat.cells = b.cells if b is not None else 1
+    bat.v_ref = setup.v_ref
+    bat.low_voltage = b.low_voltage if b is not None else 3.2
+    if b is not None:
+        a.power_per_thrust = b.power_per_thrust
+        bat.capacity_c, bat.r_ohm, bat.avionics_a = b.capacity_mah * 3.6, b.resistance_ohm, b.avionics_a
+        if b.compensated:
+            assert b.thrust_max is not None and b.thrust_min is not None and b.vmotor2thrust is not None
+            a.thrust_max, a.thrust_min = b.thrust_max, b.thrust_min
+            _set(a.vmotor2thrust, b.vmotor2thrust)
+    _lib().hmq_actuator_reset(C.byref(a), 1.0 if setup.battery_charge is None else setup.battery_charge, 0)
 
 
 class _Lpf2(C.Structure):
@@ -120,7 +161,7 @@ class _World(C.Structure):
         ("hist_head", C.c_uint32),
         ("hist_count", C.c_uint32),
         ("total_steps", C.c_uint64),
-        ("radio", _Radio),
+        ("radio", RadioC),
         ("has_ground", C.c_bool),
         ("on_ground", C.c_bool),
         ("ground_z", C.c_double),
@@ -129,6 +170,10 @@ class _World(C.Structure):
         ("rotor_fail_us", C.c_uint64 * MAX_R),
         ("board_S", (C.c_double * 3) * MAX_M),
         ("vibration", _Vibration),
+        ("act", _Actuator * MAX_M),
+        ("u", C.c_float * MAX_R),
+        ("arm_with_mode", C.c_uint8),
+        ("armed", C.c_uint8 * MAX_M),
     ]
 
 
@@ -147,6 +192,21 @@ def _lib() -> C.CDLL:
     dll.hmq_traj_sample_positions.argtypes = [C.POINTER(N.Traj), C.POINTER(C.c_double), C.c_int, C.POINTER(C.c_double)]
     dll.hmq_world_send.argtypes = [C.POINTER(_World), C.c_int, C.c_char_p, C.c_size_t, C.c_uint64]
     dll.hmq_world_broadcast.argtypes = [C.POINTER(_World), C.c_char_p, C.c_size_t, C.c_uint64]
+    dll.hmq_world_broadcast_on.argtypes = [C.POINTER(_World), C.c_int, C.c_char_p, C.c_size_t, C.c_uint64]
+    P = C.POINTER(cradio.RadioParamsC)
+    for name, args in (("hmq_radio_on_air_us", [P, C.c_uint]), ("hmq_radio_unicast_us", [P, C.c_uint, C.c_uint, C.c_uint]),
+                       ("hmq_radio_retransmit_us", [P, C.c_uint]), ("hmq_radio_broadcast_us", [P, C.c_uint, C.c_uint])):
+        getattr(dll, name).argtypes = args
+        getattr(dll, name).restype = C.c_double
+    dll.hmq_radio_params_default.argtypes = [P]
+    R = C.POINTER(RadioC)
+    dll.hmq_radio_broadcast_stamped.argtypes = [R, C.c_int, C.c_char_p, C.c_size_t, C.c_uint, C.c_uint64]
+    dll.hmq_radio_init.argtypes = [R, C.c_uint32, C.c_uint64]
+    dll.hmq_radio_send.argtypes = [R, C.c_int, C.c_char_p, C.c_size_t, C.c_uint64]
+    dll.hmq_radio_module_send.argtypes = [R, C.c_int, C.c_char_p, C.c_size_t, C.c_uint64]
+    dll.hmq_radio_next_start_us.argtypes = [R]
+    dll.hmq_radio_next_start_us.restype = C.c_uint64
+    dll.hmq_radio_start_next.argtypes = [R]
     dll.hmq_world_run_radio.argtypes = [C.POINTER(_World), C.POINTER(C.c_void_p), C.c_uint64]
     dll.hmq_world_run_radio.restype = C.c_int
     dll.hmq_world_host_pop.argtypes = [C.POINTER(_World), C.c_uint64, C.c_char_p, C.POINTER(C.c_int)]
@@ -154,6 +214,13 @@ def _lib() -> C.CDLL:
     dll.hmq_world_sense.argtypes = [C.POINTER(_World), C.c_int, C.POINTER(C.c_double), C.POINTER(C.c_double)]
     dll.hmq_vibration_sample.argtypes = [C.POINTER(_Vibration), C.c_int, C.POINTER(C.c_double), C.POINTER(C.c_double),
                                          C.c_double]
+    dll.hmq_actuator_reset.argtypes = [C.POINTER(_Actuator), C.c_double, C.c_uint64]
+    dll.hmq_actuator_targets.argtypes = [C.POINTER(_Actuator), C.POINTER(C.c_float), C.c_bool, C.c_bool, C.POINTER(C.c_double)]
+    dll.hmq_battery_step.argtypes = [C.POINTER(_Actuator), C.POINTER(C.c_double), C.c_double, C.c_uint64]
+    dll.hmq_cf2_compensate.argtypes = [C.POINTER(_Actuator), C.c_float, C.c_float]
+    dll.hmq_cf2_compensate.restype = C.c_float
+    dll.hmq_lipo_cell_voltage.argtypes = [C.c_double]
+    dll.hmq_lipo_cell_voltage.restype = C.c_double
     if dll.hmq_world_sizeof() != C.sizeof(_World):
         raise RuntimeError(f"{path}: struct hmq_world is {dll.hmq_world_sizeof()} bytes, the mirror {C.sizeof(_World)}")
     return dll
@@ -185,7 +252,12 @@ class CWorld(WithMocap):
         *,
         imperfections: Imperfections | None = None,
         seed: int = 0,
+        radios: int = 1,
+        radio: RadioParams | None = None,
     ) -> None:
+        """radios: how many radios serve the modules (contiguous blocks); each is the channel model
+        (hmq_radio.h) with the Crazyradio's figures (radio, default RadioParams()) when
+        imperfections.radio_airtime, else the ideal channel."""
         imp = Imperfections.ideal() if imperfections is None else imperfections
         self.imperfections = imp
         rng = np.random.default_rng(seed)
@@ -201,7 +273,12 @@ class CWorld(WithMocap):
         for r in range(3):
             _set(w.inertia[r], true.inertia[r])
             _set(w.inertia_inv[r], np.linalg.inv(true.inertia)[r])
-        _set(w.max_thrust, structure.max_thrust)
+        self.actuators = module_actuators(structure, imp.true_thrust_curve, imp.battery_charge)
+        for i, setup in enumerate(self.actuators):
+            fill_actuator(w.act[i], setup)
+        w.arm_with_mode = 1  # hmodquad sim has no platform arming: the platform is armed with the module
+        # the ideal board's limit: the true curve's T(1) (the configured max_thrust unless told otherwise)
+        _set(w.max_thrust, np.concatenate([a.true_curves.sum(axis=1) for a in self.actuators]))
         _set(w.thrust_gain, true.thrust_gain)
         for i, m in enumerate(structure.spec.modules):
             for r in range(3):
@@ -222,6 +299,8 @@ class CWorld(WithMocap):
         _set(w.thrust, np.clip(structure.hover.thrusts, 0.0, structure.max_thrust))
         self.max_thrust = structure.max_thrust
         self._modules: C.Array | None = None  # type: ignore[type-arg]
+        self.radio_params: RadioParams | None = (radio or RadioParams()) if imp.radio_airtime else None
+        self.radio_of = cradio.radio_of(n, radios)
         self._mocap = MocapFrames(imp, rng, self.pose_at)
         self._read = 0  # log entries already handed out
 
@@ -231,13 +310,15 @@ class CWorld(WithMocap):
         """The modules it steps and their clocks (the loopback calls this)."""
         if len(modules) != self._w.n_modules:
             raise ValueError(f"{len(modules)} modules for a structure of {self._w.n_modules}")
-        radio = self._w.radio
         for i, link in enumerate(links):
             self._w.boot_us[i] = float(link.boot_offset_us)
             self._w.drift[i] = link.drift_ppm * 1e-6
-            radio.latency_us[i], radio.jitter_us[i] = link.latency_us, link.jitter_us
-            radio.spread_us[i], radio.loss[i] = link.broadcast_spread_us, link.loss
+        cradio.configure(self._w.radio, links, self.radio_of, self.radio_params)
         self._modules = (C.c_void_p * len(modules))(*[m._ptr.value for m in modules])
+
+    def channel_stats(self) -> list[cradio.ChannelStats]:
+        """Each radio's statistics since the start."""
+        return cradio.channel_stats(self._w.radio, int(self._w.now_us))
 
     @property
     def next_step_us(self) -> int:
@@ -255,15 +336,28 @@ class CWorld(WithMocap):
         return np.array(g[:]), np.array(a[:])
 
     def last_forces(self) -> np.ndarray:
-        if self._w.hist_count == 0:
-            return np.zeros((self._w.n_modules, 4))
-        h = self._w.hist[(self._w.hist_head - 1) % HISTORY]
-        return (np.array(h.command[: self._w.n_rotors]) / self.max_thrust).reshape(-1, 4)
+        """The modules' last commands u (n x 4), 0 for a module whose motors are locked."""
+        w = self._w
+        if w.hist_count == 0:
+            return np.zeros((w.n_modules, 4))
+        u = np.array(w.u[: w.n_rotors], dtype=np.float64).reshape(-1, 4)
+        u[np.array(w.motors_locked[: w.n_modules], dtype=bool)] = 0.0
+        return u
+
+    def battery_voltage(self, module: int) -> float:
+        """V at the module's battery terminals (pm.vbat)."""
+        return float(self._w.act[module].battery.voltage)
+
+    def pm_state(self, module: int) -> int:
+        """The firmware's pm.state for the module: 0 battery, 3 low power."""
+        return int(self._w.act[module].battery.pm_state)
 
     def fail_rotor(self, rotor: int, at_us: int) -> None:
         """Stop rotor 4 i + j for good from host time at_us on (it spins down with the rotor lag)."""
         if not 0 <= rotor < self._w.n_rotors:
             raise ValueError(f"rotor {rotor} outside 0..{self._w.n_rotors - 1}")
+        if not 0 <= int(at_us) < 2**64:  # a uint64 would silently keep it modulo 2^64 (0: stopped at once)
+            raise ValueError(f"rotor failure time {at_us} us outside the world's clock")
         self._w.rotor_fail_us[rotor] = max(1, int(at_us))
 
     # ---- for the motion capture and the log ----

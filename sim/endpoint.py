@@ -31,10 +31,9 @@ from dataclasses import dataclass, field
 from hmodquad._native import CoreError
 from hmodquad.runtime import ModuleRuntime
 
-from .board import BOARD_LOGS, BOARD_PARAMS, BOLT_2S, CF2_1S, BoardLogVar, BoardParamVar, BoardState, EmulatedBoard, Platform
-from .board import board_param_type
+from .board import BOARD_LOGS, BOARD_PARAMS, BoardLogVar, BoardParamVar, BoardState, EmulatedBoard, board_param_type
 from .board import motor_ratios as _motor_ratios
-from .module_vars import LOG_TYPES, LOGS, PARAM_READ_ONLY, PARAM_TYPES, PARAMS, STRUCT_CODES, LogVar, ParamVar
+from .module_vars import LOG_TYPES, LOGS, PARAM_READ_ONLY, PARAM_TYPES, PARAMS, STRUCT_CODES, LogVar, ParamVar, Power
 
 PROTOCOL_VERSION = 12  # >= 12: cflib uses the supervisor port for arming
 MAX_PAYLOAD = 30
@@ -93,21 +92,17 @@ class CrazyflieEndpoint:
         *,
         requires_arming: bool = True,
         on_arming: Callable[[bool], None] | None = None,
-        battery_v: Callable[[], float] | None = None,
+        power: Callable[[], Power] | None = None,
         motors: Callable[[], Sequence[int]] | None = None,
-        platform: Platform | None = None,
     ) -> None:
-        """battery_v: the battery voltage now (V; default a full pack); motors: the four 16-bit motor ratios
-        now (default: the module's forces, 0 while the platform is not armed); platform: Bolt-like (2S) when
-        arming is required, CF2-like (1S) otherwise."""
+        """power: the battery's readings for pm.vbat and pm.state (default: a full 1S cell); motors: the four
+        16-bit motor ratios now (default: the module's commands, 0 while the platform is not armed)."""
         self.runtime = runtime
         self.to_module = to_module
         self.requires_arming = requires_arming
         self.platform_armed = not requires_arming
         self._on_arming = on_arming
-        self.platform = platform or (BOLT_2S if requires_arming else CF2_1S)
-        full = self.platform.full_battery_v
-        self.board = EmulatedBoard(self.platform, not requires_arming, battery_v or (lambda: full))
+        self.board = EmulatedBoard(not requires_arming, power or Power)
         self._motors = motors
         self.counters = EndpointCounters()
         self._blocks: dict[int, _LogBlock] = {}

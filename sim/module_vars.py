@@ -6,8 +6,9 @@ cfclient or cflib script reads ``hmqEst.x`` or writes ``hmqGain.kp_z`` the same
 way on a bridge endpoint and on a board. Group + name + 1 stays within the
 firmware's 26 characters.
 
-Units: m, m/s, s, microseconds where the name ends in _us, forces normalised
-0..1 of the rotor's max thrust, gains as in ``hmq_control.h``.
+Units: m, m/s, s, microseconds where the name ends in _us, forces as the board's
+commands u in 0..1 (thrust / max thrust without a motor model; docs/actuators.md),
+gains as in ``hmq_control.h``.
 """
 
 from __future__ import annotations
@@ -148,3 +149,12 @@ LOGS: tuple[LogVar, ...] = (
     LogVar("hmqCnt", "notes_lost", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "keep_alive", "uint32_t", lambda s: 0),  # the supervisor's keep-alive posts (no supervisor here)
 )
+
+
+@dataclass(frozen=True)
+class Power:
+    """What the firmware's power management reports (pm_stm32f4.c): the hook the bridge fills from its battery;
+    board.py serves it as pm.vbat, pm.vbatMV, pm.state, pm.batteryLevel."""
+
+    vbat: float = 4.2  # V at the battery's terminals
+    state: int = 0  # pm.state: 0 battery, 1 charging, 2 charged, 3 low power, 4 shutdown

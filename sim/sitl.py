@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ctypes as C
 import functools
+import ipaddress
 import os
 import select
 import socket
@@ -30,11 +31,15 @@ from pathlib import Path
 import numpy as np
 
 from hmodquad import _native as N
+from hmodquad.protocol import BEACON_STAMP_AT
+from hmodquad.radio_broadcast import stamp
 from hmodquad.structure import StructureSpec
 
-from .bridge import DEFAULT_PORT, Bridge
+from .bridge import APP, APP_HEADER_MASK, DEFAULT_PORT, STAMPED, Bridge
 from .cworld import _World
 from .world import Imperfections
+
+BOLT_FULL_V = 2 * 4.2  # V: a charged 2S pack at rest (the firmware in the loop is a Bolt build)
 
 MAX_M = N.MAX_MODULES
 QUEUE = 512
@@ -116,13 +121,14 @@ class FirmwareBridge(Bridge):
         battery: Callable[[int], float] | None = None,
         fail_rotors: Sequence[tuple[int, int, float]] = (),
         answer_timeout_s: float = 10.0,
+        radios: int = 1,
     ) -> None:
         firmware = Path(firmware)
         if not (firmware.is_file() and os.access(firmware, os.X_OK)):
             raise FirmwareError(f"--firmware {firmware}: no such executable (build it with `make sitl CRAZYFLIE_BASE=...`)")
         # the world, sockets and mocap as the bridge has them; the platform's arming is the firmware's own
         super().__init__(spec, imperfections=imperfections, seed=seed, host=host, port=port, mocap_out=mocap_out,
-                         requires_arming=False, battery=battery, fail_rotors=fail_rotors)  # fmt: skip
+                         requires_arming=False, battery=battery, fail_rotors=fail_rotors, radios=radios)  # fmt: skip
         self.firmware = firmware
         self.endpoints = []  # the firmware answers CRTP itself
         self.datagrams_received = 0
@@ -156,7 +162,12 @@ class FirmwareBridge(Bridge):
         pass  # the firmware's supervisor and power distribution decide what the motors get
 
     def battery_voltage(self, module: int) -> float:
-        return float(self._battery(module)) if self._battery is not None else 8.4  # a full 2S pack: a Bolt
+        """What the firmware measures: the hook given, else the simulated battery's when the module names its
+        board; a module without one gets the full 2S pack of the Bolt this firmware is built as (the simulator's
+        battery for no board is a 1S cell: the firmware would fall to low power at its 6.4 V in 5 s)."""
+        if self._battery is None and self.spec.modules[module].params.board is None:
+            return BOLT_FULL_V
+        return super().battery_voltage(module)
 
     def motor_ratios(self, module: int) -> tuple[int, int, int, int]:
         return tuple(int(r) for r in self.sitl.ratio[module])  # type: ignore[return-value]
@@ -221,8 +232,11 @@ class FirmwareBridge(Bridge):
         return min(self._next_uplink_us(), frame)
 
     def _receive(self, timeout_s: float) -> None:
-        readable, _, _ = select.select(self.sockets, [], [], timeout_s)
+        readable, _, _ = select.select(self.sockets + self.broadcast_sockets, [], [], timeout_s)
         for s in readable:
+            if s in self.broadcast_sockets:
+                self._receive_firmware_broadcasts(self.broadcast_sockets.index(s))
+                continue
             i = self.sockets.index(s)
             for _ in range(64):
                 try:
@@ -235,6 +249,34 @@ class FirmwareBridge(Bridge):
                 self.datagrams_received += 1
                 arrival = max(int(self.world._w.now_us), self._sim_now_us())
                 self._sitl_lib.hmq_sitl_send(self._sp, C.byref(self.world._w), i, data, len(data), arrival)
+
+    def _receive_firmware_broadcasts(self, radio: int) -> None:
+        """A datagram on radio `radio`'s broadcast endpoint goes to each of its modules' firmware as the
+        app-channel packet it is. The firmware's link has no broadcast airtime model: each copy takes that
+        module's link (its latency and losses), and a beacon carries the host time of its arrival here, as
+        the bridge stamps it (the link's latency is then the module's to measure, as with a unicast beacon)."""
+        s = self.broadcast_sockets[radio]
+        modules = [i for i, r in enumerate(self.world.radio_of) if r == radio]
+        for _ in range(64):
+            try:
+                data, addr = s.recvfrom(64)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            payload = data[1:]
+            if not data or data[0] & APP_HEADER_MASK != APP or not 1 <= len(payload) <= 30:
+                self.stats.broadcasts_dropped += 1
+                continue
+            arrival = max(int(self.world._w.now_us), self._sim_now_us())
+            timed = payload[:2] in STAMPED and len(payload) == STAMPED[payload[:2]]
+            if timed and ipaddress.ip_address(addr[0]).is_loopback:
+                payload = stamp(payload, BEACON_STAMP_AT, self._host_us(arrival))
+            crtp = bytes([data[0]]) + payload
+            self.datagrams_received += 1
+            self.stats.broadcasts_in += 1
+            for i in modules:
+                self._sitl_lib.hmq_sitl_send(self._sp, C.byref(self.world._w), i, crtp, len(crtp), arrival)
 
     def close(self) -> None:
         """Stop every firmware (their sockets closing is the power going off), then the bridge's sockets."""

@@ -19,9 +19,7 @@ from hmodquad.runtime import ModuleRuntime
 from hmodquad.sim.board import (
     BOARD_LOGS,
     BOARD_PARAMS,
-    BOLT_2S,
     LIPO_CHARGE_CURVE_V,
-    PM_LOW_TIMEOUT_MS,
     EmulatedBoard,
     battery_level_percent,
     motor_ratios,
@@ -29,7 +27,7 @@ from hmodquad.sim.board import (
 from hmodquad.sim.bridge import Bridge
 from hmodquad.sim.bridge_session import free_port_base
 from hmodquad.sim.endpoint import PARAM, PARAM_NOT_FOUND, CrazyflieEndpoint, packet
-from hmodquad.sim.module_vars import NAME_LIMIT, PARAMS
+from hmodquad.sim.module_vars import NAME_LIMIT, PARAMS, Power
 from hmodquad.sim.world import Imperfections
 
 # what cfclient reads on connect (its FlightTab, main window and pose logger), by name
@@ -190,21 +188,22 @@ def test_battery_level_follows_the_firmwares_lipo_table() -> None:
     assert battery_level_percent(8.4) == 90  # a 2S Bolt's pack reads 90 %: the firmware's table is per cell
 
 
-def test_low_power_only_after_five_seconds_below_the_threshold() -> None:
-    v = [8.0]
-    board = EmulatedBoard(BOLT_2S, False, lambda: v[0])
+def test_pm_is_the_power_hooks_at_each_look() -> None:
+    """pm.vbat and pm.state are the simulated battery's (sim/actuators.py decides low power, tested in
+    test_actuators.py): the board reads its hook at every look and keeps no state of its own."""
+    p = [Power(8.0, 0)]
+    board = EmulatedBoard(False, lambda: p[0])
     status = ModuleRuntime().status()
-    assert board.update(0.0, True, (0, 0, 0, 0), status).pm_state == 0
-    v[0] = 6.3  # below the Bolt's 6.4 V: counted from the last look above it (t = 0)
-    assert board.update(100.0, True, (0, 0, 0, 0), status).pm_state == 0
-    assert board.update(PM_LOW_TIMEOUT_MS, True, (0, 0, 0, 0), status).pm_state == 0
-    assert board.update(PM_LOW_TIMEOUT_MS + 1.0, True, (0, 0, 0, 0), status).pm_state == 3
-    v[0] = 6.5
-    assert board.update(PM_LOW_TIMEOUT_MS + 2.0, True, (0, 0, 0, 0), status).pm_state == 0
+    assert (board.update(0.0, True, (0, 0, 0, 0), status).vbat, board.update(0.0, True, (0, 0, 0, 0), status).pm_state) == (8.0, 0)
+    p[0] = Power(6.3, 3)
+    s = board.update(10.0, True, (0, 0, 0, 0), status)
+    assert (s.vbat, s.pm_state) == (6.3, 3)
+    p[0] = Power(6.5, 0)
+    assert board.update(20.0, True, (0, 0, 0, 0), status).pm_state == 0
 
 
 def test_flying_is_thrust_within_the_last_two_seconds_and_ratios_are_the_firmwares() -> None:
-    board = EmulatedBoard(BOLT_2S, False, lambda: 8.4)
+    board = EmulatedBoard(False, lambda: Power(8.4, 0))
     status = ModuleRuntime().status()
     assert not board.update(0.0, True, (0, 0, 0, 0), status).is_flying
     assert board.update(10.0, True, (1, 0, 0, 0), status).info & 0x0010

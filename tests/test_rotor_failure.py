@@ -12,13 +12,13 @@ from hmodquad.presets import preset_structure, preset_trajectory
 from hmodquad.sim.runner import run
 from test_module import ready, rig
 
-ERR_BUSY, ERR_RANGE, ERR_NO_CONFIG, ERR_LENGTH = -48, -43, -52, -40
+ERR_RANGE, ERR_NO_CONFIG, ERR_LENGTH = -43, -52, -40
 
 
 def test_codec_round_trips() -> None:
     for msg in (P.RotorFailed(0x10), P.RotorReport(1, 1, 3, 100, 100, 100, 5210)):
         assert P.decode(msg.encode()) == msg
-    status = P.Status(4, 0, 31, 1, 10, 900, 8, 0, 0, 123456, -60, bytes(3), 0x11, 1)
+    status = P.Status(4, 0, 31, 1, 10, 900, 8, 0, 0, 123456, -60, 200, 431, 0x11, 1)
     assert len(status.encode()) == 30 and P.decode(status.encode()) == status
 
 
@@ -70,7 +70,8 @@ def test_refusals_keep_the_last_mask() -> None:
     c.start(0.2)
     c.pump(0.5)
     now = transport.local_us(0)
-    assert m.receive(P.RotorFailed(0).encode(), now) == ERR_BUSY  # in flight: never given back
+    assert m.receive(P.RotorFailed(0).encode(), now) == 0  # in flight: never given back (the set is kept)
+    assert m.status().failed_rotors == 0b1
     assert m.receive(P.RotorFailed(0b101).encode(), now) == 0  # but it may grow
     assert m.status().failed_rotors == 0b101
 
@@ -166,3 +167,57 @@ def test_the_bridge_takes_the_same_failures() -> None:
     finally:
         b.close()
     assert main(["bridge", "rect6", "--fail-rotor", "5:1@2", "--duration", "1"]) == 2
+
+
+def test_a_commander_that_restarts_in_flight_can_still_announce_a_second_failure() -> None:
+    """Review (issue 13): the host process dies and a new commander takes over a flying structure.
+
+    It knows nothing of the rotor already out; its announcement of a second one names only that one.
+    Every module refused it (HMQ_ERR_BUSY: it would give the first rotor back), the new commander
+    retried for ever, and the second rotor stayed in every allocation. In flight a module adds the
+    announced rotors to its set instead: still never giving one back.
+    """
+    from hmodquad.commander import Commander
+
+    transport, c, mocap = rig("rect6")
+    ready(transport, c)
+    c.arm()
+    c.start(0.2)
+    c.pump(1.0)
+    c.announce_failed_rotors(1 << 4, wait_s=1.0)
+    assert [m.status().failed_rotors for m in transport.modules] == [1 << 4] * 4
+    restarted = Commander(transport, preset_structure("rect6"), mocap=mocap)  # the host came back
+    restarted.announce_failed_rotors(1 << 9, wait_s=1.0)
+    assert [m.status().failed_rotors for m in transport.modules] == [(1 << 4) | (1 << 9)] * 4
+    assert all(m.status().mode == "flying" for m in transport.modules)
+
+
+@pytest.mark.parametrize("late", ["2:1@1e30", "2:1@18446744073711.6", "2:1@3"])
+def test_cli_refuses_a_failure_after_the_run(late: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """Review (issue 13): a time beyond the run was taken, and one beyond 2^64 us wrapped in the world's
+    uint64: `--fail-rotor 2:1@1e30` stopped the rotor at the start (84 mm RMSE instead of 0.8) while sim
+    printed "module 2 M1 stopped at 1e+30 s"."""
+    assert main(["sim", "rect6", "--fail-rotor", late, "--duration", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--fail-rotor" in err[0]
+
+
+def test_the_world_refuses_a_failure_time_its_clock_cannot_hold() -> None:
+    from hmodquad.sim.cworld import CWorld
+    from hmodquad.structure import build
+
+    world = CWorld(build(preset_structure("rect6")), np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0, 0.0]), seed=1)
+    with pytest.raises(ValueError):
+        world.fail_rotor(4, 2**64)  # a uint64 would keep 0: the rotor would stop at once
+    assert list(world._w.rotor_fail_us)[4] == 0
+
+
+@pytest.mark.parametrize("t_fail", [0.3, 0.45])
+def test_a_rotor_that_stops_while_the_watch_settles_is_found(t_fail: float) -> None:
+    """Review (issue 13): a rotor that stopped in the watch's first HMQ_DETECT_SETTLE_S (0.5 s after it
+    starts: in flight, after lift-off) went into the residual's baseline, which fills quickly then, and
+    was never found: rect6 flew the rest of its flight on the dead rotor (83 mm RMSE instead of 3 mm)."""
+    r = run(preset_structure("rect6"), preset_trajectory("rect6"), 6.0, fail_rotors=[(1, 0, t_fail)], seed=2)
+    assert r.rotor_reports and all(i == 1 and bits == 1 for i, bits, _ in r.rotor_reports)
+    assert all(m.failed_rotors == 1 << 4 for m in r.modules)
+    assert r.metrics["pos_rmse_m"] <= 0.02, r.metrics

@@ -135,10 +135,11 @@ def test_the_firmware_serves_its_own_groups_and_the_apps(firmware: Path) -> None
 def test_the_emulated_board_says_what_the_firmware_says(firmware: Path) -> None:
     """supervisor.info and sys.canfly, disarmed and armed, and pm.vbat: the bridge's emulation (sim/board.py)
     against the firmware's own supervisor and power management."""
-    from hmodquad.sim.board import BOLT_2S, EmulatedBoard
+    from hmodquad.sim.board import EmulatedBoard
+    from hmodquad.sim.module_vars import Power
     from hmodquad.runtime import ModuleRuntime
 
-    board = EmulatedBoard(BOLT_2S, False, lambda: 8.4)
+    board = EmulatedBoard(False, lambda: Power(8.4, 0))
     status = ModuleRuntime().status()
     with loop(firmware, "helix4") as lp:
         h = lp.hosts[0]
@@ -477,3 +478,6 @@ def test_hmodquad_fly_lands_rect6_through_the_firmware_over_udp(firmware: Path, 
     assert session.flight["outcome"] == "landed"
     assert session.flight["pos_rmse_m"] < 0.05, session.flight
     assert session.bridge_returncode == 0, session.bridge_stderr[-2000:]
+    # the bridge's URIs carry its radio's broadcast endpoint: beacons and poses went there, once per radio
+    assert session.bridge["broadcasts_in"] > 0 and session.bridge["broadcasts_dropped"] == 0, session.bridge
+    assert session.flight["clock_skew_method"] == "broadcast probes"

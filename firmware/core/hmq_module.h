@@ -6,7 +6,8 @@
  *   hmq_module_step()     at the control rate, with the module's own gyro
  *                         (rad/s) and accelerometer (specific force, m/s^2),
  *                         both in the module's frame, and its local clock (us);
- *                         it returns the four normalised rotor forces M1..M4;
+ *                         it returns the board's four commands M1..M4 in [0, 1]
+ *                         (each rotor's thrust through its motor curve, hmq_motor.h);
  *   hmq_module_pop_tx()   to collect the packets to send back.
  *
  * With gains.ki > 0 the runtime integrates the position error while flying
@@ -36,7 +37,8 @@
  *
  * Rotor failures: ROTOR_FAILED (from the host, on an operator's command or a
  * module's report) sets the rotors the allocation leaves out (range [0, 0]),
- * applied from the next step on; in flight the set may only grow. While flying
+ * applied from the next step on; in flight the announced rotors join the set
+ * (it only grows). While flying
  * or landing each module watches its own rotors (hmq_detect.h) and sends
  * ROTOR_REPORT when one stops, repeated every HMQ_ROTOR_REPORT_US until the
  * host announces it.
@@ -63,6 +65,7 @@
 #include "hmq_config.h"
 #include "hmq_control.h"
 #include "hmq_detect.h"
+#include "hmq_delivery.h"
 #include "hmq_estimator.h"
 #include "hmq_monitor.h"
 #include "hmq_program.h"
@@ -158,6 +161,7 @@ struct hmq_module {
   /* counters */
   uint32_t rx_ok, rx_errors, saturated_steps, steps, tx_dropped, mocap_dropped;
   uint32_t failsafes, emergencies; /* times each was entered */
+  struct hmq_delivery delivery;    /* poses received and how late (STATUS bytes 25..27) */
   /* the bounded allocation (hmq_alloc.h): the structure's failed rotors (bit 4 i + j), steps the
    * pseudo-inverse left a range, steps the wrench could not be given, and the solver's state */
   uint32_t failed_rotors;
@@ -210,6 +214,8 @@ struct hmq_module_status {
   struct hmq_quat att_ref;         /* ^W q_F desired at the last controlled step */
   int64_t clock_offset_us;         /* local - structure clock at the last step (latency removed) */
   float clock_drift_ppm;           /* the local crystal against the host's */
+  uint32_t poses_rx;               /* poses received (and read) since boot */
+  uint32_t pose_age_max_us;        /* the oldest on arrival since the last STATUS */
 };
 
 void hmq_limits_default(struct hmq_limits *l);

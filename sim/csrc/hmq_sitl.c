@@ -47,7 +47,7 @@ static void enqueue(struct hmq_sitl *s, struct hmq_world *w, struct hmq_sitl_pac
   s->sent++;
   if (len == 0 || len > HMQ_SITL_CRTP_MAX) return;
   bool app = APP_CHANNEL(crtp[0]);
-  if (app && w->radio.loss[module] > 0.0 && hmq_world_uniform(w) < w->radio.loss[module]) {
+  if (app && w->radio.link[module].loss > 0.0 && hmq_world_uniform(w) < w->radio.link[module].loss) {
     s->lost++;
     return;
   }
@@ -57,7 +57,7 @@ static void enqueue(struct hmq_sitl *s, struct hmq_world *w, struct hmq_sitl_pac
   }
   uint64_t at = now_us;
   uint64_t *order = &last[2 * module + (app ? 1 : 0)];
-  if (app) at += w->radio.latency_us[module] + jitter(w, w->radio.jitter_us[module]);
+  if (app) at += w->radio.link[module].latency_us + jitter(w, w->radio.link[module].jitter_us);
   if (at < *order) at = *order;
   *order = at;
   struct hmq_sitl_packet *p = &pool[(*n)++];
@@ -171,9 +171,14 @@ static int tick(struct hmq_sitl *s, struct hmq_world *w) {
   }
   for (int i = 0; i < s->n_modules; i++) /* every firmware works on its tick at once */
     if (await_done(s, w, i, t)) return -1;
-  double command[HMQ_MAX_ROTORS];
-  for (int c = 0; c < w->n_rotors; c++) command[c] = s->ratio[c / 4][c % 4] / 65535.0 * w->max_thrust[c];
-  hmq_world_physics(w, command, HMQ_SITL_TICK_US * 1e-6);
+  float u[HMQ_MAX_ROTORS];
+  double command[HMQ_MAX_ROTORS]; /* the log's commanded thrust (N): u through the curve the module was configured with */
+  for (int c = 0; c < w->n_rotors; c++) {
+    u[c] = (float)s->ratio[c / 4][c % 4] / 65535.0f;
+    const double *k = w->act[c / 4].cfg_curve[c % 4];
+    command[c] = k[0] + (double)u[c] * (k[1] + (double)u[c] * k[2]);
+  }
+  hmq_world_physics(w, u, HMQ_SITL_TICK_US * 1e-6);
   s->next_tick_us = t + HMQ_SITL_TICK_US;
   w->now_us = s->next_tick_us;
   w->next_step_us = s->next_tick_us;

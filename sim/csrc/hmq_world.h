@@ -6,9 +6,10 @@
  * at 500 Hz on its own clock, in one call for many steps.
  *
  * This is the same model as sim/physics.py and sim/world.py (the numpy
- * reference the tests compare it with); Python keeps the radio, the
- * motion-capture relay and the commander, and calls hmq_world_run() between
- * their events. Host code only: it never goes on a board.
+ * reference the tests compare it with); the radio channel between the host
+ * and the modules is hmq_radio.h's; Python keeps the motion-capture relay and
+ * the commander, and calls hmq_world_run_radio() between their events. Host
+ * code only: it never goes on a board.
  */
 #ifndef HMQ_WORLD_H
 #define HMQ_WORLD_H
@@ -16,28 +17,12 @@
 #include <stdbool.h>
 #include <stdint.h>
 
+#include "hmq_actuator.h"
 #include "hmq_module.h"
+#include "hmq_radio.h"
 #include "hmq_vibration.h"
 
 #define HMQ_WORLD_HISTORY 16384 /* control steps kept: 32 s */
-#define HMQ_RADIO_QUEUE 256      /* packets in flight, each direction */
-
-/* one packet in flight */
-struct hmq_radio_packet {
-  uint64_t at_us;   /* host time it arrives */
-  uint8_t module;   /* to (host -> module) or from (module -> host) */
-  uint8_t len;
-  uint8_t data[HMQ_PROTO_MTU];
-};
-
-/* a simulated link per module: latency + uniform jitter, loss; broadcasts share one draw */
-struct hmq_radio {
-  uint32_t latency_us[HMQ_MAX_MODULES], jitter_us[HMQ_MAX_MODULES], spread_us[HMQ_MAX_MODULES];
-  double loss[HMQ_MAX_MODULES];
-  struct hmq_radio_packet down[HMQ_RADIO_QUEUE], up[HMQ_RADIO_QUEUE]; /* unordered pools */
-  uint32_t n_down, n_up;
-  uint32_t sent, lost, overflow;
-};
 
 struct hmq_world_step {
   uint64_t t_us;                    /* host time at the end of the step */
@@ -46,13 +31,15 @@ struct hmq_world_step {
   float att_ref[4];                 /* module 1's desired ^W q_F */
   float ref_pos[3];                 /* module 1's position reference */
   uint8_t mode0;                    /* module 1's mode */
+  float vbat[HMQ_MAX_MODULES];      /* V, each module's battery at its terminals */
 };
 
 struct hmq_world {
   int n_modules, n_rotors;
   double A[6][HMQ_MAX_ROTORS];
   double mass, inertia[3][3], inertia_inv[3][3];
-  double max_thrust[HMQ_MAX_ROTORS], thrust_gain[HMQ_MAX_ROTORS];
+  double max_thrust[HMQ_MAX_ROTORS];  /* N: the ideal board's limit, the true curve's T(1) */
+  double thrust_gain[HMQ_MAX_ROTORS]; /* each rotor's true thrust relative to its curve */
   double R_SM[HMQ_MAX_MODULES][3][3];
   double rotor_tau_s;
   double gyro_noise, accel_noise;   /* per sample, std */
@@ -84,6 +71,13 @@ struct hmq_world {
      centre of mass, in S, so it reads the lever arm's alpha x r + omega x (omega x r) too */
   double board_S[HMQ_MAX_MODULES][3];   /* m */
   struct hmq_vibration vibration;       /* the rotors' vibration reaching each board */
+  /* each module's board and battery between its commands and its rotors (hmq_actuator.h) */
+  struct hmq_actuator act[HMQ_MAX_MODULES];
+  float u[HMQ_MAX_ROTORS];          /* the modules' last commands, 0..1 */
+  /* the platform is armed (idle thrust): 1 = while the module runtime is armed or flying (hmodquad
+   * sim, which has no platform arming), 0 = whenever its motors are not locked (the bridge) */
+  uint8_t arm_with_mode;
+  uint8_t armed[HMQ_MAX_MODULES];   /* this step's platform arming */
 };
 
 /* sizeof(struct hmq_world), for the ctypes mirror's check */
@@ -100,15 +94,16 @@ void hmq_world_init(struct hmq_world *w, uint64_t seed);
 int hmq_world_run(struct hmq_world *w, struct hmq_module *const *modules, uint64_t until_us);
 
 /*
- * With the radio in C: host -> module packets go through hmq_world_send and
- * are delivered at their arrival time inside the run; what modules send is
- * queued to the host with its own latency. hmq_world_run_radio runs until
- * until_us or until a packet for the host has arrived, whichever is first,
- * and hmq_world_host_pop hands out the arrived ones (returns the length, 0
- * when none; *module gets the sender).
+ * With the radio in C (hmq_radio.h): host -> module packets go through
+ * hmq_world_send or a broadcast (on every radio, or on one) and are delivered
+ * at their arrival time inside the run; what modules send goes back through
+ * the channel. hmq_world_run_radio runs until until_us or until a packet for
+ * the host has arrived, whichever is first, and hmq_world_host_pop hands out
+ * the arrived ones (returns the length, 0 when none; *module gets the sender).
  */
 void hmq_world_send(struct hmq_world *w, int module, const uint8_t *pkt, size_t len, uint64_t now_us);
 void hmq_world_broadcast(struct hmq_world *w, const uint8_t *pkt, size_t len, uint64_t now_us);
+void hmq_world_broadcast_on(struct hmq_world *w, int radio, const uint8_t *pkt, size_t len, uint64_t now_us);
 int hmq_world_run_radio(struct hmq_world *w, struct hmq_module *const *modules, uint64_t until_us);
 size_t hmq_world_host_pop(struct hmq_world *w, uint64_t now_us, uint8_t *out, int *module);
 
@@ -138,12 +133,13 @@ size_t hmq_world_pop_sent(struct hmq_world *w, struct hmq_module *const *modules
  * For a firmware in the loop (hmq_sitl.c), where the modules' steps run in
  * other processes: module's sensors now (rad/s, m/s^2, its frame, with noise
  * and bias), its local clock at a host time, one physics step under given
- * rotor commands (N), and one entry of the step log (t_us: host time).
+ * rotor commands u (0..1, each motor's 16-bit ratio / 65535: through the boards' chains, sim/csrc/hmq_actuator.c,
+ * without their idle thrust, the firmware's own), and one entry of the step log (t_us: host time; command: N).
  */
 void hmq_world_sense_module(struct hmq_world *w, int module, double gyro[3], double accel[3]);
 uint64_t hmq_world_local_us(const struct hmq_world *w, int module, uint64_t host_us);
 double hmq_world_uniform(struct hmq_world *w); /* [0, 1), from the world's seeded noise */
-void hmq_world_physics(struct hmq_world *w, const double *command, double dt_s);
+void hmq_world_physics(struct hmq_world *w, const float *u, double dt_s);
 void hmq_world_log_step(struct hmq_world *w, uint64_t t_us, const double *command, uint8_t mode0, const float ref_pos[3]);
 
 #endif /* HMQ_WORLD_H */
