@@ -27,7 +27,7 @@ ARM_OBJS  := $(patsubst $(CORE_DIR)/%.c,$(FW_CHECK)/%.o,$(CORE_SRC))
 
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup lib test pytest firmware-check arm-toolchain bench bench-docs bench-m4 qemu crazyflie demo clean fuzz clang
+.PHONY: setup lib test pytest firmware-check arm-toolchain bench bench-docs bench-m4 qemu crazyflie demo clean fuzz clang sitl multilib
 
 setup: $(VENV)/.installed $(LIB) $(SIM_LIB)
 
@@ -45,9 +45,9 @@ $(LIB): $(CORE_SRC) $(CORE_HDR) Makefile
 	$(CC) $(HOST_CFLAGS) -shared -o $@ $(CORE_SRC) -lm
 
 # the simulator's inner loop: host-only C, with the core's module runtime linked in
-$(SIM_LIB): $(SIM_SRC) $(SIM_HDR) $(CORE_SRC) $(CORE_HDR) Makefile
+$(SIM_LIB): $(SIM_SRC) $(SIM_HDR) $(CORE_SRC) $(CORE_HDR) firmware/sitl/sitl_wire.h Makefile
 	@mkdir -p $(dir $@)
-	$(CC) $(HOST_CFLAGS) -I$(CORE_DIR) -shared -o $@ $(SIM_SRC) $(CORE_SRC) -lm
+	$(CC) $(HOST_CFLAGS) -I$(CORE_DIR) -Ifirmware/sitl -shared -o $@ $(SIM_SRC) $(CORE_SRC) -lm
 
 test: setup arm-toolchain
 	$(VPY) -m pytest
@@ -89,19 +89,42 @@ $(BENCH_BIN): firmware/bench/hmq_bench.c firmware/bench/hmq_scenario.c firmware/
 	$(CC) -std=gnu11 -O2 -Wall -Wextra -Werror -Wdouble-promotion -fno-math-errno -I$(CORE_DIR) \
 	  -o $@ firmware/bench/hmq_bench.c firmware/bench/hmq_scenario.c $(CORE_SRC) -lm
 
-# The Crazyflie app against a firmware checkout (not in CI: it has none).
+# The Crazyflie app against a firmware checkout (not in CI: it has none). The firmware's whole build
+# output goes to build/crazyflie/PLATFORM.log; everything but Kbuild's progress lines ("  CC   file")
+# is printed, so every warning and error shows, with a count of the warnings.
 CRAZYFLIE_BASE ?=
 crazyflie: arm-toolchain
 	@if [ -z "$(CRAZYFLIE_BASE)" ] || [ ! -f "$(CRAZYFLIE_BASE)/tools/make/oot.mk" ]; then \
 	  echo "crazyflie: skipped: set CRAZYFLIE_BASE to a crazyflie-firmware checkout (git clone --recursive) to build the app"; \
 	else \
+	  mkdir -p $(BUILD)/crazyflie; \
 	  for platform in bolt cf2; do \
-	    rm -rf firmware/crazyflie/build && \
-	    $(MAKE) -C firmware/crazyflie CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) $${platform}_defconfig >/dev/null && \
-	    $(MAKE) -C firmware/crazyflie CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) -j2 2>&1 | grep -E '^(Flash|RAM|CCM) |error:' ; \
-	    mkdir -p $(BUILD)/crazyflie && cp firmware/crazyflie/build/$$platform.bin $(BUILD)/crazyflie/ && \
+	    log=$(BUILD)/crazyflie/$$platform.log; \
+	    rm -rf firmware/crazyflie/build; \
+	    { $(MAKE) -C firmware/crazyflie CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) $${platform}_defconfig && \
+	      $(MAKE) -C firmware/crazyflie CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) -j2; } > $$log 2>&1; rc=$$?; \
+	    grep -Ev '^  (CC|AS|AR|LD|HOSTCC|HOSTLD|GEN|CHK|UPD|SHIPPED|CPP)( |$$)|^make(\[[0-9]+\])?: (Entering|Leaving) directory' $$log; \
+	    echo "crazyflie: $$platform: $$(grep -c 'warning:' $$log) warning(s); full log $$log"; \
+	    [ $$rc -eq 0 ] || { echo "crazyflie: $$platform: the firmware build failed (exit $$rc)"; exit 1; }; \
+	    cp firmware/crazyflie/build/$$platform.bin $(BUILD)/crazyflie/ && \
 	    echo "crazyflie: built $(BUILD)/crazyflie/$$platform.bin" || exit 1; \
 	  done; \
+	fi
+
+# The firmware in the loop (docs/sitl.md): the firmware of the checkout, built natively (32-bit x86, FreeRTOS's
+# POSIX port) with this project's app and core and the hardware layer of firmware/sitl, out of tree into
+# build/sitl. Not in CI (it has no checkout); its tests skip without CRAZYFLIE_BASE.
+multilib:
+	@echo 'int main(void){return 0;}' | $(CC) -m32 -x c -o /dev/null - >/dev/null 2>&1 || { \
+	  echo "installing Debian's gcc-multilib (the firmware in the loop is a 32-bit x86 program)"; \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq gcc-multilib >/dev/null; }
+
+sitl:
+	@if [ -z "$(CRAZYFLIE_BASE)" ] || [ ! -f "$(CRAZYFLIE_BASE)/src/modules/src/stabilizer.c" ]; then \
+	  echo "sitl: skipped: set CRAZYFLIE_BASE to a crazyflie-firmware checkout (git clone --recursive) to build the firmware in the loop"; \
+	else \
+	  $(MAKE) --no-print-directory multilib && \
+	  $(MAKE) --no-print-directory -f firmware/sitl/Makefile CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) OUT=$(BUILD)/sitl -j2; \
 	fi
 
 # The core on a Cortex-M4F in qemu (netduinoplus2 = STM32F405), instructions counted; see firmware/bench/m4.

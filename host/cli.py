@@ -253,7 +253,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff, check=not args.force)
             report = fly(commander, mocap.stream, trajectory, options, platform_arm=getattr(transport, "platform_arm", None),
                          lost_links=getattr(transport, "lost_links", None), battery=getattr(transport, "battery", None),
-                         status=status)  # fmt: skip
+                         status=status, params=transport if hasattr(transport, "set_param") else None)  # fmt: skip
             can_errors = dict(getattr(transport, "errors", {}))
             if getattr(transport, "log_error", None):
                 can_errors[f"the CAN log stopped: {transport.log_error}"] = 1  # type: ignore[attr-defined]
@@ -276,6 +276,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"  clock skew between modules {report.clock_skew_ms:.3f} ms (the host's estimate, from {report.clock_skew_method})")
         if can_uri is not None:
             print(f"  CAN bus errors: {', '.join(f'{k} x{v}' for k, v in can_errors.items()) or 'none'}")
+        if report.tumble_check:
+            print(f"  {report.tumble_check}")
         for m in report.modules:
             print(f"  {m.name}: {m.mode}, last error {m.last_error}, refused packets {m.rx_errors}, "
                   f"saturated steps {m.saturated_steps}, poses {m.poses_delivered * 100:.0f}% "
@@ -298,28 +300,54 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     if not 1 <= args.port <= last <= 65535:
         raise CliError(f"--port {args.port}: ports {args.port}..{last} must be valid")
     try:
-        bridge = Bridge(spec, imperfections=_check_actuators(_imperfections(args), spec), seed=args.seed,
-                        host=args.host, port=args.port, mocap_out=args.mocap_out,
-                        requires_arming=False if args.no_arming else None,
-                        fail_rotors=_rotor_failures(args, len(spec.modules), args.duration), radios=args.radios)  # fmt: skip
+        fail_rotors = _rotor_failures(args, len(spec.modules), args.duration)
+        imperfections = _check_actuators(_imperfections(args), spec)
+        if args.firmware:
+            from .sim.sitl import FirmwareBridge, FirmwareError
+
+            if args.no_arming:
+                raise CliError("--no-arming: with --firmware the firmware's own supervisor decides (a Bolt: arming required)")
+            try:
+                bridge = FirmwareBridge(spec, Path(args.firmware), imperfections=imperfections, seed=args.seed,
+                                        host=args.host, port=args.port, mocap_out=args.mocap_out,
+                                        fail_rotors=fail_rotors, radios=args.radios)  # fmt: skip
+            except FirmwareError as e:
+                raise CliError(str(e)) from e
+        else:
+            bridge = Bridge(spec, imperfections=imperfections, seed=args.seed,
+                            host=args.host, port=args.port, mocap_out=args.mocap_out,
+                            requires_arming=False if args.no_arming else None,
+                            fail_rotors=fail_rotors, radios=args.radios)  # fmt: skip
     except OSError as e:
         raise CliError(str(e)) from e
     print(f"hmodquad bridge: {spec.name}, {len(spec.modules)} modules: {','.join(bridge.uris)}"
-          + (f"; mocap to {args.mocap_out}" if args.mocap_out else ""), flush=True)  # fmt: skip
+          + (f"; mocap to {args.mocap_out}" if args.mocap_out else "")
+          + (f"; firmware {args.firmware}" if args.firmware else ""), flush=True)  # fmt: skip
     status = _StatusLine(not args.json)
+    failure = None
     try:
         try:
             bridge.serve(duration_s=args.duration, status=status)
         except KeyboardInterrupt:
             pass  # Ctrl-C or SIGTERM: a clean stop, outputs still written
+        except RuntimeError as e:  # a firmware process died or hung (FirmwareError): stop, say so, keep the log
+            if not args.firmware:
+                raise
+            failure = str(e)
         status.done()
         files = bridge.write_outputs(Path(args.out)) if args.out else []
     finally:
         bridge.close()
     summary: dict[str, object] = {**bridge.stats.summary()}
-    summary["datagrams_dropped"] = float(sum(e.counters.dropped for e in bridge.endpoints))
-    summary["datagrams_received"] = float(sum(e.counters.received for e in bridge.endpoints))
-    summary["modules"] = [bridge.module_counters(i) for i in range(len(bridge.modules))]
+    if args.firmware:
+        summary["datagrams_received"] = float(getattr(bridge, "datagrams_received", 0))
+        summary["datagrams_dropped"] = 0.0  # the firmware parses them itself
+        if failure:
+            summary["failure"] = failure
+    else:
+        summary["datagrams_dropped"] = float(sum(e.counters.dropped for e in bridge.endpoints))
+        summary["datagrams_received"] = float(sum(e.counters.received for e in bridge.endpoints))
+        summary["modules"] = [bridge.module_counters(i) for i in range(len(bridge.modules))]
     summary["radios"] = bridge.stats.radios
     if args.json:
         json.dump(summary, sys.stdout)
@@ -334,6 +362,9 @@ def cmd_bridge(args: argparse.Namespace) -> int:
                   f"{r['queue_drops']} dropped (queue full), {r['failed']} given up")  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
+    if failure:
+        print(f"hmodquad: error: {failure}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -640,6 +671,8 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--no-arming", action="store_true",
                    help="motors spin without platform arming (default: as each module's board: a CF2 needs none, a Bolt "
                         "or a module without a board does)")  # fmt: skip
+    b.add_argument("--firmware", help="the firmware in the loop: a `make sitl` build (build/sitl/hmodquad-sitl), one process "
+                   "per module answering CRTP itself (docs/sitl.md)")  # fmt: skip
     b.add_argument("--duration", type=float, metavar="S", help="stop after this many s of wall-clock time (default: run until Ctrl-C or SIGTERM)")
     b.add_argument("--radios", type=int, default=1, metavar="N",
                    help="Crazyradios serving the modules, in blocks (default 1); each has a broadcast endpoint on "

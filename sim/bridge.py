@@ -51,6 +51,7 @@ from hmodquad.structure import StructureSpec, build
 
 from hmodquad.boards import BOARDS
 
+from .board import motor_ratios
 from .cworld import CWorld
 from .endpoint import PLATFORM, CrazyflieEndpoint, header, packet
 from .module_vars import Power
@@ -139,9 +140,13 @@ class Bridge:
         mocap_out: str | None = None,
         requires_arming: bool | None = None,
         fail_rotors: Sequence[tuple[int, int, float]] = (),
+        battery: Callable[[int], float] | None = None,
         radios: int = 1,
     ) -> None:
-        """requires_arming None: each module as its board (a CF2 has no arming; a Bolt, or no board, has)."""
+        """requires_arming None: each module as its board (a CF2 has no arming; a Bolt, or no board, has).
+        battery(i): overrides module i's battery voltage (V) as reported (pm.vbat, and what a firmware in the
+        loop measures); default the simulated battery's (sim/actuators.py), which also drives the motors and
+        pm.state in either case."""
         self.spec = spec
         self.structure = build(spec)
         imp = Imperfections() if imperfections is None else imperfections
@@ -157,6 +162,7 @@ class Bridge:
         links = radio_links(imp, len(spec.modules), seed)
         self.modules = [ModuleRuntime() for _ in spec.modules]
         self.world.attach(self.modules, links)
+        self._battery = battery
         self._lib, self._wp = self.world._lib, C.byref(w)
         def arming(i: int) -> bool:
             if requires_arming is not None:
@@ -170,13 +176,15 @@ class Bridge:
                 (lambda data, i=i: self._lib.hmq_world_send(self._wp, i, data, len(data), self._arrival_us)),
                 requires_arming=arming(i),
                 on_arming=(lambda armed, i=i: self._lock_motors(i, not armed)),
-                power=(lambda i=i: Power(self.world.battery_voltage(i), self.world.pm_state(i))),
+                power=(lambda i=i: self.power(i)),
+                motors=(lambda i=i: self.motor_ratios(i)),
             )
             for i, m in enumerate(self.modules)
         ]
         for i, e in enumerate(self.endpoints):
             self._lock_motors(i, not e.platform_armed)
         self.sockets: list[socket.socket] = []
+        self._mav = None  # before the sockets: close() after a failed bind reads it
         self.broadcast_sockets: list[socket.socket] = []  # one per radio
         n, n_radios = len(spec.modules), max(self.world.radio_of) + 1
         try:
@@ -196,7 +204,6 @@ class Bridge:
         radio_q = "radio={}&" if self.world.radio_params is not None else ""  # the ideal channel has no airtime to budget
         self.uris = [f"udp://{host}:{port + i}?{radio_q.format(r)}broadcast={port + n + r}"
                      for i, r in enumerate(self.world.radio_of)]  # fmt: skip
-        self._mav = None
         if mocap_out:
             from pymavlink import mavutil
 
@@ -208,6 +215,7 @@ class Bridge:
         self._wall0, self._sim0 = time.perf_counter(), 0
         self._mono0 = time.monotonic()  # the same instant on the host's clock
         self._arrival_us = 0  # the datagram being handled arrived at this simulated time
+        self._last_frame = -1  # the newest mocap frame sent (its time, us)
         self._last_publish: float | None = None
 
     def _sim_now_us(self) -> int:
@@ -217,6 +225,20 @@ class Bridge:
     def _host_us(self, sim_us: int) -> int:
         """A simulated time on the host's clock (time.monotonic, as hmodquad.mocap.host_clock_us)."""
         return int(self._mono0 * 1e6) + (sim_us - self._sim0)
+
+    def battery_voltage(self, module: int) -> float:
+        """Module's battery voltage (V): the hook given, else the simulated battery's at its terminals."""
+        if self._battery is not None:
+            return float(self._battery(module))
+        return self.world.battery_voltage(module)
+
+    def power(self, module: int) -> Power:
+        """What module's power management reports (pm.vbat, pm.state): pm.state is the simulated battery's."""
+        return Power(self.battery_voltage(module), self.world.pm_state(module))
+
+    def motor_ratios(self, module: int) -> tuple[int, int, int, int]:
+        """The 16-bit ratios module's motors got at the last step (its commands u), as motor.m1..m4 report them."""
+        return motor_ratios(self.world.last_forces()[module], bool(self.world._w.motors_locked[module]))
 
     def _lock_motors(self, module: int, locked: bool) -> None:
         self.world._w.motors_locked[module] = int(locked)
@@ -245,7 +267,8 @@ class Bridge:
         w = self.world._w
         wall0, sim0 = time.perf_counter(), int(w.now_us)
         self._wall0, self._sim0, self._mono0 = wall0, sim0, time.monotonic()
-        last_frame, next_heartbeat, next_drain, next_skew, next_status = -1, sim0, sim0 + 1_000_000, sim0, sim0
+        next_heartbeat, next_drain, next_skew, next_status = sim0, sim0 + 1_000_000, sim0, sim0
+        self._last_frame = -1
         try:
             while not (stop is not None and stop.is_set()):
                 elapsed = time.perf_counter() - wall0
@@ -257,10 +280,7 @@ class Bridge:
                     self.stats.late_us.append(target - int(w.next_step_us))
                 self._advance(target)
                 now = int(w.now_us)
-                pose = self.world.mocap(now)
-                if pose is not None and pose.t_us != last_frame:
-                    last_frame = pose.t_us
-                    self._publish_pose(pose.t_us, pose.pos, pose.quat)
+                self._publish_mocap(now)
                 if self._mav is not None and now >= next_heartbeat:
                     self._mav.mav.heartbeat_send(2, 0, 0, 0, 0)  # MAV_TYPE_QUADROTOR, generic autopilot
                     next_heartbeat = now + 1_000_000
@@ -280,7 +300,7 @@ class Bridge:
                     next_status = now + 1_000_000
                 self.stats.busy_s += time.perf_counter() - busy0
                 # sleep until the next step is due or a module's packet reaches the host, whichever is first
-                due = min(int(w.next_step_us), self._next_uplink_us())
+                due = self._next_due_us()
                 wait = (due - sim0) / 1e6 - (time.perf_counter() - wall0)
                 self._receive(max(0.0, min(wait, 0.002)))
         finally:
@@ -314,6 +334,10 @@ class Bridge:
             while (n := self._lib.hmq_world_host_pop(self._wp, int(w.now_us), self._buf, C.byref(self._from))) > 0:
                 self._send(self._from.value, packet(PLATFORM, 2, self._buf.raw[:n]))
                 self.endpoints[self._from.value].counters.app_out += 1
+
+    def _next_due_us(self) -> int:
+        """When the loop must run the world next (simulated us)."""
+        return min(int(self.world._w.next_step_us), self._next_uplink_us())
 
     def _next_uplink_us(self) -> int:
         radio = self.world._w.radio
@@ -390,6 +414,13 @@ class Bridge:
             self.sockets[module].sendto(data, peer)
         except OSError:
             pass  # the client went away; the next datagram from it sets the peer again
+
+    def _publish_mocap(self, now_us: int) -> None:
+        """The motion capture's newest frame at now_us, if not sent yet."""
+        pose = self.world.mocap(now_us)
+        if pose is not None and pose.t_us != self._last_frame:
+            self._last_frame = pose.t_us
+            self._publish_pose(pose.t_us, pose.pos, pose.quat)
 
     def _publish_pose(self, t_us: int, pos: np.ndarray, quat: np.ndarray) -> None:
         if self._mav is None:

@@ -63,13 +63,17 @@ def run_session(
     trajectory: str | None = None,
     bridge_args: tuple[str, ...] = (),
     fly_args: tuple[str, ...] = (),
+    firmware: str | None = None,
 ) -> SessionResult:
     """out: folders out/bridge and out/flight for their outputs; env: the processes' environment;
     stop_signal: what stops the bridge at the end (SIGINT: Ctrl-C); radios: the bridge's Crazyradios;
-    unicast: fly sends beacons and poses to each module (else one broadcast per radio)."""
+    unicast: fly sends beacons and poses to each module (else one broadcast per radio); firmware: a
+    `make sitl` build to put in the loop (`hmodquad bridge --firmware`)."""
     base, mav = free_port_base(n_modules + radios), free_port_base(1)
     bridge_cmd = [*CLI, "bridge", structure, "--port", str(base), "--mocap-out", f"udpout:127.0.0.1:{mav}",
                   "--radios", str(radios), "--json", *bridge_args]  # fmt: skip
+    if firmware is not None:
+        bridge_cmd += ["--firmware", firmware]
     if out is not None:
         bridge_cmd += ["--out", str(out / "bridge")]
     bridge = subprocess.Popen(bridge_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)

@@ -130,8 +130,11 @@ LOGS: tuple[LogVar, ...] = (
     LogVar("hmqCnt", "sat", "uint32_t", lambda s: s.saturated_steps),
     LogVar("hmqCnt", "tx_drop", "uint32_t", lambda s: s.tx_dropped),
     LogVar("hmqCnt", "mocap_drop", "uint32_t", lambda s: s.mocap_dropped),
-    # the board's glue counts these (stabilizer steps skipped while a commit held the lock, app-channel
-    # receive-queue overflows); a simulated endpoint has neither a lock nor that queue: always 0
+    # the board's glue counts these: stabilizer steps skipped while a commit held the lock; app-channel
+    # packets lost in the app channel's full receive queue, one per packet; replies the CRTP queue had no room
+    # for; the delay from a packet's arrival (CRTP rx task) to its hand-over (app task), last and largest;
+    # arrival notes forgotten; keep-alive setpoints posted. A simulated endpoint hands packets straight to the
+    # runtime and has no supervisor: always 0 here
     LogVar("hmqCnt", "lock_skip", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "rx_overflow", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "gated", "uint32_t", lambda s: s.mocap_gated),
@@ -140,35 +143,18 @@ LOGS: tuple[LogVar, ...] = (
     LogVar("hmqCnt", "failsafes", "uint32_t", lambda s: s.failsafes),
     LogVar("hmqCnt", "emergencies", "uint32_t", lambda s: s.emergencies),
     LogVar("hmqCnt", "imu_reject", "uint32_t", lambda s: s.imu_rejected),
+    LogVar("hmqCnt", "tx_fail", "uint32_t", lambda s: 0),
+    LogVar("hmqCnt", "rx_delay_us", "uint32_t", lambda s: 0),
+    LogVar("hmqCnt", "rx_dly_max_us", "uint32_t", lambda s: 0),
+    LogVar("hmqCnt", "notes_lost", "uint32_t", lambda s: 0),
+    LogVar("hmqCnt", "keep_alive", "uint32_t", lambda s: 0),  # the supervisor's keep-alive posts (no supervisor here)
 )
 
 
 @dataclass(frozen=True)
 class Power:
-    """What the firmware's power management reports (pm_stm32f4.c): the hook the bridge fills from its battery."""
+    """What the firmware's power management reports (pm_stm32f4.c): the hook the bridge fills from its battery;
+    board.py serves it as pm.vbat, pm.vbatMV, pm.state, pm.batteryLevel."""
 
     vbat: float = 4.2  # V at the battery's terminals
     state: int = 0  # pm.state: 0 battery, 1 charging, 2 charged, 3 low power, 4 shutdown
-
-
-@dataclass(frozen=True)
-class FirmwareLogVar:
-    """A log variable of the firmware itself (not the app's): read from the platform's readings."""
-
-    group: str
-    name: str
-    ctype: str
-    read: Callable[[Power], Number]
-
-    @property
-    def full_name(self) -> str:
-        return f"{self.group}.{self.name}"
-
-
-# the firmware's own groups a client reads (cfclient's battery bar: pm.vbat and pm.state), after LOGS in the TOC
-FIRMWARE_LOGS: tuple[FirmwareLogVar, ...] = (
-    FirmwareLogVar("pm", "vbat", "float", lambda p: p.vbat),
-    FirmwareLogVar("pm", "vbatMV", "uint16_t", lambda p: int(p.vbat * 1000)),
-    FirmwareLogVar("pm", "state", "int8_t", lambda p: p.state),
-)
-

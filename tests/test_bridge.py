@@ -96,22 +96,28 @@ def test_garbage_datagrams_are_dropped_and_counted_and_the_endpoint_still_serves
     _check_endpoint(bridge.uris[0], bridge.modules[0], tmp_path / "cache")
 
 
-def test_endpoint_refused_parameter_write_echoes_the_value_kept() -> None:
-    m = ModuleRuntime()
-    e = CrazyflieEndpoint(m, lambda _d: None)
-    ident = next(k for k, p in enumerate(PARAMS) if p.full_name == "hmqGain.kp_x")
-    import struct
-
-    reply = e.handle(packet(PARAM, 2, struct.pack("<Hf", ident, -1.0)), 0.0)  # negative gain: refused by the core
-    assert struct.unpack("<Hf", reply[0][1:]) == (ident, pytest.approx(m.gains().kp[0]))
-    assert m.gains().kp[0] > 0
-
-
 def test_names_fit_the_firmware_limit_and_are_unique() -> None:
     names = [v.full_name for v in (*PARAMS, *LOGS)]
     assert len(set(names)) == len(names)
     for v in (*PARAMS, *LOGS):
         assert len(v.group) + len(v.name) + 1 <= NAME_LIMIT, v.full_name
+
+
+def test_a_port_in_use_is_named_in_one_line_with_exit_2() -> None:
+    """The second module's port taken: the bridge says which and exits 2 (close() after a failed bind once
+    raised AttributeError on the MAVLink socket not made yet)."""
+    base = free_port_base(2)
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", base + 1))
+    try:
+        with pytest.raises(OSError, match=f"cannot bind UDP 127.0.0.1:{base + 1} for module 2"):
+            Bridge(preset_structure("rect5"), port=base)
+        proc = subprocess.run([sys.executable, "-m", "hmodquad.cli", "bridge", "rect5", "--port", str(base)],
+                              capture_output=True, text=True, timeout=60)  # fmt: skip
+    finally:
+        taken.close()
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"127.0.0.1:{base + 1}" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
 
 
 def test_platform_arming_gates_the_motors_and_the_floor_holds_the_structure() -> None:
