@@ -36,7 +36,7 @@ import struct
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -209,7 +209,6 @@ class Bridge:
 
             self._mav = mavutil.mavlink_connection(mocap_out, source_system=1, source_component=1, dialect="common")
         self.stats = BridgeStats()
-        self._log: list[np.ndarray] = []
         self._buf = C.create_string_buffer(32)
         self._from = C.c_int(0)
         self._wall0, self._sim0 = time.perf_counter(), 0
@@ -289,7 +288,7 @@ class Bridge:
                         for p in e.due_log_packets(now / 1e3, now // 1000):
                             self._send(i, p)
                 if now >= next_drain:
-                    self._log.append(self.world.drain_log())
+                    self.world.drain_log(keep=True)
                     next_drain = now + 1_000_000
                 if now >= next_skew:
                     self._sample_clock_skew()
@@ -306,7 +305,7 @@ class Bridge:
         finally:
             self.stats.simulated_s = (int(w.now_us) - sim0) / 1e6
             self.stats.wall_s = time.perf_counter() - wall0
-            self._log.append(self.world.drain_log())
+            self.world.drain_log(keep=True)
             self.stats.radios = [s.to_json() for s in self.world.channel_stats()]
         return self.stats
 
@@ -379,31 +378,38 @@ class Bridge:
                 return data, addr, self._sim0 + int((mono - self._mono0) * 1e6)
         return data, addr, self._sim_now_us()
 
-    def _receive_broadcasts(self, radio: int) -> None:
-        """Datagrams on radio `radio`'s broadcast endpoint: each an app-channel packet, one broadcast."""
+    def _broadcast_datagrams(self, radio: int) -> Iterator[tuple[bytes, bytes, int, bool]]:
+        """What waits on radio `radio`'s broadcast endpoint (at most 64 datagrams): for each app-channel packet,
+        its CRTP header, its payload, its arrival in simulated time and whether it is a stamped message; the
+        rest is counted in `broadcasts_dropped`. Beacons and sync requests are stamped by the transport as they
+        leave the radio, right before its USB write; here the UDP hop stands for that write, so a sender on
+        this machine (whose clock is this one's, hmodquad.mocap.host_clock_us) gets the stamp of its arrival,
+        and the radio's model adds the time it waited: the hop's own delay (a loaded host's) is not in it."""
         s = self.broadcast_sockets[radio]
         for _ in range(64):
             try:
                 data, addr, arrived_us = self._recv(s)
             except (BlockingIOError, InterruptedError):
-                break
+                return
             except OSError:
                 continue
             payload = data[1:]
             if not data or data[0] & APP_HEADER_MASK != APP or not 1 <= len(payload) <= 30:
                 self.stats.broadcasts_dropped += 1
                 continue
-            self._arrival_us = max(int(self.world._w.now_us), arrived_us)
-            # beacons and sync requests: the transport stamps them as they leave the radio, right before its
-            # USB write; here the UDP hop stands for that write, so a sender on this machine (whose clock is
-            # this one's, hmodquad.mocap.host_clock_us) gets the stamp of its arrival, and the radio's model
-            # adds the time it waited: the hop's own delay (a loaded host's) is not in it
+            arrival_us = max(int(self.world._w.now_us), arrived_us)
             timed = payload[:2] in STAMPED and len(payload) == STAMPED[payload[:2]]
             if timed and ipaddress.ip_address(addr[0]).is_loopback:
-                payload = stamp(payload, BEACON_STAMP_AT, self._host_us(self._arrival_us))
-            self._lib.hmq_radio_broadcast_stamped(C.byref(self.world._w.radio), radio, payload, len(payload),
-                                                  BEACON_STAMP_AT if timed else 0, self._arrival_us)  # fmt: skip
+                payload = stamp(payload, BEACON_STAMP_AT, self._host_us(arrival_us))
             self.stats.broadcasts_in += 1
+            yield data[:1], payload, arrival_us, timed
+
+    def _receive_broadcasts(self, radio: int) -> None:
+        """Datagrams on radio `radio`'s broadcast endpoint: each an app-channel packet, one broadcast."""
+        for _header, payload, arrival_us, timed in self._broadcast_datagrams(radio):
+            self._arrival_us = arrival_us
+            self._lib.hmq_radio_broadcast_stamped(C.byref(self.world._w.radio), radio, payload, len(payload),
+                                                  BEACON_STAMP_AT if timed else 0, arrival_us)  # fmt: skip
 
     def _send(self, module: int, data: bytes) -> None:
         peer = self.peers[module]
@@ -444,7 +450,7 @@ class Bridge:
 
     def log_columns(self) -> dict[str, np.ndarray]:
         """The whole session, one row per control step: the same columns as ``hmodquad sim``'s log.csv."""
-        steps = np.concatenate([s for s in self._log if len(s)]) if any(len(s) for s in self._log) else None
+        steps = self.world.kept_log()
         if steps is None:
             return {}
         n_rotors = len(self.structure.max_thrust)

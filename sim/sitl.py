@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import ctypes as C
 import functools
-import ipaddress
 import os
 import select
 import socket
@@ -31,11 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from hmodquad import _native as N
-from hmodquad.protocol import BEACON_STAMP_AT
-from hmodquad.radio_broadcast import stamp
 from hmodquad.structure import StructureSpec
 
-from .bridge import APP, APP_HEADER_MASK, DEFAULT_PORT, STAMPED, Bridge
+from .bridge import DEFAULT_PORT, Bridge
 from .cworld import _World
 from .world import Imperfections
 
@@ -240,14 +237,14 @@ class FirmwareBridge(Bridge):
             i = self.sockets.index(s)
             for _ in range(64):
                 try:
-                    data, addr = s.recvfrom(64)
+                    data, addr, arrived_us = self._recv(s)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:
                     continue
                 self.peers[i] = addr
                 self.datagrams_received += 1
-                arrival = max(int(self.world._w.now_us), self._sim_now_us())
+                arrival = max(int(self.world._w.now_us), arrived_us)  # the kernel's stamp, as the bridge's
                 self._sitl_lib.hmq_sitl_send(self._sp, C.byref(self.world._w), i, data, len(data), arrival)
 
     def _receive_firmware_broadcasts(self, radio: int) -> None:
@@ -255,28 +252,12 @@ class FirmwareBridge(Bridge):
         app-channel packet it is. The firmware's link has no broadcast airtime model: each copy takes that
         module's link (its latency and losses), and a beacon carries the host time of its arrival here, as
         the bridge stamps it (the link's latency is then the module's to measure, as with a unicast beacon)."""
-        s = self.broadcast_sockets[radio]
         modules = [i for i, r in enumerate(self.world.radio_of) if r == radio]
-        for _ in range(64):
-            try:
-                data, addr = s.recvfrom(64)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                continue
-            payload = data[1:]
-            if not data or data[0] & APP_HEADER_MASK != APP or not 1 <= len(payload) <= 30:
-                self.stats.broadcasts_dropped += 1
-                continue
-            arrival = max(int(self.world._w.now_us), self._sim_now_us())
-            timed = payload[:2] in STAMPED and len(payload) == STAMPED[payload[:2]]
-            if timed and ipaddress.ip_address(addr[0]).is_loopback:
-                payload = stamp(payload, BEACON_STAMP_AT, self._host_us(arrival))
-            crtp = bytes([data[0]]) + payload
+        for header, payload, arrival_us, _timed in self._broadcast_datagrams(radio):
+            crtp = header + payload
             self.datagrams_received += 1
-            self.stats.broadcasts_in += 1
             for i in modules:
-                self._sitl_lib.hmq_sitl_send(self._sp, C.byref(self.world._w), i, crtp, len(crtp), arrival)
+                self._sitl_lib.hmq_sitl_send(self._sp, C.byref(self.world._w), i, crtp, len(crtp), arrival_us)
 
     def close(self) -> None:
         """Stop every firmware (their sockets closing is the power going off), then the bridge's sockets."""
