@@ -303,6 +303,7 @@ class CWorld(WithMocap):
         self.radio_of = cradio.radio_of(n, radios)
         self._mocap = MocapFrames(imp, rng, self.pose_at)
         self._read = 0  # log entries already handed out
+        self._kept: list[tuple[int, np.ndarray]] = []  # drain_log(keep=True)'s steps, each with its first entry's index
 
     # ---- for the loopback ----
 
@@ -372,8 +373,10 @@ class CWorld(WithMocap):
             return self._w.pos[:], self._w.quat[:]
         return h.contents.pos[:], h.contents.quat[:]
 
-    def drain_log(self) -> np.ndarray:
-        """The steps logged since the last call, oldest first, as a structured array (fields of _Step)."""
+    def drain_log(self, keep: bool = False) -> np.ndarray:
+        """The steps logged since the last call, oldest first, as a structured array (fields of _Step). With
+        `keep`, the world also keeps them for `kept_log`: a caller stopped by Ctrl-C after this returns and
+        before it stores the steps loses nothing (the bridge, whose log and metrics are written after a Ctrl-C)."""
         w = self._w
         total = int(w.total_steps)
         new = total - self._read
@@ -381,7 +384,19 @@ class CWorld(WithMocap):
             raise RuntimeError("the simulation log overflowed between two drains")
         ring = np.frombuffer((C.c_char * C.sizeof(w.hist)).from_address(C.addressof(w.hist)), dtype=_STEP_DTYPE)
         steps = ring[(int(w.hist_head) - np.arange(new, 0, -1)) % HISTORY].copy()
-        # marked read only once copied: a Ctrl-C in the copy (the bridge stopped at its first drain, 1 s in)
-        # left them marked and lost, and the bridge wrote no log and no metrics
+        # kept, then marked read: a Ctrl-C before the mark reads them again at the next drain (kept_log takes each
+        # entry once); marking first lost them (the bridge stopped at its first drain, 1 s in, wrote no log)
+        if keep:
+            self._kept.append((self._read, steps))
         self._read = total
         return steps
+
+    def kept_log(self) -> np.ndarray | None:
+        """Every step drain_log(keep=True) returned, oldest first, each once; None if there are none."""
+        parts, upto = [], 0
+        for first, steps in self._kept:
+            fresh = steps[max(0, upto - first):]
+            if len(fresh):
+                parts.append(fresh)
+            upto = max(upto, first + len(steps))
+        return np.concatenate(parts) if parts else None
