@@ -1,0 +1,146 @@
+"""A CAN bus that fails while the structure flies: fly ends the flight as a lost link.
+
+fly() runs over the simulated CAN bus in simulated time (tests/can_flight.py): the host's real
+CanTransport on python-can's virtual interface, the modules and physics on the other end. Two seconds
+into the flight the bus fails one of the ways python-can reports it: a bus-off error frame (as
+SocketCAN sends it), the interface closed under the transport, a transmit queue that stays full. The
+modules, whom the host can no longer reach, must come down on their own (failsafe: hold, blind descent,
+motors off) and fly must say so, keep its report and exit with its own code.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from types import SimpleNamespace
+
+import can
+import pytest
+
+from can_flight import CanFlight
+from hmodquad.can_transport import CAN_ERR_BUSOFF
+from hmodquad.cli import main
+from hmodquad.commander import Commander
+from hmodquad.fly import FlightReport, FlyOptions, fly
+
+pytestmark = pytest.mark.xfail(strict=True, reason="fly lets a CanBusError out: exit 2, no report; one failed send aborts")
+
+OPTIONS = FlyOptions(duration_s=4.0, takeoff_s=1.5)
+CUT_AT_S = 2.0  # s after the start: flying the trajectory
+
+
+def _bus_off(f: CanFlight) -> None:
+    f.network._far_end.send(can.Message(is_error_frame=True, arbitration_id=CAN_ERR_BUSOFF, data=bytes(8)))
+
+
+def _closed(f: CanFlight) -> None:
+    f.transport.bus.shutdown()
+
+
+def _queue_full(f: CanFlight) -> None:
+    def full(msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError("Transmit buffer full")
+
+    f.transport.bus.send = full  # type: ignore[method-assign]
+
+
+CUTS: dict[str, tuple[Callable[[CanFlight], None], str]] = {
+    "bus-off": (_bus_off, "bus-off"),
+    "closed": (_closed, "Cannot operate on a closed bus"),
+    "queue full": (_queue_full, "cannot send: Transmit buffer full"),
+}
+
+
+def fly_cut(cut: Callable[[CanFlight], None] | None, at_s: float = CUT_AT_S) -> tuple[FlightReport, CanFlight, list[str]]:
+    f = CanFlight()
+    lines: list[str] = []
+    done: list[bool] = []
+
+    def status(text: str) -> None:
+        lines.append(text)
+        if cut is not None and not done and text.startswith("t ") and float(text.split()[1]) >= at_s:
+            done.append(True)
+            cut(f)
+
+    try:
+        commander = Commander(f.transport, f.spec, mocap=f.poses)
+        commander.plan_streams(probes=True)
+        report = fly(commander, f.poses, f.trajectory, OPTIONS, status=status)
+    except BaseException:
+        f.close()
+        raise
+    return report, f, lines
+
+
+@pytest.mark.parametrize("how", list(CUTS))
+def test_a_bus_that_fails_in_flight_ends_the_flight_as_a_lost_link_and_the_modules_come_down_alone(how: str) -> None:
+    cut, words = CUTS[how]
+    report, f, lines = fly_cut(cut)
+    try:
+        assert report.outcome.startswith(f"link lost: {f.transport.name}: ") and words in report.outcome, report.outcome
+        assert "fail safe" in report.link_lost and "100 ms" in report.link_lost, report.link_lost
+        assert report.flown_s > 0 and len(report.track) > 100  # what was flown before is kept
+        assert [m.mode for m in report.modules] == ["flying", "flying"]  # as last heard
+        f.run_for(6.0)  # hold 1 s, blind descent at most 3 s, then motors off
+        statuses = [m.status() for m in f.network.modules]
+        assert all(st.mode == "failsafe" and st.failsafe_phase == 2 for st in statuses), statuses
+        assert not f.motors_running() and f.world._w.pos[2] < 0.05, f.world._w.pos[2]
+    finally:
+        f.close()
+
+
+def test_one_send_that_fails_in_flight_loses_that_frame_and_the_flight_goes_on() -> None:
+    """A transmit queue full for one frame (a burst the controller had not sent yet) is not a lost link."""
+    failed: list[can.Message] = []
+
+    def once(f: CanFlight) -> None:
+        send = f.transport.bus.send
+
+        def full_once(msg: can.Message, timeout: float | None = None) -> None:
+            if not failed:
+                failed.append(msg)
+                raise can.CanOperationError("Transmit buffer full")
+            send(msg, timeout)
+
+        f.transport.bus.send = full_once  # type: ignore[method-assign]
+
+    report, f, _ = fly_cut(once)
+    try:
+        assert len(failed) == 1 and report.outcome == "landed", report.outcome
+        assert f.transport.errors["cannot send: Transmit buffer full"] == 1, f.transport.errors
+        assert report.link_lost == ""
+    finally:
+        f.close()
+
+
+def test_fly_over_a_bus_that_fails_in_flight_exits_3_with_one_line_and_writes_the_flight(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """hmodquad fly itself: its CAN transport and motion capture are the simulated bus's."""
+    f = CanFlight()
+    done: list[bool] = []
+
+    def cut_in_flight(now_us: int) -> None:
+        since = f.flying_since_us()
+        if not done and since is not None and now_us - since >= int(CUT_AT_S * 1e6):
+            done.append(True)
+            _queue_full(f)
+
+    f.poses.during = cut_in_flight
+    monkeypatch.setattr("hmodquad.cli._open_can", lambda uri, spec, args: f.transport)
+    monkeypatch.setattr("hmodquad.mocap.open_source", lambda text, latency_us=0: SimpleNamespace(stream=f.poses, close=lambda: None))
+    try:
+        code = main(["fly", "rect5", "--uris", "can://virtual/sim", "--mocap", "simulated", "--duration", "4",
+                     "--takeoff", "1.5", "--out", str(tmp_path), "--json"])  # fmt: skip
+    finally:
+        f.close()
+    out, err = capsys.readouterr()
+    assert done and code == 3, (code, err)
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert err.startswith(f"hmodquad: link lost in flight: {f.transport.name}: cannot send: Transmit buffer full"), err
+    assert "fail safe" in err
+    saved = json.loads((tmp_path / "flight.json").read_text())
+    printed = json.loads(out)
+    assert saved["outcome"] == printed["outcome"] and saved["outcome"].startswith("link lost: "), saved
+    assert "fail safe" in saved["link_lost"] and printed["can_errors"]
+    assert (tmp_path / "flight.csv").exists()
