@@ -9,8 +9,10 @@ the identifiers of :mod:`hmodquad.can_frames`; a broadcast is one frame every mo
 instant.
 
 Errors of the medium: a bus-off (an error frame saying so, or the controller's state), an adapter
-that cannot be opened or stops taking frames raise :class:`CanBusError` (a ``TransportError``) from
-then on. Lesser bus errors (error warning or passive, frames nobody acknowledged, protocol errors) are
+that cannot be opened, or sends (or reads) that keep failing for ``LINK_LOST_AFTER_S`` raise
+:class:`CanBusError` (a ``TransportError``) from then on. A send or read that fails once (a transmit
+queue full for a moment) loses that frame and is counted in ``errors``: the protocol's streams and
+retries already live with a lost frame. Lesser bus errors (error warning or passive, frames nobody acknowledged, protocol errors) are
 counted in ``errors``: the controller retransmits by itself, so nothing is lost at this level.
 
 Time: the host's monotonic clock, unless a ``clock`` is given (the simulator's bus gives its own, and
@@ -37,6 +39,10 @@ LOG_SUFFIXES = (".log", ".asc", ".blf")  # candump, Vector ASC, Vector BLF: pyth
 NOMINAL_BITRATE_RANGE = (10_000, 1_000_000)  # bit/s, what CAN allows in the arbitration phase
 MAX_DATA_BITRATE = 12_000_000  # bit/s, beyond any CAN FD transceiver sold
 SEND_TIMEOUT_S = 0.1  # a transmit queue full this long: frames are not leaving (nobody acknowledges, bus-off)
+# Sends (or reads) failing with none getting through for this long: the bus is lost, not busy. It is the
+# modules' default mocap_timeout_us (docs/runtime.md): by then a flying module has no fresh pose and fails
+# safe, whatever the bus does next. One failure alone is never fatal (its run spans 0 s).
+LINK_LOST_AFTER_S = 0.1
 
 # SocketCAN's error-frame classes (linux/can/error.h), the way python-can hands them on
 CAN_ERR_TX_TIMEOUT, CAN_ERR_LOSTARB, CAN_ERR_CRTL, CAN_ERR_PROT = 0x001, 0x002, 0x004, 0x008
@@ -46,6 +52,24 @@ _CONTROLLER = {0x01: "receive overflow", 0x02: "transmit overflow", 0x04: "recei
 _CLASSES = {CAN_ERR_TX_TIMEOUT: "transmit timeout", CAN_ERR_LOSTARB: "lost arbitration", CAN_ERR_PROT: "protocol violation",
             CAN_ERR_TRX: "transceiver fault", CAN_ERR_ACK: "no acknowledgement (is any module on the bus?)",
             CAN_ERR_BUSERROR: "bus error", CAN_ERR_RESTARTED: "controller restarted"}  # fmt: skip
+
+
+@dataclass
+class _FailureRun:
+    """Consecutive failures of one direction (send or read), with no success in between."""
+
+    first_us: int | None = None
+    count: int = 0
+
+    def failed(self, now_us: int) -> float:
+        """One more failure; the seconds from the run's first to it."""
+        if self.first_us is None:
+            self.first_us = now_us
+        self.count += 1
+        return (now_us - self.first_us) / 1e6
+
+    def ok(self) -> None:
+        self.first_us, self.count = None, 0
 
 
 class CanBusError(TransportError):
@@ -140,6 +164,10 @@ def describe_error_frame(msg: can.Message) -> tuple[str, bool]:
     return (", ".join(words) or "error frame"), busoff
 
 
+def _reason(e: BaseException) -> str:
+    return str(e).splitlines()[0] if str(e) else type(e).__name__
+
+
 class BusClock(Protocol):
     """A clock that is not the wall's: the simulator's, which runs while the host waits."""
 
@@ -172,6 +200,7 @@ class CanTransport:
         self._clock = clock
         self._log = open_log(log) if log is not None else None
         self._fatal: str | None = None
+        self._send_failures, self._recv_failures = _FailureRun(), _FailureRun()
         self._closed = False
         self.log_error: str | None = None  # why the log stopped, if it did (the flight goes on without it)
         self.errors: collections.Counter[str] = collections.Counter()  # lesser bus errors, by what they said
@@ -256,7 +285,10 @@ class CanTransport:
             if self._log is not None:
                 self._log.stop()
         finally:
-            self.bus.shutdown()
+            try:
+                self.bus.shutdown()
+            except (can.CanError, OSError):  # an adapter that failed (unplugged) may not shut down cleanly
+                pass
 
     # ---- frames ----
 
@@ -269,17 +301,22 @@ class CanTransport:
         msg = F.to_message(packet, to_host=False, node=node, bitrate_switch=self.bitrate_switch, timestamp=self._stamp())
         try:
             self.bus.send(msg, timeout=SEND_TIMEOUT_S)
-        except can.CanError as e:
-            self._fail(f"cannot send: {e}")
+        except (can.CanError, OSError) as e:  # OSError: an adapter on a serial port or USB that went away
+            self._failed(self._send_failures, f"cannot send: {_reason(e)}")
+            return
+        self._send_failures.ok()
         self.frames_sent += 1
         self._write_log(msg)
 
     def _recv(self, timeout_s: float) -> can.Message | None:
+        """The next frame, or None: none came, or the read failed (counted; fatal once it keeps failing)."""
         try:
-            return self.bus.recv(timeout_s)
-        except can.CanError as e:
-            self._fail(f"cannot receive: {e}")
-        return None  # not reached
+            msg = self.bus.recv(timeout_s)
+        except (can.CanError, OSError) as e:
+            self._failed(self._recv_failures, f"cannot receive: {_reason(e)}")
+            return None
+        self._recv_failures.ok()
+        return msg
 
     def _drain(self) -> list[tuple[int, bytes]]:
         out = []
@@ -323,6 +360,13 @@ class CanTransport:
                 pass
 
     # ---- failure ----
+
+    def _failed(self, run: _FailureRun, what: str) -> None:
+        """A send or read that failed: counted, and the end of the bus once they have failed LINK_LOST_AFTER_S."""
+        self.errors[what] += 1
+        span_s = run.failed(self.now_us())
+        if span_s >= LINK_LOST_AFTER_S:
+            self._fail(f"{what} ({run.count} tries failed over {span_s * 1e3:.0f} ms)")
 
     def _fail(self, what: str) -> None:
         self._fatal = what

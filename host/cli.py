@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from .sim.world import Imperfections
 
 EXIT_USAGE = 2
+EXIT_LINK_LOST = 3  # fly: the transport's medium failed in flight (a CAN bus-off); the modules fail safe alone
 METRICS_AFTER_FLY_S = 1.0  # the flight's metrics leave out the trajectory's first second
 
 
@@ -266,6 +267,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
     if can_uri is not None:
         out["can_errors"] = can_errors
     files = write_outputs(report, Path(args.out)) if args.out else []
+    if report.link_lost:
+        print(f"hmodquad: {report.outcome}; {report.link_lost}", file=sys.stderr)
     if args.json:
         json.dump(out, sys.stdout)
         sys.stdout.write("\n")
@@ -278,12 +281,16 @@ def cmd_fly(args: argparse.Namespace) -> int:
             print(f"  CAN bus errors: {', '.join(f'{k} x{v}' for k, v in can_errors.items()) or 'none'}")
         if report.tumble_check:
             print(f"  {report.tumble_check}")
+        if report.link_lost:
+            print("  modules as they last reported, before the link was lost:")
         for m in report.modules:
             print(f"  {m.name}: {m.mode}, last error {m.last_error}, refused packets {m.rx_errors}, "
                   f"saturated steps {m.saturated_steps}, poses {m.poses_delivered * 100:.0f}% "
                   f"(the oldest {m.pose_age_max_ms:.0f} ms on arrival)")  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
+    if report.link_lost:
+        return EXIT_LINK_LOST
     if report.outcome.startswith("interrupted"):
         return EXIT_TERMINATED if "SIGTERM" in report.outcome else EXIT_INTERRUPTED
     return 0 if report.outcome == "landed" else 1
@@ -696,7 +703,8 @@ def parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fly", help="fly a structure of real (or bridged) modules under motion capture",
                        **_page("Fly a structure of real (or bridged) modules running the app: connect, configure, take off, fly the "
                                "trajectory, land, disarm; on any failure land and disarm. Exit 0 landed, 1 stopped early, "
-                               "2 bad arguments, a module that does not connect or a CAN bus-off, 130 Ctrl-C, "
+                               "2 bad arguments, a module that does not connect or a CAN bus-off before the flight, "
+                               "3 the CAN bus lost in flight (the modules fail safe on their own), 130 Ctrl-C, "
                                "143 SIGTERM (both land first).",
                                "docs/flying.md"))  # fmt: skip
     f.add_argument("structure", help="a preset or a YAML structure file")

@@ -8,7 +8,9 @@ synchronise clocks -> arm (platform and module) -> start every module at one
 structure time -> fly (a live status line) -> land -> disarm. On any failure (a refusal, a dropped link, stalled
 motion capture, Ctrl-C or SIGTERM) it lands, or cuts the motors when landing
 cannot be commanded (or on a second Ctrl-C while it lands), then disarms; the transport's close() disarms the platform on every
-path.
+path. A transport whose medium fails once the modules are armed (a CAN bus-off: ``TransportError``) reaches no
+module any more: the flight ends as a lost link (``FlightReport.link_lost`` says what the modules do on
+their own), with what was flown kept; before that the error goes to the caller (nothing is armed).
 """
 
 from __future__ import annotations
@@ -27,9 +29,11 @@ from . import tumble
 from .cflib_transport import ParamError
 from .commander import Commander, CommanderError
 from .mocap import MocapError, PoseStream
+from .runtime import Limits
 from .structure import StructureSpec, build
 from .trajectory import Trajectory
 from .termination import stopped_by
+from .transport import TransportError
 
 METRICS_AFTER_S = 1.0  # as in hmodquad sim: the trajectory's first second is left out
 
@@ -85,6 +89,7 @@ class FlightReport:
     pose_gap_max_ms: float = float("nan")  # the longest the commander went without sending a pose, in flight
     flown_s: float = 0.0
     poses: int = 0
+    link_lost: str = ""  # the transport failed in flight: what the modules do on their own ("" when it held)
     modules: list[ModuleReport] = field(default_factory=list)
     track: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))  # t, x, y, z, x_ref, y_ref, z_ref
 
@@ -102,6 +107,7 @@ class FlightReport:
             "pose_gap_max_ms": num(self.pose_gap_max_ms),
             "flown_s": self.flown_s,
             "poses": self.poses,
+            "link_lost": self.link_lost,
             "modules": [{k: (num(v) if isinstance(v, float) else v) for k, v in m.__dict__.items()} for m in self.modules],
         }
 
@@ -232,13 +238,21 @@ def fly(
         commander.land(wait_s=options.land_wait_s)
         flying = False
         report.outcome = "landed"
+    except TransportError as e:
+        if not flying:
+            raise  # nothing is armed: the medium cannot be used, as a module that does not connect
+        report.outcome, report.link_lost = f"link lost: {e}", modules_alone(Limits.default())
+        say(f"{report.outcome}: {report.link_lost}")
     except (CommanderError, FlightAborted, MocapError, ParamError, KeyboardInterrupt) as e:
         report.outcome = f"interrupted ({stopped_by(e)})" if isinstance(e, KeyboardInterrupt) else str(e)
-        if flying:
-            _stop_safely(commander, options.land_wait_s, say)
+        if flying and (lost := _stop_safely(commander, options.land_wait_s, say)) is not None:
+            report.outcome += f"; then link lost while stopping: {lost}"
+            report.link_lost = modules_alone(Limits.default())
     finally:
         try:
             commander.disarm(strict=False)
+        except TransportError:
+            pass  # nothing reaches the modules: each disarms on its own (link_lost says how)
         finally:
             if platform_arm is not None:
                 platform_arm(False)
@@ -248,7 +262,8 @@ def fly(
     if tracking is not None and tracking.errors:
         err = np.array(tracking.errors)
         report.pos_rmse_m, report.pos_max_m, report.poses = float(np.sqrt(np.mean(err**2))), float(err.max()), len(err)
-    commander.refresh_status()
+    if not report.link_lost:  # else the modes and counters are the last the modules sent
+        commander.refresh_status()
     for i, m in enumerate(commander.modes()):
         st = commander.statuses.get(i)
         d = commander.delivery.get(i)
@@ -309,17 +324,35 @@ def _poses_line(commander: Commander) -> str:
     return f"  poses {min(fractions) * 100:3.0f}%{who} <={max(ages):3.0f} ms" if ages else f"  poses {min(fractions) * 100:3.0f}%{who}"
 
 
-def _stop_safely(commander: Commander, wait_s: float, say: StatusLine) -> None:
-    """Land and wait until every module is down (a failsafe module comes down on its own); else cut the motors."""
+def modules_alone(limits: Limits) -> str:
+    """What modules the host cannot reach do on their own (docs/runtime.md, limits and failsafes), for a person.
+
+    The host does not set the limits (a board may, e.g. the Crazyflie app's parameters): these are the
+    runtime's defaults, which every board runs unless changed."""
+    hold_s, descent_s = limits.failsafe_hold_us / 1e6, limits.blind_descent_us / 1e6
+    return (f"the modules fly on alone and fail safe once their newest pose is {limits.mocap_timeout_us / 1e3:.0f} ms old: "
+            f"hold level {hold_s:g} s, descend blind at {limits.land_speed:g} m/s, motors off at the latest "
+            f"{hold_s + descent_s:g} s after; one armed on the ground disarms after {limits.host_timeout_us / 1e6:g} s "
+            f"without the host (the runtime's default limits)")  # fmt: skip
+
+
+def _stop_safely(commander: Commander, wait_s: float, say: StatusLine) -> TransportError | None:
+    """Land and wait until every module is down (a failsafe module comes down on its own); else cut the motors.
+    Returns the transport's error if its medium failed meanwhile (then nothing reaches the modules)."""
     say("stopping: landing")
     try:
-        commander.land(wait_s=wait_s)
-        return
-    except CommanderError as e:
-        say(f"stopping: {e}: cutting the motors")
-    except KeyboardInterrupt:  # a second Ctrl-C (a second SIGTERM does not raise: host/termination.py)
-        say("stopping: landing interrupted, cutting the motors")
-    commander.emergency()
+        try:
+            commander.land(wait_s=wait_s)
+            return None
+        except CommanderError as e:
+            say(f"stopping: {e}: cutting the motors")
+        except KeyboardInterrupt:  # a second Ctrl-C (a second SIGTERM does not raise: host/termination.py)
+            say("stopping: landing interrupted, cutting the motors")
+        commander.emergency()
+    except TransportError as e:
+        say(f"stopping: link lost: {e}")
+        return e
+    return None
 
 
 def write_outputs(report: FlightReport, folder: Path) -> list[Path]:

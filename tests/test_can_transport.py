@@ -18,7 +18,7 @@ import hmodquad.protocol as P
 from hmodquad import can_frames as F
 from hmodquad.can_log import read_log
 from hmodquad.can_transport import (
-    CAN_ERR_BUSOFF, CAN_ERR_CRTL, CanBusError, CanTransport, CanUriError, parse_can_uri,
+    CAN_ERR_BUSOFF, CAN_ERR_CRTL, LINK_LOST_AFTER_S, CanBusError, CanTransport, CanUriError, parse_can_uri,
 )  # fmt: skip
 from hmodquad.cli import main
 
@@ -106,12 +106,111 @@ class _FullQueueBus(VirtualBus):  # type: ignore[misc]
         raise can.CanOperationError("Transmit buffer full")
 
 
-def test_a_bus_off_controller_and_a_full_transmit_queue_are_named() -> None:
+class _Clock:
+    """A transport clock a test moves by hand (no wall clock in the threshold's tests)."""
+
+    def __init__(self) -> None:
+        self.t_us = 1_000_000
+
+    def now_us(self) -> int:
+        return self.t_us
+
+    def wait(self, timeout_s: float) -> None:
+        self.t_us += int(timeout_s * 1e6)
+
+
+class _FlakyBus(VirtualBus):  # type: ignore[misc]
+    """Sends and reads fail while .failing says so, as python-can's interfaces raise."""
+
+    failing = False
+    error: Exception = can.CanOperationError("Transmit buffer full")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.failing:
+            raise self.error
+        super().send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.failing:
+            raise self.error
+        return super()._recv_internal(timeout)
+
+
+def test_a_bus_off_controller_and_a_transmit_queue_full_for_good_are_named() -> None:
     with pytest.raises(CanBusError, match="bus-off when opened"):
         CanTransport(_BusOffBus(channel()), 1, name="can://virtual/a")
-    t = CanTransport(_FullQueueBus(channel()), 1, name="can://virtual/b")
-    with pytest.raises(CanBusError, match="can://virtual/b: cannot send: Transmit buffer full"):
+    clock = _Clock()
+    t = CanTransport(_FullQueueBus(channel()), 1, name="can://virtual/b", clock=clock)
+    t.send(0, P.Arm().encode())  # one frame lost, counted
+    assert t.errors == {"cannot send: Transmit buffer full": 1} and t.frames_sent == 0
+    clock.t_us += int(LINK_LOST_AFTER_S * 1e6)
+    with pytest.raises(CanBusError, match=r"can://virtual/b: cannot send: Transmit buffer full \(2 tries failed over 100 ms\)"):
         t.send(0, P.Arm().encode())
+    with pytest.raises(CanBusError, match="Transmit buffer full"):  # and from then on
+        t.receive(0.0)
+    t.close()
+
+
+@pytest.mark.parametrize("error", [can.CanOperationError("Transmit buffer full"), OSError(5, "Input/output error")])
+def test_sends_failing_for_less_than_the_limit_lose_their_frames_and_a_success_starts_over(error: Exception) -> None:
+    """The threshold is time with nothing getting through: just under it, any number of failures is not fatal."""
+    ch, clock = channel(), _Clock()
+    node = virtual(ch, can_filters=F.module_filters(0))
+    bus = _FlakyBus(ch)
+    bus.error = error
+    t = CanTransport(bus, 1, name="can://virtual/c", clock=clock)
+    try:
+        for _ in range(2):
+            bus.failing = True
+            for _ in range(50):  # 50 failures over 98 ms
+                t.send(0, P.Arm().encode())
+                clock.t_us += 2_000
+            clock.t_us -= 2_000
+            bus.failing = False
+            t.send(0, P.Land().encode())  # got through: the run starts over
+            clock.t_us += 50_000
+        assert t.errors[f"cannot send: {error}"] == 100 and t.frames_sent == 2
+        assert [type(P.decode(F.from_message(node.recv(0.1)).packet)).__name__ for _ in range(2)] == ["Land", "Land"]
+        bus.failing = True
+        t.send(0, P.Arm().encode())
+        clock.t_us += int(LINK_LOST_AFTER_S * 1e6) - 1
+        t.send(0, P.Arm().encode())  # 1 us short
+        clock.t_us += 1
+        with pytest.raises(CanBusError, match=r"cannot send: .*\(3 tries failed over 100 ms\)"):
+            t.send(0, P.Arm().encode())
+    finally:
+        t.close()
+        node.shutdown()
+
+
+def test_reads_failing_briefly_are_counted_and_for_good_end_the_bus() -> None:
+    ch, clock = channel(), _Clock()
+    node = virtual(ch)
+    bus = _FlakyBus(ch)
+    bus.error = can.CanOperationError("Failed to receive: Network is down")
+    t = CanTransport(bus, 1, name="can://virtual/d", clock=clock)
+    try:
+        bus.failing = True
+        assert t.receive(0.05) == []  # the wait passes; the read that followed failed once
+        bus.failing = False
+        status = P.Status(4, 0, 5, 2, 10, 300, 12, 0, 0, 999).encode()
+        node.send(F.to_message(status, to_host=True, node=0))
+        assert t.receive(0.0) == [(0, status)]
+        assert t.errors == {"cannot receive: Failed to receive: Network is down": 1}
+        bus.failing = True
+        t.receive(0.0)
+        with pytest.raises(CanBusError, match=r"can://virtual/d: cannot receive: Failed to receive: Network is down \(2 tries"):
+            t.receive(0.1)
+    finally:
+        t.close()
+        node.shutdown()
+
+
+def test_a_transport_whose_bus_was_closed_under_it_closes_quietly() -> None:
+    t = CanTransport(virtual(channel()), 1, name="can://virtual/e", clock=_Clock())
+    t.bus.shutdown()
+    t.send(0, P.Arm().encode())
+    assert t.errors == {"cannot send: Cannot operate on a closed bus": 1}
     t.close()
 
 
