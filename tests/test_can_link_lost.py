@@ -19,7 +19,7 @@ import can
 import pytest
 
 from can_flight import CanFlight
-from hmodquad.can_transport import CAN_ERR_BUSOFF
+from hmodquad.can_transport import CAN_ERR_BUSOFF, CanBusError
 from hmodquad.cli import main
 from hmodquad.commander import Commander
 from hmodquad.fly import FlightReport, FlyOptions, fly
@@ -50,14 +50,20 @@ CUTS: dict[str, tuple[Callable[[CanFlight], None], str]] = {
 }
 
 
-def fly_cut(cut: Callable[[CanFlight], None] | None, at_s: float = CUT_AT_S) -> tuple[FlightReport, CanFlight, list[str]]:
+def in_flight(at_s: float) -> Callable[[str, CanFlight], bool]:
+    return lambda text, f: text.startswith("t ") and float(text.split()[1]) >= at_s
+
+
+def fly_cut(cut: Callable[[CanFlight], None] | None, when: Callable[[str, CanFlight], bool] = in_flight(CUT_AT_S),
+            ) -> tuple[FlightReport, CanFlight, list[str]]:  # fmt: skip
+    """fly() with cut(flight) called at the first status line `when` accepts."""
     f = CanFlight()
     lines: list[str] = []
     done: list[bool] = []
 
     def status(text: str) -> None:
         lines.append(text)
-        if cut is not None and not done and text.startswith("t ") and float(text.split()[1]) >= at_s:
+        if cut is not None and not done and when(text, f):
             done.append(True)
             cut(f)
 
@@ -84,6 +90,40 @@ def test_a_bus_that_fails_in_flight_ends_the_flight_as_a_lost_link_and_the_modul
         statuses = [m.status() for m in f.network.modules]
         assert all(st.mode == "failsafe" and st.failsafe_phase == 2 for st in statuses), statuses
         assert not f.motors_running() and f.world._w.pos[2] < 0.05, f.world._w.pos[2]
+    finally:
+        f.close()
+
+
+def test_a_bus_that_fails_as_the_structure_lands_at_the_end_is_a_lost_link_too() -> None:
+    report, f, lines = fly_cut(_queue_full, lambda text, f: text == "landing")
+    try:
+        assert report.outcome.startswith("link lost: ") and "Transmit buffer full" in report.outcome, report.outcome
+        assert report.poses > 300 and report.pos_rmse_m < 0.05  # the trajectory was flown: its metrics are kept
+        f.run_for(6.0)
+        assert all(m.status().failsafe_phase == 2 for m in f.network.modules) and not f.motors_running()
+        assert f.world._w.pos[2] < 0.05
+    finally:
+        f.close()
+
+
+def test_a_bus_that_fails_while_fly_stops_for_another_reason_says_both() -> None:
+    """The motion capture stalls 2 s in (fly aborts and lands), then the bus fails as the landing begins."""
+
+    stalled: list[bool] = []
+
+    def when(text: str, f: CanFlight) -> bool:  # the stall at 2 s, the cut once fly starts its landing
+        if not stalled and in_flight(CUT_AT_S)(text, f):
+            stalled.append(True)
+            f.world.mocap_on = False
+        return text == "stopping: landing"
+
+    report, f, lines = fly_cut(_bus_off, when)
+    try:
+        assert report.outcome.startswith("motion capture stalled"), report.outcome
+        assert report.outcome.endswith(f"; then link lost while stopping: {f.transport.name}: bus-off"), report.outcome
+        assert "fail safe" in report.link_lost
+        f.run_for(6.0)
+        assert not f.motors_running() and f.world._w.pos[2] < 0.05
     finally:
         f.close()
 
@@ -142,3 +182,22 @@ def test_fly_over_a_bus_that_fails_in_flight_exits_3_with_one_line_and_writes_th
     assert saved["outcome"] == printed["outcome"] and saved["outcome"].startswith("link lost: "), saved
     assert "fail safe" in saved["link_lost"] and printed["can_errors"]
     assert (tmp_path / "flight.csv").exists()
+
+
+def test_a_bus_that_fails_before_anything_is_armed_is_the_callers_error() -> None:
+    """Synchronising clocks, nothing armed: fly lets the CanBusError out (hmodquad fly: exit 2, one line)."""
+    f = CanFlight()
+    lines: list[str] = []
+
+    def status(text: str) -> None:
+        lines.append(text)
+        if text.startswith("synchronising clocks"):
+            _bus_off(f)
+
+    try:
+        commander = Commander(f.transport, f.spec, mocap=f.poses)
+        with pytest.raises(CanBusError, match=f"{f.transport.name}: bus-off"):
+            fly(commander, f.poses, f.trajectory, OPTIONS, status=status)
+        assert all(m.status().mode in ("configured", "synced") for m in f.network.modules)
+    finally:
+        f.close()
