@@ -350,3 +350,16 @@ def test_the_log_marks_the_hosts_frames_sent_and_the_modules_received(tmp_path: 
     with can.LogReader(str(log)) as reader:
         directions = [(F.from_message(m).to_host, m.is_rx) for m in reader]
     assert directions == [(False, False), (True, True)]
+
+
+def test_on_the_wall_clock_a_bus_closed_under_the_transport_is_lost_within_its_reads() -> None:
+    """No simulated clock: reads that fail at once do not spin for ever, the bus is lost after 100 ms of them."""
+    t = CanTransport(virtual(channel()), 1, name="can://virtual/f")
+    t.bus.shutdown()
+    calls = 0
+    with pytest.raises(CanBusError, match=r"can://virtual/f: cannot receive: Cannot operate on a closed bus \(\d+ tries"):
+        while calls < 10_000:  # a commander's pump calls receive in a loop; 10,000 at 50 ms would be 500 s
+            calls += 1
+            t.receive(0.05)
+    assert t.errors["cannot receive: Cannot operate on a closed bus"] >= 2
+    t.close()
