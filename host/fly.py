@@ -167,6 +167,7 @@ def fly(
     report = FlightReport(outcome="not started")
     tracking: _Tracking | None = None
     flying = False
+    armed = False  # the modules were (or may have been) armed: a failing medium from then on is a lost link
     t_flight0 = 0.0
 
     def say(text: str) -> None:
@@ -212,7 +213,7 @@ def fly(
         if platform_arm is not None:
             platform_arm(True)
             _wait_motors_allowed(commander, options.platform_arm_wait_s, say)
-        flying = True  # from here a failure lands (LAND disarms a module still waiting to start)
+        flying = armed = True  # from here a failure lands (LAND disarms a module still waiting to start)
         commander.arm()
         start_us = commander.start(options.start_delay_s)
         tracking = _Tracking(trajectory, start_us + int(options.takeoff_s * 1e6), options.duration_s)
@@ -251,8 +252,10 @@ def fly(
     finally:
         try:
             commander.disarm(strict=False)
-        except TransportError:
-            pass  # nothing reaches the modules: each disarms on its own (link_lost says how)
+        except TransportError as e:  # nothing reaches the modules: each disarms on its own (link_lost says how)
+            if armed and not report.link_lost:  # it failed after the landing, as fly disarms
+                report.outcome += f"; then link lost while disarming: {e}"
+                report.link_lost = modules_alone(Limits.default())
         finally:
             if platform_arm is not None:
                 platform_arm(False)
@@ -262,8 +265,13 @@ def fly(
     if tracking is not None and tracking.errors:
         err = np.array(tracking.errors)
         report.pos_rmse_m, report.pos_max_m, report.poses = float(np.sqrt(np.mean(err**2))), float(err.max()), len(err)
-    if not report.link_lost:  # else the modes and counters are the last the modules sent
-        commander.refresh_status()
+    try:
+        if not report.link_lost:  # else the modes and counters are the last the modules sent
+            commander.refresh_status()
+    except TransportError as e:  # it failed as fly asked for the last statuses
+        if armed:
+            report.outcome += f"; then link lost: {e}"
+            report.link_lost = modules_alone(Limits.default())
     for i, m in enumerate(commander.modes()):
         st = commander.statuses.get(i)
         d = commander.delivery.get(i)

@@ -106,6 +106,26 @@ def test_a_bus_that_fails_as_the_structure_lands_at_the_end_is_a_lost_link_too()
         f.close()
 
 
+def test_a_bus_that_fails_once_the_structure_has_landed_is_reported_after_the_landing(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Landed, then the bus goes before fly's DISARM: the landing stands, the lost link is said after it."""
+    flights: list[CanFlight] = []
+    land = Commander.land
+
+    def land_then_cut(self: Commander, wait_s: float = 10.0) -> None:
+        land(self, wait_s)
+        _bus_off(flights[-1])
+
+    monkeypatch.setattr(Commander, "land", land_then_cut)
+    report, f, lines = fly_cut(lambda f: flights.append(f), lambda text, f: text.startswith("t "))
+    try:
+        assert report.outcome == f"landed; then link lost while disarming: {f.transport.name}: bus-off", report.outcome
+        assert "fail safe" in report.link_lost and report.poses > 300
+        f.run_for(2.0)  # on the ground, armed: the host timeout (1 s) disarms them
+        assert [m.status().mode for m in f.network.modules] == ["synced", "synced"]
+    finally:
+        f.close()
+
+
 def test_a_bus_that_fails_while_fly_stops_for_another_reason_says_both() -> None:
     """The motion capture stalls 2 s in (fly aborts and lands), then the bus fails as the landing begins."""
 
