@@ -233,7 +233,6 @@ def test_a_rotor_that_stops_while_the_watch_settles_is_found(t_fail: float) -> N
     assert r.metrics["pos_rmse_m"] <= 0.02, r.metrics
 
 
-@pytest.mark.xfail(strict=True, reason="a rotor dead before the watch starts goes into its baseline")
 @pytest.mark.parametrize("t_fail", [0.0, 0.1])
 def test_a_rotor_dead_before_the_watch_fills_its_baseline_is_found(t_fail: float) -> None:
     """Review (issue 13): a rotor already dead when the watch starts (t = 0: it starts with the flight) or
@@ -247,7 +246,6 @@ def test_a_rotor_dead_before_the_watch_fills_its_baseline_is_found(t_fail: float
            f"RMSE {1e3 * r.metrics['pos_rmse_m']:.1f} mm")
 
 
-@pytest.mark.xfail(strict=True, reason="a rotor dead before the watch starts goes into its baseline")
 def test_a_rotor_dead_on_the_floor_is_found_after_lift_off() -> None:
     """The same from the floor: module 2's M1 dead before arming (unplugged, a broken propeller). The watch
     starts at 0.1 m on the take-off with the rotor already dead in its residual: nothing was reported."""
