@@ -103,17 +103,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"{campaign.name}: {summary['runs']} runs, {result.executed} flown now on {result.workers} worker(s), "
           f"{result.cached} from the cache, {result.failed} failed; {result.wall_s:.1f} s{rate}")  # fmt: skip
     first = campaign.metrics[0]
-    from .sim.sweep_report import _fmt, _unit
+    from .sim.sweep_report import _fmt, _nonfinite_note, _unit, worst_text
 
     unit = _unit(first)[0]
     print(f"  {first} p50 / p90 / max ({unit}):")
     for g in analysis["groups"]:
         s = g["metrics"][first]
-        print(f"    {g['group']:<28} {g['ok']:>4}/{g['runs']:<4} {_fmt(s['p50'], first)} / {_fmt(s['p90'], first)} / {_fmt(s['max'], first)}")
+        print(f"    {g['group']:<28} {g['ok']:>4}/{g['runs']:<4} {_fmt(s['p50'], first)} / {_fmt(s['p90'], first)} / {_fmt(s['max'], first)}{_nonfinite_note(s)}")
     if analysis["worst"]:
         print(f"  worst by {first} (replay each alone with its command):")
         for w in analysis["worst"][:5]:
-            print(f"    run {w['run']} ({w['flight']}) {_fmt(w[first], first)} {unit}: {w['replay']}")
+            print(f"    run {w['run']} ({w['flight']}) {worst_text(w[first], first)}: {w['replay']}")
     for f in analysis["failed"][:5]:
         print(f"  failed run {f['run']} ({f['flight']}): {f['error']}")
     print(f"  wrote {', '.join(str(f) for f in files)}")

@@ -81,7 +81,7 @@ def sensitivity(rows: pd.DataFrame, metric: str, campaign: Campaign) -> dict[str
     """rho, the effect over the range (and at_max, one-at-a-time) of each quantity, for one group's runs."""
     out: dict[str, dict[str, float]] = {}
     qs = quantities(campaign)
-    ok = rows[(rows["status"] == "ok") & rows[metric].notna()]
+    ok = rows[(rows["status"] == "ok") & np.isfinite(rows[metric].to_numpy(dtype=float))]  # a fit through inf is NaN
     if campaign.design == "random":
         coef, r2 = _line(ok[qs].to_numpy(dtype=float), ok[metric].to_numpy(dtype=float)) if qs else (np.zeros(1), math.nan)
     for k, q in enumerate(qs):
@@ -108,8 +108,9 @@ def analyse(table: pd.DataFrame, campaign: Campaign) -> dict[str, Any]:
         ok = rows[rows["status"] == "ok"]
         g: dict[str, Any] = {"group": label, "runs": int(len(rows)), "ok": int(len(ok)), "metrics": {}}
         for m in campaign.metrics:
-            v = ok[m].dropna()
+            v = ok[m][np.isfinite(ok[m].to_numpy(dtype=float))]
             g["metrics"][m] = {
+                "nonfinite": int(len(ok) - len(v)),  # ok runs whose metric is NaN or inf: not in the quantiles
                 "p50": float(v.quantile(0.5)) if len(v) else math.nan,
                 "p90": float(v.quantile(0.9)) if len(v) else math.nan,
                 "max": float(v.max()) if len(v) else math.nan,
@@ -118,7 +119,7 @@ def analyse(table: pd.DataFrame, campaign: Campaign) -> dict[str, Any]:
         groups.append(g)
     first = campaign.metrics[0]
     ok = table[table["status"] == "ok"]
-    worst = ok.sort_values(first, ascending=False).head(campaign.worst)
+    worst = ok.sort_values(first, ascending=False, kind="stable", key=_nonfinite_first).head(campaign.worst)
     failed = table[table["status"] != "ok"]
     pick = ["run", "flight", "seed", "varied", *[q for q in campaign.vary if q != "seed"]]
     return {
@@ -129,6 +130,13 @@ def analyse(table: pd.DataFrame, campaign: Campaign) -> dict[str, Any]:
         "failed": failed[pick + ["status", "error", "replay"]].head(max(campaign.worst, 1)).to_dict("records"),
         "failed_count": int(len(failed)),
     }
+
+
+def _nonfinite_first(values: pd.Series) -> pd.Series:
+    """A sort key (descending) that puts a NaN or inf metric above every number: a run whose metric could not
+    be computed, or diverged, is the first a person must look at (sort_values alone puts NaN last, hiding it)."""
+    v = values.astype(float)
+    return v.where(np.isfinite(v), math.inf)
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
@@ -152,7 +160,8 @@ def plot_distributions(table: pd.DataFrame, campaign: Campaign, folder: Path) ->
     rng = np.random.default_rng(0)  # the strip's jitter only
     for ax, m in zip(axes.ravel(), campaign.metrics):
         unit, scale = _unit(m)
-        data = [table.loc[ok & (labels == g), m].dropna().to_numpy() * scale for g in order]
+        finite = np.isfinite(table[m].to_numpy(dtype=float))
+        data = [table.loc[ok & finite & (labels == g), m].to_numpy(dtype=float) * scale for g in order]
         ax.boxplot([d if len(d) else [np.nan] for d in data], showfliers=False, widths=0.6)
         for k, d in enumerate(data):
             ax.plot(k + 1 + rng.uniform(-0.18, 0.18, len(d)), d, ".", ms=3, alpha=0.6, color=f"C{k % 10}")
@@ -169,7 +178,8 @@ def plot_distributions(table: pd.DataFrame, campaign: Campaign, folder: Path) ->
 def _informative(table: pd.DataFrame, campaign: Campaign) -> list[str]:
     """The metrics that moved at all (a metric that is 0 in every run has no sensitivity to show)."""
     ok = table[table["status"] == "ok"]
-    return [m for m in campaign.metrics if ok[m].notna().any() and np.ptp(ok[m].dropna().to_numpy(dtype=float)) > 0]
+    finite = {m: ok[m].to_numpy(dtype=float)[np.isfinite(ok[m].to_numpy(dtype=float))] for m in campaign.metrics}
+    return [m for m in campaign.metrics if len(finite[m]) and np.ptp(finite[m]) > 0]
 
 
 def plot_sensitivity(analysis: dict[str, Any], campaign: Campaign, folder: Path, metrics: list[str]) -> Path | None:
@@ -221,7 +231,7 @@ def plot_scatter(table: pd.DataFrame, campaign: Campaign, folder: Path, metrics:
         for j, q in enumerate(qs):
             ax = axes[i][j]
             for k, g in enumerate(order):
-                sel = ok & (labels == g) & table[m].notna()
+                sel = ok & (labels == g) & np.isfinite(table[m].to_numpy(dtype=float))
                 if campaign.design == "one-at-a-time":
                     sel &= table["varied"] == q  # the runs that drew this quantity alone
                 x, y = table.loc[sel, q].to_numpy(dtype=float), table.loc[sel, m].to_numpy(dtype=float) * scale
@@ -246,6 +256,17 @@ def plot_scatter(table: pd.DataFrame, campaign: Campaign, folder: Path, metrics:
 def _fmt(value: float, metric: str) -> str:
     unit, scale = _unit(metric)
     return "n/a" if value is None or math.isnan(value) else f"{value * scale:.3g}"
+
+
+def worst_text(value: float, metric: str) -> str:
+    """A worst run's metric: its value in the metric's unit, or saying that it is not a number."""
+    if value is None or not math.isfinite(value):
+        return f"{value} (not finite)"
+    return f"{_fmt(value, metric)} {_unit(metric)[0]}".rstrip()
+
+
+def _nonfinite_note(s: dict[str, Any]) -> str:
+    return f" (and {s['nonfinite']} not finite)" if s.get("nonfinite") else ""
 
 
 def _signed(value: float) -> str:
@@ -299,11 +320,11 @@ def write_report(table: pd.DataFrame, analysis: dict[str, Any], campaign: Campai
             r2 = next(iter(sens.values()))["r2"] if sens else math.nan
             tail = "" if alone else f" {'n/a' if math.isnan(r2) else f'{r2:.2f}'} |"
             lines.append(f"| {g['group']} | {g['ok']}/{g['runs']} | {_fmt(s['p50'], m)} | {_fmt(s['p90'], m)} | "
-                         f"{_fmt(s['max'], m)} |{cells}{tail}")  # fmt: skip
+                         f"{_fmt(s['max'], m)}{_nonfinite_note(s)} |{cells}{tail}")  # fmt: skip
     first = analysis["ranked_by"]
     lines += ["", f"## The worst runs by {first}", ""]
     for w in analysis["worst"]:
-        lines += [f"- run {w['run']} ({w['flight']}): {first} {_fmt(w[first], first)} {_unit(first)[0]}", "",
+        lines += [f"- run {w['run']} ({w['flight']}): {first} {worst_text(w[first], first)}", "",
                   f"  `{w['replay']}`", ""]  # fmt: skip
     if analysis["failed_count"]:
         lines += [f"## Failed runs ({analysis['failed_count']})", ""]

@@ -26,7 +26,6 @@ def _table(values: dict[int, float]):
     return c, build_table(c, plan, keys, results)
 
 
-@pytest.mark.xfail(strict=True, reason="a NaN metric sorts last: the worst run is hidden")
 @pytest.mark.parametrize("bad", [math.nan, math.inf], ids=["nan", "inf"])
 def test_a_run_with_a_non_finite_metric_heads_the_worst_runs(bad: float) -> None:
     c, table = _table({2: bad})
@@ -34,3 +33,17 @@ def test_a_run_with_a_non_finite_metric_heads_the_worst_runs(bad: float) -> None
     assert [w["run"] for w in a["worst"]] == [2, 5, 4], a["worst"]
     g = a["groups"][0]["metrics"]["pos_rmse_m"]
     assert g["nonfinite"] == 1
+    assert g["max"] == 0.05 and g["p50"] == pytest.approx(0.03)  # the quantiles of the finite runs
+
+
+def test_the_report_names_the_run_whose_metric_is_nan(tmp_path: Path) -> None:
+    from hmodquad.sim.sweep_report import write_outputs
+
+    c, table = _table({2: math.nan, 4: -math.inf})
+    summary = {"runs": 6, "executed": 6, "cached": 0, "failed": 0, "wall_s": 1.0, "workers": 1}
+    _, a = write_outputs(table, c, summary, tmp_path)
+    assert [w["run"] for w in a["worst"]] == [2, 4, 5]  # non-finite first (in run order), then the largest
+    report = (tmp_path / "report.md").read_text()
+    assert "- run 2 (helix4): pos_rmse_m nan (not finite)" in report, report
+    assert "- run 4 (helix4): pos_rmse_m -inf (not finite)" in report
+    assert "(and 2 not finite)" in report
