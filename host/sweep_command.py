@@ -26,6 +26,9 @@ def add_sweep_parser(sub: Any) -> None:
     s.add_argument("--cache", help="folder of cached run results (default OUT/cache); share it between campaigns freely")
     s.add_argument("--workers", type=int, help="worker processes of the local Dask cluster (default: this machine's cores)")
     s.add_argument("--scheduler", help="an existing Dask scheduler instead, e.g. tcp://127.0.0.1:8786")
+    s.add_argument("--run-timeout", type=float, metavar="S",
+                   help="wall-clock seconds a run may take before it is stopped (default: the campaign's run_timeout, "
+                        "else 60 + 10 x its duration)")  # fmt: skip
     s.add_argument("--retry-errors", action="store_true", help="fly again the runs whose cached result is an error")
     s.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     s.set_defaults(func=cmd_sweep)
@@ -44,7 +47,7 @@ def _clean(value: Any) -> Any:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from .cli import CliError
-    from .sim.campaign import CampaignFileError, load_campaign
+    from .sim.campaign import MAX_TIMEOUT_S, CampaignFileError, load_campaign
     from .sim.sweep import ProgressBar, SweepError, SweepInterrupted, run_campaign, write_table
     from .sim.sweep_report import write_outputs
 
@@ -54,6 +57,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise CliError(f"--workers must be in [1, 1024], got {args.workers}")
     if args.scheduler and not re.match(r"^(tcp|tls|inproc|ws|wss|ucx)://\S+$", args.scheduler):
         raise CliError(f"--scheduler {args.scheduler!r}: expected a Dask address such as tcp://127.0.0.1:8786")
+    if args.run_timeout is not None and not 0 < args.run_timeout <= MAX_TIMEOUT_S:  # NaN too
+        raise CliError(f"--run-timeout must be in (0, {MAX_TIMEOUT_S:g}] s, got {args.run_timeout:g}")
     try:
         campaign = load_campaign(args.campaign)
     except CampaignFileError as e:
@@ -66,7 +71,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     bar = ProgressBar(f"sweep {campaign.name}")
     try:
         result = run_campaign(campaign, cache, workers=args.workers, scheduler=args.scheduler,
-                              retry_errors=args.retry_errors, progress=bar)  # fmt: skip
+                              retry_errors=args.retry_errors, progress=bar, run_timeout_s=args.run_timeout)  # fmt: skip
     except SweepError as e:
         bar.done()
         raise CliError(str(e)) from None
@@ -82,6 +87,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "cached": result.cached,
         "failed": result.failed,
         "lost": result.lost,
+        "timed_out": result.timed_out,
         "workers": result.workers,
         "wall_s": round(result.wall_s, 3),
         "runs_per_s": round(result.executed / result.run_wall_s, 4) if result.run_wall_s > 0 else None,

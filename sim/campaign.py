@@ -20,6 +20,7 @@ Format (see docs/campaigns.md)::
     metrics: [pos_rmse_m, att_rmse_deg]  # the table's and plots' metrics; the first ranks the worst runs
     group_by: [ki]                  # choice quantities the plots and the report split the flights by
     worst: 10                       # how many worst runs the report lists
+    run_timeout: 300                # s of wall clock a run may take (default 60 + 10 x its duration)
 
 Runs are dealt in turn to the campaign's cells: every flight, times every combination of the
 ``group_by`` values, times (one-at-a-time) every other varied quantity; so run i is in cell
@@ -59,11 +60,15 @@ METRICS = ("pos_rmse_m", "pos_max_m", "att_rmse_deg", "saturation_fraction",
            "realtime_factor", "flight_realtime_factor", "simulated_s", "wall_s")  # fmt: skip
 DEFAULT_METRICS = ("pos_rmse_m", "pos_max_m", "att_rmse_deg", "saturation_fraction")
 TOP_KEYS = ("name", "flights", "duration", "runs", "sampling_seed", "imperfections", "set", "vary", "design",
-            "metrics", "group_by", "worst")  # fmt: skip
+            "metrics", "group_by", "worst", "run_timeout")  # fmt: skip
 DESIGNS = ("random", "one-at-a-time")
 FLIGHT_KEYS = ("name", "experiment", "pitch", "structure", "trajectory", "duration")
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice", "integers")
 MAX_RUNS = 100_000  # each planned run is a few kB in the client
+# A run's default wall-clock limit: 60 s (the setup, a loaded machine) + 10 s per simulated second. A flight
+# runs several times faster than real time on one core, so only a run that is stuck or pathological reaches it.
+TIMEOUT_BASE_S, TIMEOUT_PER_SIMULATED_S = 60.0, 10.0
+MAX_TIMEOUT_S = 7 * 86400.0
 
 
 class CampaignFileError(ValueError):
@@ -149,6 +154,13 @@ class Campaign:
     group_by: tuple[str, ...]
     worst: int
     design: str = "random"
+    run_timeout_s: float | None = None  # None: TIMEOUT_BASE_S + TIMEOUT_PER_SIMULATED_S x the run's duration
+
+    def timeout_for(self, duration_s: float) -> float:
+        """The wall-clock seconds a run of this simulated duration may take before it is stopped."""
+        if self.run_timeout_s is not None:
+            return self.run_timeout_s
+        return TIMEOUT_BASE_S + TIMEOUT_PER_SIMULATED_S * duration_s
 
     def swept(self) -> tuple[str, ...]:
         """The quantities a run draws (not the seed, not the grouping ones)."""
@@ -447,8 +459,13 @@ def parse_campaign(data: Any, source: str, base: Path | None = None) -> Campaign
     design = top.get("design", "random")
     if design not in DESIGNS:
         raise r.fail("design", f"expected {' or '.join(DESIGNS)}, got {_kind(design)}")
+    run_timeout = None
+    if "run_timeout" in top:
+        run_timeout = r.number(top["run_timeout"], "run_timeout")
+        if not 0 < run_timeout <= MAX_TIMEOUT_S:
+            raise r.fail("run_timeout", f"must be in (0, {MAX_TIMEOUT_S:g}] s, got {run_timeout:g}")
     return Campaign(name, source, flights, runs, sampling_seed, base_imp == "ideal", fixed, vary, metrics, group_by,
-                    worst, design)  # fmt: skip
+                    worst, design, run_timeout)  # fmt: skip
 
 
 def load_campaign(path: str | Path) -> Campaign:

@@ -11,6 +11,13 @@ the workers need no shared disk. A run already in the cache is not submitted aga
 raised is a row with its error, cached like any result (the same key would raise again);
 ``--retry-errors`` flies those again. A run whose worker died or whose result came from other code
 is a row marked ``lost`` and is not cached.
+
+A run has a wall-clock limit (the campaign's ``run_timeout``, ``--run-timeout``), counted from the moment
+its worker starts it (the worker says so with a Dask event; the client's own clock measures it). A thread
+cannot be stopped from outside, and a run stuck in C never returns to Python, so a run beyond its limit
+is given up by the client and its worker *process* is restarted by its nanny (the local cluster's workers
+all have one; so do ``dask worker``'s by default). The run is a row marked ``timeout``, not cached (on a
+less loaded machine it may finish), and the campaign goes on.
 """
 
 from __future__ import annotations
@@ -39,6 +46,9 @@ CONNECT_TIMEOUT_S = 10.0  # to reach a scheduler given with --scheduler
 # 100,000 runs does not hold 100,000 futures, and that an interrupt has little to cancel.
 IN_FLIGHT_MIN, IN_FLIGHT_PER_WORKER = 16, 4
 WORKER_WAIT_S = 60.0  # for the first worker to join it
+RUN_STARTED_TOPIC = "hmodquad-run-started"  # the Dask event a worker sends as it starts a run
+POLL_S = 0.05  # how often the client looks at the runs' deadlines while it waits for results
+RESTART_WAIT_S = 60.0  # for a timed-out run's worker to come back
 
 
 class SweepError(Exception):
@@ -125,6 +135,19 @@ class ProgressBar:
             self.stream.flush()
 
 
+def announced(fly: Callable[[RunSpec], dict[str, Any]], run: RunSpec, key: str) -> dict[str, Any]:
+    """What a worker runs: say that the run starts (its time limit counts from here), then fly it."""
+    from distributed import get_worker
+
+    try:
+        worker = get_worker()
+    except ValueError:  # not on a worker (a test calling it directly)
+        pass
+    else:
+        worker.log_event(RUN_STARTED_TOPIC, {"key": key, "worker": worker.address})
+    return fly(run)
+
+
 @dataclass
 class SweepResult:
     table: pd.DataFrame
@@ -132,6 +155,7 @@ class SweepResult:
     cached: int  # runs taken from the cache
     failed: int  # rows with an error (flown now or cached)
     lost: int  # runs whose worker died or whose result came from other code
+    timed_out: int  # runs given up at their time limit (their workers restarted)
     workers: int
     wall_s: float
     run_wall_s: float  # from the first submission to the last result
@@ -216,8 +240,13 @@ def run_campaign(
     scheduler: str | None = None,
     retry_errors: bool = False,
     progress: Callable[[Progress], None] | None = None,
+    run_timeout_s: float | None = None,
+    fly: Callable[[RunSpec], dict[str, Any]] = execute,
 ) -> SweepResult:
-    """Fly every run not in the cache; returns the whole table (cached and new rows, in run order)."""
+    """Fly every run not in the cache; returns the whole table (cached and new rows, in run order).
+
+    run_timeout_s replaces the campaign's limit of each run's wall clock; fly is what a worker calls
+    with each run (campaign_run.execute; a test gives one that hangs)."""
     wall0 = time.perf_counter()
     code = code_version()
     cache = Cache(cache_dir)
@@ -240,7 +269,7 @@ def run_campaign(
     state.failed = sum(1 for k in keys if k in results and results[k].get("status") != "ok")
     if progress is not None:
         progress(state)
-    executed = lost = 0
+    executed = lost = timed_out = 0
     n_workers = 0
     run_wall_s = 0.0
     if todo:
@@ -253,51 +282,95 @@ def run_campaign(
             pending = iter(todo.items())
             futures: dict[Any, str] = {}
             finished = as_completed()
+            started: dict[str, tuple[float, str]] = {}  # key: (when the client heard it start, monotonic s; worker)
+            limit = {key: run_timeout_s if run_timeout_s is not None else campaign.timeout_for(run.duration_s)
+                     for key, run in todo.items()}  # fmt: skip
+
+            def heard_start(event: tuple[float, dict[str, str]]) -> None:
+                started[event[1]["key"]] = (time.monotonic(), event[1]["worker"])  # a retried run starts again
+
+            client.subscribe_topic(RUN_STARTED_TOPIC, heard_start)
 
             def submit_next() -> None:
                 for key, run in pending:
-                    future = client.submit(execute, run, key=f"hmodquad-run-{key}", pure=False)
+                    future = client.submit(announced, fly, run, key, key=f"hmodquad-run-{key}", pure=False)
                     futures[future] = key
                     finished.add(future)
                     return
 
+            def record(key: str, result: dict[str, Any]) -> None:
+                nonlocal executed, lost, timed_out
+                if result["status"] in ("lost", "timeout"):
+                    lost += result["status"] == "lost"
+                    timed_out += result["status"] == "timeout"
+                else:
+                    try:
+                        cache.put(key, result)
+                    except OSError as e:  # a full disk: stop, keeping what is written
+                        for f in futures:
+                            f.cancel()
+                        raise SweepError(f"cannot write to the cache {cache_dir}: {e.strerror or e}") from None
+                    executed += 1
+                results[key] = {**result, "from_cache": False}
+                state.done += weight[key]
+                state.failed += weight[key] if result["status"] != "ok" else 0
+                if progress is not None:
+                    progress(state)
+                submit_next()
+
+            def give_up_late_runs() -> None:
+                """A run past its limit: a timeout row, and its worker restarted (the only way to stop it)."""
+                now = time.monotonic()
+                for future, key in list(futures.items()):
+                    heard = started.get(key)
+                    if heard is None or now - heard[0] <= limit[key]:
+                        continue
+                    del futures[future]
+                    future.cancel()
+                    worker = heard[1]
+                    try:
+                        status = client.restart_workers([worker], timeout=RESTART_WAIT_S, raise_for_error=False)
+                        how = ("its worker was restarted to stop it" if status.get(worker) == "OK"
+                               else f"its worker could not be restarted ({status.get(worker)}): it stays busy until the run returns")  # fmt: skip
+                    except Exception as e:  # noqa: BLE001 - a worker without a nanny, a scheduler that refuses
+                        how = f"its worker could not be restarted ({type(e).__name__}: {e}): it stays busy until the run returns"
+                    record(key, {"status": "timeout", "metrics": {}, "modes": [], "worker": worker, "run_wall_s": now - heard[0],
+                                 "error": f"timeout: no result within the run's limit of {limit[key]:g} s of wall clock; {how}"})  # fmt: skip
+
             for _ in range(max(IN_FLIGHT_MIN, IN_FLIGHT_PER_WORKER * n_workers)):
                 submit_next()
             try:
-                for future in finished:
-                    key = futures.pop(future)
-                    try:
-                        result = future.result()
-                    except Exception as e:  # noqa: BLE001 - a worker that died, a cancelled task
-                        result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
-                    future.release()
-                    if result.get("status") != "lost" and result.get("code") != code:
-                        result = {**result, "status": "lost",
-                                  "error": f"worker {result.get('worker')} ran code {result.get('code')}, not {code}"}  # fmt: skip
-                    if result["status"] == "lost":
-                        lost += 1
-                    else:
+                while futures:
+                    ready = finished.next_batch(block=False)
+                    if not ready:
+                        give_up_late_runs()
+                        time.sleep(POLL_S)
+                        continue
+                    for future in ready:
+                        key = futures.pop(future, None)
+                        if key is None:  # a run given up at its limit, cancelled since
+                            continue
                         try:
-                            cache.put(key, result)
-                        except OSError as e:  # a full disk: stop, keeping what is written
-                            for f in futures:
-                                f.cancel()
-                            raise SweepError(f"cannot write to the cache {cache_dir}: {e.strerror or e}") from None
-                        executed += 1
-                    results[key] = {**result, "from_cache": False}
-                    state.done += weight[key]
-                    state.failed += weight[key] if result["status"] != "ok" else 0
-                    if progress is not None:
-                        progress(state)
-                    submit_next()
+                            result = future.result()
+                        except Exception as e:  # noqa: BLE001 - a worker that died, a cancelled task
+                            result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
+                        future.release()
+                        if result.get("status") != "lost" and result.get("code") != code:
+                            result = {**result, "status": "lost",
+                                      "error": f"worker {result.get('worker')} ran code {result.get('code')}, not {code}"}  # fmt: skip
+                        record(key, result)
+                    give_up_late_runs()
             except KeyboardInterrupt:
                 for future in futures:
                     future.cancel()
                 raise SweepInterrupted(state.finished, state.total, cache_dir) from None
+            finally:
+                client.unsubscribe_topic(RUN_STARTED_TOPIC)
             run_wall_s = time.perf_counter() - t0
     table = build_table(campaign, plan, keys, results)
     failed = int((table["status"] != "ok").sum())
-    return SweepResult(table, executed, state.cached, failed, lost, n_workers, time.perf_counter() - wall0, run_wall_s, code, cache_dir)
+    return SweepResult(table, executed, state.cached, failed, lost, timed_out, n_workers, time.perf_counter() - wall0, run_wall_s, code,
+                       cache_dir)  # fmt: skip
 
 
 def build_table(campaign: Campaign, plan: list[RunSpec], keys: list[str], results: dict[str, dict[str, Any]]) -> pd.DataFrame:

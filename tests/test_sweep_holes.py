@@ -47,3 +47,58 @@ def test_the_report_names_the_run_whose_metric_is_nan(tmp_path: Path) -> None:
     assert "- run 2 (helix4): pos_rmse_m nan (not finite)" in report, report
     assert "- run 4 (helix4): pos_rmse_m -inf (not finite)" in report
     assert "(and 2 not finite)" in report
+
+
+# ---- the per-run time limit ----
+
+THREE = {"flights": ["helix4"], "duration": 1.5, "runs": 3, "vary": {"mass_error": {"uniform": [0, 0.1]}}}
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_a_run_that_never_returns_is_a_timeout_row_and_the_campaign_goes_on(tmp_path: Path) -> None:
+    """On the local cluster the CLI uses: run 1 sleeps in C (it never returns to Python); at its limit it is a
+    timeout row, its worker process is gone (restarted), the other runs are flown and cached, and the
+    timed-out run is not cached: the next invocation flies it, and only it."""
+    from hmodquad.sim.sweep import run_campaign
+
+    marks = tmp_path / "marks"
+    marks.mkdir()
+
+    def fly(run):  # pickled by value to the worker: a local function
+        import os as _os
+        import time as _time
+
+        from hmodquad.sim.campaign_run import code_version as _code
+
+        (marks / f"{run.index}.{_os.getpid()}").touch()
+        if run.index == 1 and not (marks / "let-it-finish").exists():
+            _time.sleep(3600)  # stuck outside Python: no check inside the run could stop it
+        return {"code": _code(), "worker": f"w:{_os.getpid()}", "status": "ok", "error": "", "modes": [],
+                "metrics": {"pos_rmse_m": 0.01 * (run.index + 1)}, "run_wall_s": 0.0}  # fmt: skip
+
+    c = parse_campaign(THREE, "c.yaml", Path("."))
+    cache = tmp_path / "cache"
+    t0 = time.monotonic()
+    r = run_campaign(c, cache, workers=1, run_timeout_s=2.0, fly=fly)
+    wall = time.monotonic() - t0
+    table = r.table
+    assert list(table["status"]) == ["ok", "timeout", "ok"], table[["status", "error"]]
+    error = table["error"][1]
+    assert error.startswith("timeout: no result within the run's limit of 2 s of wall clock") and "restarted" in error, error
+    assert (r.timed_out, r.executed, r.failed, r.lost) == (1, 2, 1, 0)
+    assert len(list(cache.glob("*/*.json"))) == 2  # the timed-out run is not cached
+    hung = [int(p.name.split(".")[1]) for p in marks.glob("1.*")]
+    assert len(hung) == 1 and not _pid_alive(hung[0]), "the stuck worker process is still running"
+    assert wall < 60, wall
+    print(f"campaign with one stuck run: {wall:.1f} s")
+
+    (marks / "let-it-finish").touch()
+    again = run_campaign(c, cache, workers=1, run_timeout_s=2.0, fly=fly)
+    assert (again.executed, again.cached, again.timed_out) == (1, 2, 0)
+    assert list(again.table["status"]) == ["ok"] * 3 and list(again.table["from_cache"]) == [True, False, True]
