@@ -49,6 +49,11 @@ WORKER_WAIT_S = 60.0  # for the first worker to join it
 RUN_STARTED_TOPIC = "hmodquad-run-started"  # the Dask event a worker sends as it starts a run
 POLL_S = 0.05  # how often the client looks at the runs' deadlines while it waits for results
 RESTART_WAIT_S = 60.0  # for a timed-out run's worker to come back
+RESTARTED = {  # what Client.restart_workers says, as the timeout row says it
+    "OK": "its worker process was restarted to stop it",
+    "removed": "its worker had no nanny to restart it and was shut down",
+    "timed out": f"its worker did not restart within {RESTART_WAIT_S:g} s and was removed from the cluster",
+}
 
 
 class SweepError(Exception):
@@ -329,11 +334,10 @@ def run_campaign(
                     future.cancel()
                     worker = heard[1]
                     try:
-                        status = client.restart_workers([worker], timeout=RESTART_WAIT_S, raise_for_error=False)
-                        how = ("its worker was restarted to stop it" if status.get(worker) == "OK"
-                               else f"its worker could not be restarted ({status.get(worker)}): it stays busy until the run returns")  # fmt: skip
-                    except Exception as e:  # noqa: BLE001 - a worker without a nanny, a scheduler that refuses
-                        how = f"its worker could not be restarted ({type(e).__name__}: {e}): it stays busy until the run returns"
+                        status = client.restart_workers([worker], timeout=RESTART_WAIT_S, raise_for_error=False).get(worker)
+                        how = RESTARTED.get(status, f"restarting its worker answered {status!r}")
+                    except Exception as e:  # noqa: BLE001 - a scheduler that refuses, a connection lost
+                        how = f"its worker could not be restarted ({type(e).__name__}: {e}) and stays busy until the run returns"
                     record(key, {"status": "timeout", "metrics": {}, "modes": [], "worker": worker, "run_wall_s": now - heard[0],
                                  "error": f"timeout: no result within the run's limit of {limit[key]:g} s of wall clock; {how}"})  # fmt: skip
 

@@ -90,7 +90,7 @@ def test_a_run_that_never_returns_is_a_timeout_row_and_the_campaign_goes_on(tmp_
     table = r.table
     assert list(table["status"]) == ["ok", "timeout", "ok"], table[["status", "error"]]
     error = table["error"][1]
-    assert error.startswith("timeout: no result within the run's limit of 2 s of wall clock") and "restarted" in error, error
+    assert error.startswith("timeout: no result within the run's limit of 2 s of wall clock") and error.endswith("its worker process was restarted to stop it"), error
     assert (r.timed_out, r.executed, r.failed, r.lost) == (1, 2, 1, 0)
     assert len(list(cache.glob("*/*.json"))) == 2  # the timed-out run is not cached
     hung = [int(p.name.split(".")[1]) for p in marks.glob("1.*")]
@@ -102,3 +102,49 @@ def test_a_run_that_never_returns_is_a_timeout_row_and_the_campaign_goes_on(tmp_
     again = run_campaign(c, cache, workers=1, run_timeout_s=2.0, fly=fly)
     assert (again.executed, again.cached, again.timed_out) == (1, 2, 0)
     assert list(again.table["status"]) == ["ok"] * 3 and list(again.table["from_cache"]) == [True, False, True]
+
+
+def test_the_cli_gives_up_a_real_run_at_its_limit(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """hmodquad sweep as a user runs it: a 600 s flight (about 10 s of wall clock on a quiet machine: helix4 flies at
+    some 60 x real time) cannot be flown in 1 s: exit 0, a timeout row in the table, the report and the summary,
+    and nothing cached. The file's run_timeout gives way to --run-timeout."""
+    import json
+
+    import pandas as pd
+
+    from hmodquad.cli import main
+
+    path = tmp_path / "c.yaml"
+    # two rows with one key (seed and world fixed): one flight, given up once, fills both
+    path.write_text("flights: [helix4]\nduration: 600\nruns: 2\nset: {seed: 4}\nimperfections: ideal\nrun_timeout: 6000\n")
+    out = tmp_path / "out"
+    code = main(["sweep", str(path), "--out", str(out), "--workers", "1", "--run-timeout", "1", "--json"])
+    stdout, err = capsys.readouterr()
+    assert code == 0, err
+    summary = json.loads(stdout)
+    assert (summary["timed_out"], summary["failed"], summary["executed"], summary["lost"]) == (1, 2, 0, 0), summary
+    table = pd.read_parquet(out / "runs.parquet")
+    assert list(table["status"]) == ["timeout"] * 2 and "limit of 1 s of wall clock" in table["error"][0]
+    assert "timeout: timeout: no result within the run's limit of 1 s" in (out / "report.md").read_text()
+    assert not list((out / "cache").glob("*/*.json"))
+
+
+@pytest.mark.parametrize(("value", "in_yaml"), [("0", "0"), ("-1", "-1"), ("nan", ".nan"), ("inf", ".inf"), ("1e9", "1.0e+9")])
+def test_a_bad_run_timeout_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str, in_yaml: str) -> None:
+    from hmodquad.cli import main
+
+    path = tmp_path / "c.yaml"
+    path.write_text("flights: [helix4]\nruns: 1\n")
+    assert main(["sweep", str(path), "--run-timeout", value]) == 2
+    assert "--run-timeout must be in (0, 604800] s" in capsys.readouterr().err
+    path.write_text(f"flights: [helix4]\nruns: 1\nrun_timeout: {in_yaml}\n")
+    assert main(["sweep", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "run_timeout: must be" in err and err.count("\n") == 1, err
+
+
+def test_the_default_run_timeout_follows_the_duration() -> None:
+    c = parse_campaign({"flights": [{"experiment": "helix4", "duration": 10}, "rect5"], "runs": 2}, "c.yaml", Path("."))
+    assert [c.timeout_for(r.duration_s) for r in c.plan()] == [60 + 10 * 10, 60 + 10 * 22]
+    c = parse_campaign({"flights": ["helix4"], "runs": 1, "run_timeout": 30}, "c.yaml", Path("."))
+    assert c.timeout_for(20) == 30
