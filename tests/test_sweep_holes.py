@@ -61,7 +61,8 @@ def _pid_alive(pid: int) -> bool:
         return False
 
 
-def test_a_run_that_never_returns_is_a_timeout_row_and_the_campaign_goes_on(tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_run_that_never_returns_is_a_timeout_row_and_the_campaign_goes_on(tmp_path: Path, workers: int) -> None:
     """On the local cluster the CLI uses: run 1 sleeps in C (it never returns to Python); at its limit it is a
     timeout row, its worker process is gone (restarted), the other runs are flown and cached, and the
     timed-out run is not cached: the next invocation flies it, and only it."""
@@ -85,18 +86,18 @@ def test_a_run_that_never_returns_is_a_timeout_row_and_the_campaign_goes_on(tmp_
     c = parse_campaign(THREE, "c.yaml", Path("."))
     cache = tmp_path / "cache"
     t0 = time.monotonic()
-    r = run_campaign(c, cache, workers=1, run_timeout_s=2.0, fly=fly)
+    r = run_campaign(c, cache, workers=workers, run_timeout_s=2.0, fly=fly)
     wall = time.monotonic() - t0
     table = r.table
     assert list(table["status"]) == ["ok", "timeout", "ok"], table[["status", "error"]]
     error = table["error"][1]
     assert error.startswith("timeout: no result within the run's limit of 2 s of wall clock") and error.endswith("its worker process was restarted to stop it"), error
-    assert (r.timed_out, r.executed, r.failed, r.lost) == (1, 2, 1, 0)
+    assert (r.timed_out, r.executed, r.failed, r.lost, r.workers) == (1, 2, 1, 0, workers)
     assert len(list(cache.glob("*/*.json"))) == 2  # the timed-out run is not cached
     hung = [int(p.name.split(".")[1]) for p in marks.glob("1.*")]
     assert len(hung) == 1 and not _pid_alive(hung[0]), "the stuck worker process is still running"
     assert wall < 60, wall
-    print(f"campaign with one stuck run: {wall:.1f} s")
+    print(f"campaign with one stuck run on {workers} worker(s): {wall:.1f} s")
 
     (marks / "let-it-finish").touch()
     again = run_campaign(c, cache, workers=1, run_timeout_s=2.0, fly=fly)
