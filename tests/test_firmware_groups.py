@@ -230,3 +230,22 @@ def test_the_transport_reads_back_what_it_writes(bolt: Bridge, tmp_path: Path) -
         assert not transport.has_param(0, "supervisor.tmblChckEn") and transport.has_param(0, "deck.bcFlow2")
     finally:
         transport.close()
+
+
+@pytest.mark.parametrize("requires_arming", [True, False])
+def test_the_supervisor_ports_bitfield_is_supervisor_info(requires_arming: bool) -> None:
+    """crtp_supervisor.c answers CMD_GET_STATE_BITFIELD (0x0C) with supervisorGetInfoBitfield(), the value logged
+    as supervisor.info; cflib's Supervisor (is_armed, can_arm, is_auto_armed, is_flying, ...) reads only that."""
+    from hmodquad.sim.endpoint import SUPERVISOR
+
+    e = CrazyflieEndpoint(ModuleRuntime(), lambda _d: None, requires_arming=requires_arming)
+    seen = []
+    for now_ms, arm in ((0.0, None), (100.0, True), (200.0, False)):
+        if arm is not None:
+            e.handle(packet(SUPERVISOR, 1, bytes([0x01, int(arm)])), now_ms)
+        (reply,) = e.handle(packet(SUPERVISOR, 0, b"\x0c"), now_ms)
+        assert reply[:2] == bytes([packet(SUPERVISOR, 0, b"")[0], 0x8C])
+        (bits,) = struct.unpack("<H", reply[2:])
+        seen.append(bits)
+        assert bits == e.board_state(now_ms).info, (now_ms, arm, hex(bits), hex(e.board_state(now_ms).info))
+    print("bitfields:", [hex(b) for b in seen])
