@@ -138,7 +138,7 @@ class CrazyflieEndpoint:
         if port == PLATFORM:
             return self._platform(channel, data)
         if port == SUPERVISOR:
-            return self._supervisor(channel, data)
+            return self._supervisor(channel, data, now_ms)
         if port == LOGGING:
             return self._log(channel, data, now_ms)
         if port == PARAM:
@@ -173,13 +173,12 @@ class CrazyflieEndpoint:
             return []
         return None
 
-    def _supervisor(self, channel: int, data: bytes) -> list[bytes] | None:
+    def _supervisor(self, channel: int, data: bytes, now_ms: float) -> list[bytes] | None:
         if channel == 1 and data[:1] == b"\x01" and len(data) >= 2:
             self._arm(bool(data[1]))
             return [packet(SUPERVISOR, 1, bytes([0x81, 1, int(self.platform_armed)]))]
-        if channel == 0 and data[:1] == b"\x0c":
-            bits = (1 << 0) | (int(self.platform_armed) << 1) | (int(self.platform_armed) << 3)
-            return [packet(SUPERVISOR, 0, bytes([0x8C]) + struct.pack("<H", bits))]
+        if channel == 0 and data[:1] == b"\x0c":  # crtp_supervisor.c: supervisorGetInfoBitfield(), supervisor.info
+            return [packet(SUPERVISOR, 0, bytes([0x8C]) + struct.pack("<H", self.board_state(now_ms).info))]
         return None
 
     def _arm(self, armed: bool) -> None:
