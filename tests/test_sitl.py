@@ -371,6 +371,28 @@ def test_fix6_failed_sends_are_counted_one_per_packet(firmware: Path) -> None:
         assert v["hmqCnt.rx_ok"] - before["hmqCnt.rx_ok"] == requests and v["hmqCnt.rx_overflow"] == 0
 
 
+
+def test_fix6_an_empty_app_channel_packet_is_not_an_overflow(firmware: Path) -> None:
+    """A header-only app-channel packet (a forged or empty appchannel send) reaches the app task as a 0-byte
+    dequeue, which the app took for "nothing arrived": its arrival note stayed, and the next packet's match
+    counted it as a packet lost in the app channel's queue (rx_overflow) although nothing overflowed."""
+    from hmodquad.sim.sitl_host import PLATFORM
+
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        h.log_block(3, ["hmqCnt.rx_overflow", "hmqCnt.rx_ok", "hmqCnt.notes_lost"], 50)
+        lp.link.advance(0.2)
+        for _ in range(3):
+            lp.link.send(0, bytes([header(PLATFORM, 2)]))  # the app channel, no payload
+            lp.link.advance(0.05)
+        c = lp.commander()
+        c.configure()
+        lp.link.advance(0.2)
+        v = h.log_values(3)
+        print(f"3 empty app-channel packets, then configure: {v}")
+        assert v["hmqCnt.rx_ok"] > 0 and v["hmqCnt.notes_lost"] == 0
+        assert v["hmqCnt.rx_overflow"] == 0
+
 # ---- as a user runs it: stock cflib and hmodquad fly over UDP, paced to the wall clock ----
 
 
