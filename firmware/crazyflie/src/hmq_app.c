@@ -182,7 +182,9 @@ static uint32_t digest(const uint8_t *data, uint8_t size) { /* FNV-1a */
 
 /* crtp.c calls this for every platform-port packet, after queueing it for the platform service task */
 static void appchannelArrival(CRTPPacket *p) {
-  if (p->channel != APPCHANNEL_CRTP_CH) return;
+  /* an empty packet is dequeued as 0 bytes, which appchannelReceiveDataPacket() also returns for "nothing came":
+   * the app task never matches it, so a note of it would be counted lost (rx_overflow) at the next match */
+  if (p->channel != APPCHANNEL_CRTP_CH || p->size == 0) return;
   struct arrival a = {usecTimestamp(), digest(p->data, p->size), p->size};
   taskENTER_CRITICAL();
   if (arrivalsCount == ARRIVALS) { /* more than both queues hold: forget the oldest note */
