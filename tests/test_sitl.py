@@ -249,6 +249,26 @@ def test_fix2_the_keep_alive_runs_only_while_the_host_link_is_healthy(firmware: 
         assert _log(lp, 2, 2.0)["hmqCnt.keep_alive"] == silent
 
 
+def test_fix2_packets_the_runtime_refuses_are_no_healthy_host(firmware: Path) -> None:
+    """The keep-alive follows the runtime's own view of the host (a well-formed packet within host_timeout_us):
+    a stream of app-channel garbage the core drops (rx_err) is no host, so it posts nothing and CRTP setpoints
+    still reach the commander. The app counted any non-empty packet as the host talking."""
+    from hmodquad.sim.sitl_host import PLATFORM
+
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        assert h.arm(True)
+        h.log_block(2, ["hmqCnt.keep_alive", "hmqCnt.rx_err", "ctrltarget.roll"], 20)
+        for _ in range(20):  # 1 s of packets the core refuses
+            lp.link.send(0, bytes([header(PLATFORM, 2)]) + b"\xee" * 12)
+            lp.link.advance(0.05)
+        h.send_setpoint(10.0, 0.0, 0.0, 0)
+        v = _log(lp, 2)
+        print(f"20 refused app-channel packets: {v}")
+        assert v["hmqCnt.rx_err"] >= 20
+        assert v["hmqCnt.keep_alive"] == 0 and v["ctrltarget.roll"] == pytest.approx(10.0)
+
+
 def test_fix2_a_host_that_dies_in_flight_leaves_the_runtime_flying_down_unlocked(firmware: Path) -> None:
     """The runtime owns the motors in flight: its keep-alive goes on while it fails safe (hold, blind descent)
     and until the supervisor has seen it land, so the supervisor's watchdog never locks the board; then the
