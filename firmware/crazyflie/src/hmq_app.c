@@ -37,8 +37,8 @@
  * runtime flies, since the runtime, not the commander, drives the motors. The
  * app task therefore posts a setpoint the controller ignores every 100 ms at
  * COMMANDER_PRIORITY_EXTRX, but only while the runtime is stepping (its step
- * ran within KEEPALIVE_STEP_MS) and either the host link is healthy (a packet
- * within the runtime's host_timeout_us) or the runtime is flying the
+ * ran within KEEPALIVE_STEP_MS) and either the host link is healthy (the runtime took a well-formed packet
+ * within its host_timeout_us) or the runtime is flying the
  * structure on its own (FLYING, LANDING or FAILSAFE with forces on the
  * motors: its host timeout and failsafes bring it down), and until the
  * supervisor has seen it land. A hung app task or a stalled step stops the posts, and the
@@ -239,8 +239,6 @@ void appMain(void) {
   static setpoint_t keepAlive; /* never read by controllerOutOfTree */
   TickType_t lastKeepAlive = 0, lastStepSeen = 0;
   uint32_t stepsSeen = 0;
-  uint64_t lastHostUs = 0;
-  bool hostSeen = false;
   while (lock == NULL) vTaskDelay(M2T(10)); /* the stabilizer initialises the controller */
   crtpRegisterPortCB(CRTP_PORT_PLATFORM, appchannelArrival);
   for (;;) {
@@ -251,15 +249,14 @@ void appMain(void) {
       uint64_t delay = nowUs - arrivedUs;
       rxDelayUs = delay > UINT32_MAX ? UINT32_MAX : (uint32_t)delay;
       if (rxDelayUs > rxDelayMaxUs) rxDelayMaxUs = rxDelayUs;
-      lastHostUs = arrivedUs;
-      hostSeen = true;
     }
     int count = 0;
     xSemaphoreTake(lock, portMAX_DELAY);
     if (n > 0) hmq_module_receive(&module, rx, n, arrivedUs);
     while (count < HMQ_TX_QUEUE && (outLen[count] = hmq_module_pop_tx(&module, out[count])) > 0) count++;
-    struct hmq_limits limits;
-    hmq_module_get_limits(&module, &limits);
+    /* the runtime's own view of the host (hmq_module.c's host_lost): a well-formed packet within its host
+     * timeout; a packet it refused (garbage, another client's) is no host */
+    bool hostHealthy = module.host_seen && module.mono_us - module.last_rx_us <= module.limits.host_timeout_us;
     xSemaphoreGive(lock);
     bool flies = runtimeFlies(&status); /* the stabilizer's last snapshot */
     for (int k = 0; k < count; k++)
@@ -272,7 +269,6 @@ void appMain(void) {
       lastStepSeen = now;
     }
     bool stepping = now - lastStepSeen <= M2T(KEEPALIVE_STEP_MS);
-    bool hostHealthy = hostSeen && nowUs - lastHostUs <= limits.host_timeout_us;
     /* after the runtime's own landing or failsafe the supervisor still counts the board as flying for 2 s
      * (IS_FLYING_HYSTERESIS_THRESHOLD): posts until it has landed, else its watchdog would lock the board */
     if (stepping && (hostHealthy || flies || supervisorIsFlying()) && now - lastKeepAlive >= M2T(KEEPALIVE_MS)) {
