@@ -57,6 +57,17 @@ def firmware() -> Path:
     return exe
 
 
+
+def test_make_sitl_refuses_a_base_that_is_no_firmware_checkout(tmp_path: Path) -> None:
+    """CRAZYFLIE_BASE unset: skipped (CI). Set to a folder that is no checkout (a typo): one line naming it and
+    exit 2, not "skipped" with exit 0, after which the tests above would fly whatever build/sitl held before."""
+    unset = subprocess.run(["make", "-s", "sitl"], cwd=ROOT, capture_output=True, text=True,
+                           env={k: v for k, v in os.environ.items() if k != "CRAZYFLIE_BASE"})  # fmt: skip
+    assert unset.returncode == 0 and "sitl: skipped" in unset.stdout
+    wrong = subprocess.run(["make", "-s", "sitl", f"CRAZYFLIE_BASE={tmp_path}"], cwd=ROOT, capture_output=True, text=True)
+    assert wrong.returncode != 0, wrong.stdout
+    assert str(tmp_path) in wrong.stderr and "not a crazyflie-firmware checkout" in wrong.stderr, wrong.stderr
+
 @dataclass
 class Loop:
     bridge: FirmwareBridge
