@@ -120,8 +120,10 @@ multilib:
 	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq gcc-multilib >/dev/null; }
 
 sitl:
-	@if [ -z "$(CRAZYFLIE_BASE)" ] || [ ! -f "$(CRAZYFLIE_BASE)/src/modules/src/stabilizer.c" ]; then \
+	@if [ -z "$(CRAZYFLIE_BASE)" ]; then \
 	  echo "sitl: skipped: set CRAZYFLIE_BASE to a crazyflie-firmware checkout (git clone --recursive) to build the firmware in the loop"; \
+	elif [ ! -f "$(CRAZYFLIE_BASE)/src/modules/src/stabilizer.c" ]; then \
+	  echo "sitl: CRAZYFLIE_BASE=$(CRAZYFLIE_BASE) is not a crazyflie-firmware checkout (no src/modules/src/stabilizer.c)" >&2; exit 2; \
 	else \
 	  $(MAKE) --no-print-directory multilib && \
 	  $(MAKE) --no-print-directory -f firmware/sitl/Makefile CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) OUT=$(BUILD)/sitl -j2; \
