@@ -377,6 +377,34 @@ def test_fix5_packets_are_stamped_where_they_arrive_and_the_delay_is_logged(firm
         assert all(report.synced) and report.skew_us < 500
 
 
+def test_fix5_every_packet_takes_its_arrival_stamp(firmware: Path) -> None:
+    """In the loop the delay reads 0 whether a packet is stamped at arrival or at dequeue, and notes_lost and
+    rx_overflow read 0 whether notes are matched or never taken: what shows the stamping is the count of
+    packets that took their arrival note (hmqCnt.rx_stamped), one per app-channel packet the host sent."""
+    from hmodquad.sim.sitl_host import PLATFORM
+
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        sent = [0]
+        send = lp.link.send
+
+        def counting(module: int, crtp: bytes) -> None:
+            if module == 0 and crtp[0] == header(PLATFORM, 2) and len(crtp) > 1:
+                sent[0] += 1
+            send(module, crtp)
+
+        lp.link.send = counting  # type: ignore[method-assign]
+        h.log_block(3, ["hmqCnt.rx_stamped", "hmqCnt.notes_lost", "hmqCnt.rx_overflow"], 50)
+        c = lp.commander()
+        c.configure()
+        c.sync(2.0)
+        lp.link.advance(0.2)
+        v = h.log_values(3)
+        print(f"{sent[0]} app-channel packets sent: {v}")
+        assert sent[0] > 20 and v["hmqCnt.rx_stamped"] == sent[0]
+        assert v["hmqCnt.notes_lost"] == 0 and v["hmqCnt.rx_overflow"] == 0
+
+
 def test_fix6_failed_sends_are_counted_one_per_packet(firmware: Path) -> None:
     """The radio takes nothing for a while: every reply the app could not queue is counted, and the replies
     that arrive plus those counted are the requests sent."""
