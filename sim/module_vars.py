@@ -148,6 +148,7 @@ LOGS: tuple[LogVar, ...] = (
     LogVar("hmqCnt", "rx_dly_max_us", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "notes_lost", "uint32_t", lambda s: 0),
     LogVar("hmqCnt", "keep_alive", "uint32_t", lambda s: 0),  # the supervisor's keep-alive posts (no supervisor here)
+    LogVar("hmqCnt", "rx_stamped", "uint32_t", lambda s: 0),  # packets that took their arrival note (no CRTP rx task here)
 )
 
 

@@ -58,7 +58,8 @@
  * link delivered it) notes each app-channel packet's time and digest in a
  * queue; the app task (priority 1, behind the platform service task at
  * priority 0 and the app channel's 10-packet queue) matches what it dequeues to
- * those notes. The difference is logged (hmqCnt.rx_delay_us, rx_dly_max_us);
+ * those notes. The difference is logged (hmqCnt.rx_delay_us, rx_dly_max_us), and the
+ * packets that took their note's stamp are counted (hmqCnt.rx_stamped);
  * an arrival that never reaches the app task was dropped by the app channel's
  * full queue and is counted, one per packet (hmqCnt.rx_overflow). A reply
  * appchannelSendDataPacket() could not queue is counted (hmqCnt.tx_fail).
@@ -119,6 +120,7 @@ static volatile uint32_t steps;              /* runtime steps taken: the app tas
 static uint32_t rxOverflows, txFails;        /* packets: lost in the app channel's queue; not queued to send */
 static uint32_t rxDelayUs, rxDelayMaxUs;     /* arrival (CRTP rx) to hand-over (app task), last and largest */
 static uint32_t arrivalsLost;                /* arrival notes forgotten: more arrived than both queues hold */
+static uint32_t rxStamped;                   /* packets handed over with their arrival note's stamp */
 static uint32_t keepAlives;                  /* keep-alive setpoints posted */
 
 /* app-channel packets as the CRTP rx task saw them arrive, oldest first (a ring, under a critical section) */
@@ -211,6 +213,7 @@ static uint64_t arrivalOf(const uint8_t *data, size_t n, uint64_t dequeuedUs) {
     const struct arrival *a = &arrivals[(arrivalsFirst + k) % ARRIVALS];
     if (a->size == n && a->digest == d) {
       us = a->us;
+      rxStamped++;
       rxOverflows += k;
       arrivalsFirst = (uint8_t)((arrivalsFirst + k + 1) % ARRIVALS);
       arrivalsCount = (uint8_t)(arrivalsCount - k - 1);
@@ -394,4 +397,5 @@ LOG_ADD(LOG_UINT32, rx_delay_us, &rxDelayUs)
 LOG_ADD(LOG_UINT32, rx_dly_max_us, &rxDelayMaxUs)
 LOG_ADD(LOG_UINT32, notes_lost, &arrivalsLost)
 LOG_ADD(LOG_UINT32, keep_alive, &keepAlives)
+LOG_ADD(LOG_UINT32, rx_stamped, &rxStamped)
 LOG_GROUP_STOP(hmqCnt)
