@@ -84,3 +84,69 @@ def test_boards_without_the_check_are_left_alone_and_a_refusal_raises() -> None:
                              print) == ""  # fmt: skip
     with pytest.raises(ParamError, match="refused"):
         _set_tumble_check(preset_structure("rect5"), [(1.0, Trajectory(kind="hover", z=1.0))], _Boards(2, refuse=True), print)
+
+
+class _FakeBoards:
+    """Boards with the supervisor's tumble check, on (the firmware default); every write kept."""
+
+    def __init__(self, n: int) -> None:
+        self.values = [1] * n
+        self.writes: list[tuple[int, float]] = []
+
+    def has_param(self, module: int, name: str) -> bool:
+        return name == tumble.PARAM
+
+    def set_param(self, module: int, name: str, value: float) -> float:
+        self.writes.append((module, value))
+        self.values[module] = int(value)
+        return value
+
+
+class _AbortAtSync:
+    """A commander whose flight fails right after the tumble check was set: the sync raises."""
+
+    def __init__(self, spec) -> None:  # type: ignore[no-untyped-def]
+        from types import SimpleNamespace
+
+        self.structure, self.n = spec, len(spec.modules)
+        self.transport = SimpleNamespace(now_us=lambda: 0, supports_broadcast=True)
+        self.statuses: dict = {}
+        self.delivery: dict = {}
+
+    def configure(self) -> None: ...
+    def upload_program(self, program, check: bool = True) -> None: ...  # type: ignore[no-untyped-def]
+    def sync(self, seconds: float) -> None:
+        from hmodquad.commander import CommanderError
+
+        raise CommanderError("sync", "failed (test)")
+
+    def disarm(self, strict: bool = True) -> None: ...
+    def refresh_status(self) -> None: ...
+    def modes(self) -> list[str]:
+        return ["synced"] * self.n
+
+
+def test_fly_puts_the_tumble_check_back_on_when_it_ends() -> None:
+    """fly turns the supervisor's check off for a steep program; when it returns (here: a flight that fails at
+    the sync) every board has it on again, so the next client (cfclient, a joystick) is not left unprotected."""
+    from types import SimpleNamespace
+
+    from hmodquad.fly import FlyOptions, fly
+
+    spec = preset_structure("rect6")
+    boards = _FakeBoards(len(spec.modules))
+    here = SimpleNamespace(pos=np.zeros(3))
+    steep = Trajectory(kind="hover", z=1.0, roll=math.radians(60))
+
+    class _Mocap:
+        def wait_healthy(self, hz: float) -> None: ...
+        def __call__(self, t_us: int):  # type: ignore[no-untyped-def]
+            return here
+
+    said: list[str] = []
+    report = fly(_AbortAtSync(spec), _Mocap(), steep, FlyOptions(duration_s=2.0), params=boards,  # type: ignore[arg-type]
+                 status=said.append)  # fmt: skip
+    assert report.outcome == "sync: failed (test)", report.outcome
+    assert report.tumble_check.startswith("tumble check off")
+    assert (0, 0) in boards.writes  # fly did turn it off
+    assert boards.values == [1] * len(spec.modules), boards.writes
