@@ -259,6 +259,8 @@ def fly(
         finally:
             if platform_arm is not None:
                 platform_arm(False)
+            if params is not None and report.tumble_check.startswith("tumble check off"):
+                _restore_tumble_check(spec, params, say)
     report.flown_s = time.monotonic() - t_flight0 if t_flight0 else 0.0
     if tracking is not None and tracking.rows:
         report.track = np.array(tracking.rows)
@@ -320,6 +322,21 @@ def _set_tumble_check(spec: StructureSpec, program: list[tuple[float, Trajectory
         params.set_param(i, tumble.PARAM, int(decision.enable))  # raises ParamError if not kept
     say(decision.describe())
     return decision.describe()
+def _restore_tumble_check(spec: StructureSpec, params: BoardParams, say: StatusLine) -> None:
+    """The check back on (the firmware's default) once the program that needed it off is over, landed or not:
+    the board keeps a parameter until it reboots, and the next client (cfclient, a joystick) would fly unguarded."""
+    restored = True
+    for i in range(len(spec.modules)):
+        try:
+            if params.has_param(i, tumble.PARAM):
+                params.set_param(i, tumble.PARAM, 1)
+        except ParamError as e:  # the flight's outcome stands; say what could not be put back
+            say(f"tumble check not restored: {e}")
+            restored = False
+    if restored:
+        say("tumble check back on")
+
+
 def _poses_line(commander: Commander) -> str:
     """The least-served module's poses over the last second, as the modules count them: '  poses 97% <=23 ms'."""
     recent = [commander.pose_delivery(i) for i in range(commander.n)]
