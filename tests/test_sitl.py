@@ -57,6 +57,17 @@ def firmware() -> Path:
     return exe
 
 
+
+def test_make_sitl_refuses_a_base_that_is_no_firmware_checkout(tmp_path: Path) -> None:
+    """CRAZYFLIE_BASE unset: skipped (CI). Set to a folder that is no checkout (a typo): one line naming it and
+    exit 2, not "skipped" with exit 0, after which the tests above would fly whatever build/sitl held before."""
+    unset = subprocess.run(["make", "-s", "sitl"], cwd=ROOT, capture_output=True, text=True,
+                           env={k: v for k, v in os.environ.items() if k != "CRAZYFLIE_BASE"})  # fmt: skip
+    assert unset.returncode == 0 and "sitl: skipped" in unset.stdout
+    wrong = subprocess.run(["make", "-s", "sitl", f"CRAZYFLIE_BASE={tmp_path}"], cwd=ROOT, capture_output=True, text=True)
+    assert wrong.returncode != 0, wrong.stdout
+    assert str(tmp_path) in wrong.stderr and "not a crazyflie-firmware checkout" in wrong.stderr, wrong.stderr
+
 @dataclass
 class Loop:
     bridge: FirmwareBridge
@@ -249,6 +260,26 @@ def test_fix2_the_keep_alive_runs_only_while_the_host_link_is_healthy(firmware: 
         assert _log(lp, 2, 2.0)["hmqCnt.keep_alive"] == silent
 
 
+def test_fix2_packets_the_runtime_refuses_are_no_healthy_host(firmware: Path) -> None:
+    """The keep-alive follows the runtime's own view of the host (a well-formed packet within host_timeout_us):
+    a stream of app-channel garbage the core drops (rx_err) is no host, so it posts nothing and CRTP setpoints
+    still reach the commander. The app counted any non-empty packet as the host talking."""
+    from hmodquad.sim.sitl_host import PLATFORM
+
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        assert h.arm(True)
+        h.log_block(2, ["hmqCnt.keep_alive", "hmqCnt.rx_err", "ctrltarget.roll"], 20)
+        for _ in range(20):  # 1 s of packets the core refuses
+            lp.link.send(0, bytes([header(PLATFORM, 2)]) + b"\xee" * 12)
+            lp.link.advance(0.05)
+        h.send_setpoint(10.0, 0.0, 0.0, 0)
+        v = _log(lp, 2)
+        print(f"20 refused app-channel packets: {v}")
+        assert v["hmqCnt.rx_err"] >= 20
+        assert v["hmqCnt.keep_alive"] == 0 and v["ctrltarget.roll"] == pytest.approx(10.0)
+
+
 def test_fix2_a_host_that_dies_in_flight_leaves_the_runtime_flying_down_unlocked(firmware: Path) -> None:
     """The runtime owns the motors in flight: its keep-alive goes on while it fails safe (hold, blind descent)
     and until the supervisor has seen it land, so the supervisor's watchdog never locks the board; then the
@@ -346,6 +377,34 @@ def test_fix5_packets_are_stamped_where_they_arrive_and_the_delay_is_logged(firm
         assert all(report.synced) and report.skew_us < 500
 
 
+def test_fix5_every_packet_takes_its_arrival_stamp(firmware: Path) -> None:
+    """In the loop the delay reads 0 whether a packet is stamped at arrival or at dequeue, and notes_lost and
+    rx_overflow read 0 whether notes are matched or never taken: what shows the stamping is the count of
+    packets that took their arrival note (hmqCnt.rx_stamped), one per app-channel packet the host sent."""
+    from hmodquad.sim.sitl_host import PLATFORM
+
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        sent = [0]
+        send = lp.link.send
+
+        def counting(module: int, crtp: bytes) -> None:
+            if module == 0 and crtp[0] == header(PLATFORM, 2) and len(crtp) > 1:
+                sent[0] += 1
+            send(module, crtp)
+
+        lp.link.send = counting  # type: ignore[method-assign]
+        h.log_block(3, ["hmqCnt.rx_stamped", "hmqCnt.notes_lost", "hmqCnt.rx_overflow"], 50)
+        c = lp.commander()
+        c.configure()
+        c.sync(2.0)
+        lp.link.advance(0.2)
+        v = h.log_values(3)
+        print(f"{sent[0]} app-channel packets sent: {v}")
+        assert sent[0] > 20 and v["hmqCnt.rx_stamped"] == sent[0]
+        assert v["hmqCnt.notes_lost"] == 0 and v["hmqCnt.rx_overflow"] == 0
+
+
 def test_fix6_failed_sends_are_counted_one_per_packet(firmware: Path) -> None:
     """The radio takes nothing for a while: every reply the app could not queue is counted, and the replies
     that arrive plus those counted are the requests sent."""
@@ -370,6 +429,28 @@ def test_fix6_failed_sends_are_counted_one_per_packet(firmware: Path) -> None:
         assert failed > 0 and replies + failed == requests
         assert v["hmqCnt.rx_ok"] - before["hmqCnt.rx_ok"] == requests and v["hmqCnt.rx_overflow"] == 0
 
+
+
+def test_fix6_an_empty_app_channel_packet_is_not_an_overflow(firmware: Path) -> None:
+    """A header-only app-channel packet (a forged or empty appchannel send) reaches the app task as a 0-byte
+    dequeue, which the app took for "nothing arrived": its arrival note stayed, and the next packet's match
+    counted it as a packet lost in the app channel's queue (rx_overflow) although nothing overflowed."""
+    from hmodquad.sim.sitl_host import PLATFORM
+
+    with loop(firmware, "helix4") as lp:
+        h = lp.hosts[0]
+        h.log_block(3, ["hmqCnt.rx_overflow", "hmqCnt.rx_ok", "hmqCnt.notes_lost"], 50)
+        lp.link.advance(0.2)
+        for _ in range(3):
+            lp.link.send(0, bytes([header(PLATFORM, 2)]))  # the app channel, no payload
+            lp.link.advance(0.05)
+        c = lp.commander()
+        c.configure()
+        lp.link.advance(0.2)
+        v = h.log_values(3)
+        print(f"3 empty app-channel packets, then configure: {v}")
+        assert v["hmqCnt.rx_ok"] > 0 and v["hmqCnt.notes_lost"] == 0
+        assert v["hmqCnt.rx_overflow"] == 0
 
 # ---- as a user runs it: stock cflib and hmodquad fly over UDP, paced to the wall clock ----
 

@@ -37,8 +37,8 @@
  * runtime flies, since the runtime, not the commander, drives the motors. The
  * app task therefore posts a setpoint the controller ignores every 100 ms at
  * COMMANDER_PRIORITY_EXTRX, but only while the runtime is stepping (its step
- * ran within KEEPALIVE_STEP_MS) and either the host link is healthy (a packet
- * within the runtime's host_timeout_us) or the runtime is flying the
+ * ran within KEEPALIVE_STEP_MS) and either the host link is healthy (the runtime took a well-formed packet
+ * within its host_timeout_us) or the runtime is flying the
  * structure on its own (FLYING, LANDING or FAILSAFE with forces on the
  * motors: its host timeout and failsafes bring it down), and until the
  * supervisor has seen it land. A hung app task or a stalled step stops the posts, and the
@@ -58,7 +58,8 @@
  * link delivered it) notes each app-channel packet's time and digest in a
  * queue; the app task (priority 1, behind the platform service task at
  * priority 0 and the app channel's 10-packet queue) matches what it dequeues to
- * those notes. The difference is logged (hmqCnt.rx_delay_us, rx_dly_max_us);
+ * those notes. The difference is logged (hmqCnt.rx_delay_us, rx_dly_max_us), and the
+ * packets that took their note's stamp are counted (hmqCnt.rx_stamped);
  * an arrival that never reaches the app task was dropped by the app channel's
  * full queue and is counted, one per packet (hmqCnt.rx_overflow). A reply
  * appchannelSendDataPacket() could not queue is counted (hmqCnt.tx_fail).
@@ -119,6 +120,7 @@ static volatile uint32_t steps;              /* runtime steps taken: the app tas
 static uint32_t rxOverflows, txFails;        /* packets: lost in the app channel's queue; not queued to send */
 static uint32_t rxDelayUs, rxDelayMaxUs;     /* arrival (CRTP rx) to hand-over (app task), last and largest */
 static uint32_t arrivalsLost;                /* arrival notes forgotten: more arrived than both queues hold */
+static uint32_t rxStamped;                   /* packets handed over with their arrival note's stamp */
 static uint32_t keepAlives;                  /* keep-alive setpoints posted */
 
 /* app-channel packets as the CRTP rx task saw them arrive, oldest first (a ring, under a critical section) */
@@ -182,7 +184,9 @@ static uint32_t digest(const uint8_t *data, uint8_t size) { /* FNV-1a */
 
 /* crtp.c calls this for every platform-port packet, after queueing it for the platform service task */
 static void appchannelArrival(CRTPPacket *p) {
-  if (p->channel != APPCHANNEL_CRTP_CH) return;
+  /* an empty packet is dequeued as 0 bytes, which appchannelReceiveDataPacket() also returns for "nothing came":
+   * the app task never matches it, so a note of it would be counted lost (rx_overflow) at the next match */
+  if (p->channel != APPCHANNEL_CRTP_CH || p->size == 0) return;
   struct arrival a = {usecTimestamp(), digest(p->data, p->size), p->size};
   taskENTER_CRITICAL();
   if (arrivalsCount == ARRIVALS) { /* more than both queues hold: forget the oldest note */
@@ -209,6 +213,7 @@ static uint64_t arrivalOf(const uint8_t *data, size_t n, uint64_t dequeuedUs) {
     const struct arrival *a = &arrivals[(arrivalsFirst + k) % ARRIVALS];
     if (a->size == n && a->digest == d) {
       us = a->us;
+      rxStamped++;
       rxOverflows += k;
       arrivalsFirst = (uint8_t)((arrivalsFirst + k + 1) % ARRIVALS);
       arrivalsCount = (uint8_t)(arrivalsCount - k - 1);
@@ -237,8 +242,6 @@ void appMain(void) {
   static setpoint_t keepAlive; /* never read by controllerOutOfTree */
   TickType_t lastKeepAlive = 0, lastStepSeen = 0;
   uint32_t stepsSeen = 0;
-  uint64_t lastHostUs = 0;
-  bool hostSeen = false;
   while (lock == NULL) vTaskDelay(M2T(10)); /* the stabilizer initialises the controller */
   crtpRegisterPortCB(CRTP_PORT_PLATFORM, appchannelArrival);
   for (;;) {
@@ -249,15 +252,14 @@ void appMain(void) {
       uint64_t delay = nowUs - arrivedUs;
       rxDelayUs = delay > UINT32_MAX ? UINT32_MAX : (uint32_t)delay;
       if (rxDelayUs > rxDelayMaxUs) rxDelayMaxUs = rxDelayUs;
-      lastHostUs = arrivedUs;
-      hostSeen = true;
     }
     int count = 0;
     xSemaphoreTake(lock, portMAX_DELAY);
     if (n > 0) hmq_module_receive(&module, rx, n, arrivedUs);
     while (count < HMQ_TX_QUEUE && (outLen[count] = hmq_module_pop_tx(&module, out[count])) > 0) count++;
-    struct hmq_limits limits;
-    hmq_module_get_limits(&module, &limits);
+    /* the runtime's own view of the host (hmq_module.c's host_lost): a well-formed packet within its host
+     * timeout; a packet it refused (garbage, another client's) is no host */
+    bool hostHealthy = module.host_seen && module.mono_us - module.last_rx_us <= module.limits.host_timeout_us;
     xSemaphoreGive(lock);
     bool flies = runtimeFlies(&status); /* the stabilizer's last snapshot */
     for (int k = 0; k < count; k++)
@@ -270,7 +272,6 @@ void appMain(void) {
       lastStepSeen = now;
     }
     bool stepping = now - lastStepSeen <= M2T(KEEPALIVE_STEP_MS);
-    bool hostHealthy = hostSeen && nowUs - lastHostUs <= limits.host_timeout_us;
     /* after the runtime's own landing or failsafe the supervisor still counts the board as flying for 2 s
      * (IS_FLYING_HYSTERESIS_THRESHOLD): posts until it has landed, else its watchdog would lock the board */
     if (stepping && (hostHealthy || flies || supervisorIsFlying()) && now - lastKeepAlive >= M2T(KEEPALIVE_MS)) {
@@ -396,4 +397,5 @@ LOG_ADD(LOG_UINT32, rx_delay_us, &rxDelayUs)
 LOG_ADD(LOG_UINT32, rx_dly_max_us, &rxDelayMaxUs)
 LOG_ADD(LOG_UINT32, notes_lost, &arrivalsLost)
 LOG_ADD(LOG_UINT32, keep_alive, &keepAlives)
+LOG_ADD(LOG_UINT32, rx_stamped, &rxStamped)
 LOG_GROUP_STOP(hmqCnt)
