@@ -120,10 +120,8 @@ def test_cli_sim_fails_a_rotor(capsys: pytest.CaptureFixture[str]) -> None:
     assert "module 2 M1 stopped at 2 s" in out and "ms later" in out
 
 
-def fly_from_the_floor(name: str, dead: tuple[int, ...] = (), imperfections: object = None, seed: int = 1,
-                       flight_s: float = 9.5) -> tuple[object, object, object]:  # fmt: skip
-    """Stand `name` on the floor (as the bridge starts), stop the rotors `dead` before anything moves, take
-    off over 3 s to its trajectory's start, fly it and land on the floor: (commander, transport, world)."""
+def test_no_false_alarm_taking_off_from_and_landing_on_the_floor() -> None:
+    """On the floor the floor takes up what the rotors give: the watch starts only once airborne."""
     from hmodquad.commander import Commander
     from hmodquad.fly import takeoff_segment
     from hmodquad.sim.cworld import CWorld
@@ -131,32 +129,24 @@ def fly_from_the_floor(name: str, dead: tuple[int, ...] = (), imperfections: obj
     from hmodquad.sim.world import Imperfections, radio_links
     from hmodquad.structure import build
 
-    spec = preset_structure(name)
+    spec = preset_structure("rect6")
     s = build(spec)
-    imp = Imperfections() if imperfections is None else imperfections
-    world = CWorld(s, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), imperfections=imp, seed=seed)
+    imp = Imperfections()
+    world = CWorld(s, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), imperfections=imp, seed=1)
     w = world._w  # standing on the floor, as the bridge starts
     w.held, w.has_ground, w.on_ground, w.ground_z = False, True, True, 0.0
     for c in range(len(s.max_thrust)):
         w.thrust[c] = 0.0
-    for c in dead:
-        world.fail_rotor(c, 1)  # dead from the world's first microsecond: on the floor, before arming
-    transport = SimTransport(world, radio_links(imp, len(spec.modules), seed))
+    transport = SimTransport(world, radio_links(imp, len(spec.modules), 1))
     c = Commander(transport, spec, mocap=world.mocap)
     c.configure()
-    trajectory = preset_trajectory(name)
+    trajectory = preset_trajectory("rect6")
     c.upload_program([(3.0, takeoff_segment(np.zeros(3), trajectory, 3.0)), (6.0, trajectory)])
     c.sync(2.0)
     c.arm()
     c.start(0.3)
-    c.pump(flight_s)
+    c.pump(9.5)  # take-off, 6 s of rectangle, then the landing down to the floor
     c.refresh_status()
-    return c, transport, world
-
-
-def test_no_false_alarm_taking_off_from_and_landing_on_the_floor() -> None:
-    """On the floor the floor takes up what the rotors give: the watch starts only once airborne."""
-    c, transport, world = fly_from_the_floor("rect6")  # take-off, 6 s of rectangle, then the landing down to the floor
     assert c.rotor_reports == [] and c.failed_rotors == 0
     assert all(m.status().rotors_detected == 0 for m in transport.modules)
     assert world.pose_at(transport.now_us())[0][2] > 0.5  # it flew
@@ -231,94 +221,3 @@ def test_a_rotor_that_stops_while_the_watch_settles_is_found(t_fail: float) -> N
     assert r.rotor_reports and all(i == 1 and bits == 1 for i, bits, _ in r.rotor_reports)
     assert all(m.failed_rotors == 1 << 4 for m in r.modules)
     assert r.metrics["pos_rmse_m"] <= 0.02, r.metrics
-
-
-@pytest.mark.parametrize("t_fail", [0.0, 0.1, 0.15, 0.2, 0.22])
-def test_a_rotor_dead_before_the_watch_fills_its_baseline_is_found(t_fail: float) -> None:
-    """Review (issue 13): a rotor already dead when the watch starts (t = 0: it starts with the flight) or
-    dead in its first HMQ_DETECT_FILL_S went into the residual's baseline as a steady mismatch and was never
-    reported: rect6 flew on with the allocation still counting on it (83 mm RMSE, 6.8 deg)."""
-    r = run(preset_structure("rect6"), preset_trajectory("rect6"), 6.0, fail_rotors=[(1, 0, t_fail)], seed=2)
-    assert r.rotor_reports and all(i == 1 and bits == 1 for i, bits, _ in r.rotor_reports)
-    assert all(m.failed_rotors == 1 << 4 for m in r.modules)
-    assert r.metrics["pos_rmse_m"] <= 0.02, r.metrics
-    report(f"rect6, module 2's M1 dead at {t_fail} s: reported at {r.rotor_reports[0][2]:.3f} s, "
-           f"RMSE {1e3 * r.metrics['pos_rmse_m']:.1f} mm")
-
-
-def test_a_rotor_dead_on_the_floor_is_found_after_lift_off() -> None:
-    """The same from the floor: module 2's M1 dead before arming (unplugged, a broken propeller). The watch
-    starts at 0.1 m on the take-off with the rotor already dead in its residual: nothing was reported."""
-    c, transport, world = fly_from_the_floor("rect6", dead=(4,))
-    assert [i for i, _, _ in c.rotor_reports] and all(i == 1 and r.rotors == 1 for i, r, _ in c.rotor_reports)
-    assert c.failed_rotors == 1 << 4
-    assert all(m.status().failed_rotors == 1 << 4 for m in transport.modules)
-    assert world.pose_at(transport.now_us())[0][2] > 0.5  # it flew
-    report(f"rect6 from the floor, module 2's M1 dead before arming: reported by module "
-           f"{c.rotor_reports[0][0] + 1}, allocation without it on every module")
-
-
-@pytest.mark.parametrize("name", ["rect5", "rect6"])
-def test_every_rotor_dead_at_the_start_is_found_by_its_owner_alone(name: str) -> None:
-    """The fill's check names the rotor that is dead, whichever it is, and no other (default imperfections)."""
-    n_rotors = 4 * len(preset_structure(name).modules)
-    latencies = []
-    for c in range(n_rotors):
-        r = run(preset_structure(name), preset_trajectory(name), 3.0, fail_rotors=[(c // 4, c % 4, 0.0)], seed=c)
-        assert r.rotor_reports, (name, c)
-        assert all(i == c // 4 and bits == 1 << (c % 4) for i, bits, _ in r.rotor_reports), (name, c, r.rotor_reports)
-        assert all(m.failed_rotors == 1 << c for m in r.modules), (name, c)
-        latencies.append(r.rotor_reports[0][2])
-    report(f"{name}: each of its {n_rotors} rotors dead at the start found by its owner alone, reported "
-           f"{min(latencies):.3f}-{max(latencies):.3f} s into the flight")
-
-
-IMPERFECT = {  # the robustness campaign's differences (campaigns/robustness.yaml), at or near the top of their range
-    "5 % thrust error": {"rotor_thrust_error": 0.05},
-    "2 mm centre of mass": {"com_offset_m": 0.002},
-    "+10 % mass": {"mass_error": 0.1},
-    "-10 % mass": {"mass_error": -0.1},
-    "1 deg rotor tilt": {"rotor_tilt_error_deg": 1.0},
-    "20 % inertia": {"inertia_error": 0.2},
-    "all four": {"rotor_thrust_error": 0.05, "com_offset_m": 0.002, "mass_error": 0.1, "rotor_tilt_error_deg": 1.0},
-}
-
-
-def test_no_false_alarm_at_the_fills_end_with_a_structure_unlike_its_configuration() -> None:
-    """The fill's check judges the whole steady mismatch: a mass, thrust, tilt, inertia or centre-of-mass
-    error (with the default sensors: the IMU's lever arm, its vibration and biases) must not look like a
-    dead rotor. Every combination on the paper's three structures, three seeds each."""
-    from hmodquad.sim.world import Imperfections
-
-    flights = 0
-    for name in ("helix4", "rect5", "rect6"):
-        for what, kw in IMPERFECT.items():
-            for seed in range(3):
-                r = run(preset_structure(name), preset_trajectory(name), 3.0, imperfections=Imperfections(**kw), seed=seed)
-                assert r.rotor_reports == [], (name, what, seed)
-                assert all(m.rotors_detected == 0 and m.failed_rotors == 0 for m in r.modules), (name, what, seed)
-                flights += 1
-    report(f"no rotor reported in {flights} flights of 3 s (helix4, rect5, rect6 x {len(IMPERFECT)} imperfections x 3 seeds)")
-
-
-def test_no_false_alarm_lifting_off_the_floor_with_a_structure_unlike_its_configuration() -> None:
-    """From the floor the fill happens during the take-off's climb."""
-    from hmodquad.sim.world import Imperfections
-
-    for what in ("5 % thrust error", "+10 % mass", "all four"):
-        for seed in (1, 2):
-            c, transport, world = fly_from_the_floor("rect6", imperfections=Imperfections(**IMPERFECT[what]), seed=seed,
-                                                     flight_s=4.5)  # fmt: skip
-            assert c.rotor_reports == [] and c.failed_rotors == 0, (what, seed)
-            assert world.pose_at(transport.now_us())[0][2] > 0.5, (what, seed)  # it lifted off
-
-
-def test_a_rotor_dead_at_the_start_is_found_with_a_thrust_or_centre_of_mass_error() -> None:
-    from hmodquad.sim.world import Imperfections
-
-    for what in ("5 % thrust error", "2 mm centre of mass", "1 deg rotor tilt"):
-        for seed in (0, 1):
-            r = run(preset_structure("rect6"), preset_trajectory("rect6"), 3.0, fail_rotors=[(1, 0, 0.0)], seed=seed,
-                    imperfections=Imperfections(**IMPERFECT[what]))  # fmt: skip
-            assert r.rotor_reports and all(i == 1 and bits == 1 for i, bits, _ in r.rotor_reports), (what, seed)
-            assert all(m.failed_rotors == 1 << 4 for m in r.modules), (what, seed)

@@ -48,77 +48,6 @@ static struct hmq_vec board_in_S(const struct hmq_structure *s, int module) {
   return hmq_vscl(1.0f / HMQ_ROTORS_PER_MODULE, sum);
 }
 
-/* the single rotor still in the allocation that best explains the residual v (noise scales) as its own
- * thrust missing: its deficit (fraction of its lagged thrust), how much of v it explains, and the
- * signal's strength in noise scales; best = -1 when none explains any of it */
-struct explanation {
-  int best;
-  float explained, deficit, snr;
-};
-
-static struct explanation explain(const struct hmq_detect *d, int n, uint32_t failed, const float v[6]) {
-  struct explanation e = {-1, 0.0f, 0.0f, 0.0f};
-  float vv = 0.0f;
-  for (int k = 0; k < 6; k++) vv += v[k] * v[k];
-  for (int c = 0; c < n; c++) {
-    if ((failed >> c) & 1u) continue;
-    float ss = 0.0f, sv = 0.0f, u = d->u_lag[c];
-    for (int k = 0; k < 6; k++) {
-      float sk = d->sig[c][k] * u;
-      ss += sk * sk;
-      sv += sk * v[k];
-    }
-    if (!(ss > 0.0f)) continue;
-    float deficit = -sv / ss;
-    float explained = vv > 0.0f ? (sv * sv / ss) / vv : 0.0f; /* 1 - |v + d s|^2 / |v|^2 */
-    if (sv < 0.0f && explained > e.explained) {
-      e.best = c;
-      e.explained = explained;
-      e.deficit = deficit;
-      e.snr = deficit * sqrtf(ss);
-    }
-  }
-  return e;
-}
-
-static bool looks_stopped(struct explanation e) {
-  return e.best >= 0 && e.deficit >= HMQ_DETECT_MIN_DEFICIT && e.explained >= HMQ_DETECT_MIN_EXPLAINED &&
-         e.snr >= HMQ_DETECT_MIN_SNR;
-}
-
-/* rotor c's lagged signature s (noise scales) against v over the components [k0, k1): s . v, or s . s when
- * v is NULL */
-static float dot_sig(const struct hmq_detect *d, int c, const float *v, int k0, int k1) {
-  float sum = 0.0f;
-  for (int k = k0; k < k1; k++) {
-    float sk = d->sig[c][k] * d->u_lag[c];
-    sum += sk * (v ? v[k] : sk);
-  }
-  return sum;
-}
-
-/* the deficit of rotor c that the force part (k0 = 0) or the torque part (k0 = 3) of v alone shows */
-static float part_deficit(const struct hmq_detect *d, int c, const float v[6], int k0) {
-  float ss = dot_sig(d, c, NULL, k0, k0 + 3);
-  return ss > 0.0f ? -dot_sig(d, c, v, k0, k0 + 3) / ss : 0.0f;
-}
-
-static bool plausible(float deficit) {
-  return deficit >= HMQ_DETECT_MIN_DEFICIT && deficit <= HMQ_DETECT_FILL_MAX_DEFICIT;
-}
-
-/* the rotor the whole residual v (noise scales) shows dead at the fill's end, or -1: the rotor that explains
- * v best, if it meets the in-flight criteria, and v's whole, its force part alone and its torque part
- * alone each miss between HMQ_DETECT_MIN_DEFICIT and HMQ_DETECT_FILL_MAX_DEFICIT of it. (The best one
- * only: taking the best of those that pass made the imperfections of a rect6 with no rotor dead name one.) */
-static int dead_rotor(const struct hmq_detect *d, int n, uint32_t failed, const float v[6]) {
-  struct explanation e = explain(d, n, failed, v);
-  if (!looks_stopped(e) || !plausible(e.deficit) || !plausible(part_deficit(d, e.best, v, 0)) ||
-      !plausible(part_deficit(d, e.best, v, 3)))
-    return -1;
-  return e.best;
-}
-
 uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int module, uint32_t failed,
                         struct hmq_vec omega, struct hmq_vec accel_S, const float *u, float dt_s) {
   int n = s->n_rotors;
@@ -133,7 +62,6 @@ uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int
     d->prev_omega = omega;
     return 0;
   }
-  float prev_time_s = d->time_s;
   d->time_s += dt_s;
   float a = dt_s / (HMQ_DETECT_ROTOR_TAU + dt_s);
   /* a rotor out of the allocation gives nothing from now on (it stopped, which is why it is out): its
@@ -162,46 +90,38 @@ uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int
     d->meas[k] = lowpass(d->meas[k], meas[k], dt_s, HMQ_DETECT_FAST_TAU);
     d->pred[k] = lowpass(d->pred[k], pred[k], dt_s, HMQ_DETECT_FAST_TAU);
     res[k] = d->meas[k] - d->pred[k];
+    r[k] = (res[k] - d->slow[k]) / noise[k];
   }
-  /* The fill has just ended. The baseline is meant to be the steady mismatch, but a rotor dead before the
-   * watch started (on the floor, at lift-off) or in the fill is in it, wholly or in part, and would never
-   * be found. So the whole residual (against no baseline: a rotor that stopped halfway through the fill
-   * is half in the baseline and half out) is judged once: if the rotor that explains it best meets the
-   * in-flight criteria (60 % of its thrust missing, 80 % of the residual explained, 8 noise scales) and
-   * is plausibly that rotor dead (dead_rotor()), its part of the baseline is taken out: the residual shows
-   * it from now on and it is confirmed over HMQ_DETECT_CONFIRM_S and reported as in flight, counting from
-   * now rather than after HMQ_DETECT_SETTLE_S (the structure has flown on it all along). Why a steady
-   * mismatch does not pass: a dead rotor is missing its force and its torque together, in its own
-   * proportion (its place), so both the force part and the torque part of the residual must show
-   * 60-140 % of it alone. A mass or thrust-scale error is a force with no torque, a centre-of-mass offset
-   * or the IMU's lever arm a torque with nearly no force, a few % of thrust error on every rotor a few %
-   * of each (spread over all of them): none passes alone. What does pass, and is not told apart from a
-   * dead rotor at the start by anything steady, is a mass error of at least 60 % of one rotor's share
-   * (3.75 % on 16 rotors) together with a centre-of-mass offset towards that rotor of 60 % of its distance
-   * over the number of rotors (tests/test_rotor_failure.py flies the imperfections over several seeds). */
-  if (prev_time_s < HMQ_DETECT_FILL_S && d->time_s >= HMQ_DETECT_FILL_S) {
-    float whole[6];
-    for (int k = 0; k < 6; k++) whole[k] = res[k] / noise[k];
-    int dead = dead_rotor(d, n, failed, whole);
-    if (dead >= 0) {
-      float b[6];
-      for (int k = 0; k < 6; k++) b[k] = d->slow[k] / noise[k];
-      /* the rotor's part of the baseline: at most all of it (a rotor gives nothing at worst) */
-      float in_baseline = hmq_clampf(-dot_sig(d, dead, b, 0, 6) / dot_sig(d, dead, NULL, 0, 6), 0.0f, 1.0f);
-      for (int k = 0; k < 6; k++) d->slow[k] += in_baseline * d->sig[dead][k] * d->u_lag[dead] * noise[k];
-      /* it counts from now, not after the settling: the structure has flown on it since the watch started */
-      int j = dead - HMQ_ROTORS_PER_MODULE * module;
-      if (j >= 0 && j < HMQ_ROTORS_PER_MODULE) d->dead_at_fill |= (uint8_t)(1u << j);
+  float rr = 0.0f;
+  for (int k = 0; k < 6; k++) rr += r[k] * r[k];
+
+  /* the single rotor that explains r best */
+  int best = -1;
+  float best_explained = 0.0f, best_deficit = 0.0f, best_snr = 0.0f;
+  for (int c = 0; c < n; c++) {
+    if ((failed >> c) & 1u) continue;
+    float ss = 0.0f, sr = 0.0f, u = d->u_lag[c];
+    for (int k = 0; k < 6; k++) {
+      float sk = d->sig[c][k] * u;
+      ss += sk * sk;
+      sr += sk * r[k];
+    }
+    if (!(ss > 0.0f)) continue;
+    float deficit = -sr / ss;
+    float explained = rr > 0.0f ? (sr * sr / ss) / rr : 0.0f; /* 1 - |r + d s|^2 / |r|^2 */
+    if (sr < 0.0f && explained > best_explained) {
+      best = c;
+      best_explained = explained;
+      best_deficit = deficit;
+      best_snr = deficit * sqrtf(ss);
     }
   }
-  for (int k = 0; k < 6; k++) r[k] = (res[k] - d->slow[k]) / noise[k];
-
-  struct explanation best = explain(d, n, failed, r);
   /* the baseline follows the residual: quickly for its first fill, then slowly, and not at all while a
    * rotor looks stopped. (It used to follow quickly for the whole settling time: a rotor that stopped
    * then went into it and was never found.) */
-  bool stopped = looks_stopped(best);
-  if (d->time_s < HMQ_DETECT_FILL_S || !stopped) {
+  bool looks_stopped = best >= 0 && best_deficit >= HMQ_DETECT_MIN_DEFICIT &&
+                       best_explained >= HMQ_DETECT_MIN_EXPLAINED && best_snr >= HMQ_DETECT_MIN_SNR;
+  if (d->time_s < HMQ_DETECT_FILL_S || !looks_stopped) {
     float slow_tau = d->time_s < HMQ_DETECT_FILL_S ? HMQ_DETECT_FILL_TAU : HMQ_DETECT_SLOW_TAU;
     for (int k = 0; k < 6; k++) d->slow[k] = lowpass(d->slow[k], res[k], dt_s, slow_tau);
   }
@@ -209,9 +129,9 @@ uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int
   int first = HMQ_ROTORS_PER_MODULE * module;
   for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
     int c = first + j;
-    bool counting = d->time_s >= HMQ_DETECT_SETTLE_S || ((d->dead_at_fill >> j) & 1u);
-    bool suspect = counting && best.best == c && stopped;
-    d->effectiveness[j] = best.best == c ? hmq_clampf(1.0f - best.deficit, 0.0f, 1.0f) : 1.0f;
+    bool suspect = d->time_s >= HMQ_DETECT_SETTLE_S && best == c && best_deficit >= HMQ_DETECT_MIN_DEFICIT &&
+                   best_explained >= HMQ_DETECT_MIN_EXPLAINED && best_snr >= HMQ_DETECT_MIN_SNR;
+    d->effectiveness[j] = best == c ? hmq_clampf(1.0f - best_deficit, 0.0f, 1.0f) : 1.0f;
     d->held_s[j] = suspect ? d->held_s[j] + dt_s : 0.0f;
     if (d->held_s[j] >= HMQ_DETECT_CONFIRM_S && !((d->detected >> j) & 1u)) {
       d->detected |= (uint8_t)(1u << j);

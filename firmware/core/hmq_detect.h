@@ -13,9 +13,7 @@
  * and the residual r = y - y_p is taken against its own slow average
  * (HMQ_DETECT_SLOW_TAU; filled in the first HMQ_DETECT_FILL_S, standing still
  * while a rotor looks stopped), so a steady mismatch (sensor bias, a mass or thrust
- * error) never looks like a failure; at the fill's end the whole residual is judged
- * once, and a rotor it shows dead (in its force and its torque alike) is taken back
- * out of the baseline, so that one dead before the watch started is found too; a rotor that stops makes r jump to -s_k,
+ * error) never looks like a failure; a rotor that stops makes r jump to -s_k,
  * s_k = [A_f e_k / M + alpha_k x b; alpha_k = I^-1 A_tau e_k] u_l,k, what rotor k was giving.
  *
  * For every rotor k still in the allocation the deficit d_k = -(s_k . r) /
@@ -49,8 +47,6 @@
 #define HMQ_DETECT_FILL_S 0.2f       /* s: that fill (4 time constants: 98 % of the steady mismatch, whatever
                                       * it looks like); after it the baseline moves with HMQ_DETECT_SLOW_TAU
                                       * and stands still while a rotor looks stopped */
-#define HMQ_DETECT_FILL_MAX_DEFICIT 1.4f /* of a rotor's thrust: a rotor gives nothing at worst, so a baseline
-                                          * that needs more of one rotor missing is some other mismatch */
 #define HMQ_DETECT_MIN_HEIGHT 0.1f   /* m above land_z: below it the structure may be on the floor (no watch) */
 
 struct hmq_detect {
@@ -66,7 +62,6 @@ struct hmq_detect {
   float held_s[HMQ_ROTORS_PER_MODULE];   /* how long each own rotor has been suspected */
   float effectiveness[HMQ_ROTORS_PER_MODULE]; /* 1 - the deficit estimate of the last step */
   uint8_t detected;                      /* bit j: own rotor j found stopped */
-  uint8_t dead_at_fill;                  /* bit j: own rotor j found in the baseline at the fill's end */
 };
 
 /* forget everything (a new flight, a new configuration) */
