@@ -120,8 +120,10 @@ def test_cli_sim_fails_a_rotor(capsys: pytest.CaptureFixture[str]) -> None:
     assert "module 2 M1 stopped at 2 s" in out and "ms later" in out
 
 
-def test_no_false_alarm_taking_off_from_and_landing_on_the_floor() -> None:
-    """On the floor the floor takes up what the rotors give: the watch starts only once airborne."""
+def fly_from_the_floor(name: str, dead: tuple[int, ...] = (), imperfections: object = None, seed: int = 1,
+                       flight_s: float = 9.5) -> tuple[object, object, object]:  # fmt: skip
+    """Stand `name` on the floor (as the bridge starts), stop the rotors `dead` before anything moves, take
+    off over 3 s to its trajectory's start, fly it and land on the floor: (commander, transport, world)."""
     from hmodquad.commander import Commander
     from hmodquad.fly import takeoff_segment
     from hmodquad.sim.cworld import CWorld
@@ -129,24 +131,32 @@ def test_no_false_alarm_taking_off_from_and_landing_on_the_floor() -> None:
     from hmodquad.sim.world import Imperfections, radio_links
     from hmodquad.structure import build
 
-    spec = preset_structure("rect6")
+    spec = preset_structure(name)
     s = build(spec)
-    imp = Imperfections()
-    world = CWorld(s, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), imperfections=imp, seed=1)
+    imp = Imperfections() if imperfections is None else imperfections
+    world = CWorld(s, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), imperfections=imp, seed=seed)
     w = world._w  # standing on the floor, as the bridge starts
     w.held, w.has_ground, w.on_ground, w.ground_z = False, True, True, 0.0
     for c in range(len(s.max_thrust)):
         w.thrust[c] = 0.0
-    transport = SimTransport(world, radio_links(imp, len(spec.modules), 1))
+    for c in dead:
+        world.fail_rotor(c, 1)  # dead from the world's first microsecond: on the floor, before arming
+    transport = SimTransport(world, radio_links(imp, len(spec.modules), seed))
     c = Commander(transport, spec, mocap=world.mocap)
     c.configure()
-    trajectory = preset_trajectory("rect6")
+    trajectory = preset_trajectory(name)
     c.upload_program([(3.0, takeoff_segment(np.zeros(3), trajectory, 3.0)), (6.0, trajectory)])
     c.sync(2.0)
     c.arm()
     c.start(0.3)
-    c.pump(9.5)  # take-off, 6 s of rectangle, then the landing down to the floor
+    c.pump(flight_s)
     c.refresh_status()
+    return c, transport, world
+
+
+def test_no_false_alarm_taking_off_from_and_landing_on_the_floor() -> None:
+    """On the floor the floor takes up what the rotors give: the watch starts only once airborne."""
+    c, transport, world = fly_from_the_floor("rect6")  # take-off, 6 s of rectangle, then the landing down to the floor
     assert c.rotor_reports == [] and c.failed_rotors == 0
     assert all(m.status().rotors_detected == 0 for m in transport.modules)
     assert world.pose_at(transport.now_us())[0][2] > 0.5  # it flew
@@ -221,3 +231,28 @@ def test_a_rotor_that_stops_while_the_watch_settles_is_found(t_fail: float) -> N
     assert r.rotor_reports and all(i == 1 and bits == 1 for i, bits, _ in r.rotor_reports)
     assert all(m.failed_rotors == 1 << 4 for m in r.modules)
     assert r.metrics["pos_rmse_m"] <= 0.02, r.metrics
+
+
+@pytest.mark.xfail(strict=True, reason="a rotor dead before the watch starts goes into its baseline")
+@pytest.mark.parametrize("t_fail", [0.0, 0.1])
+def test_a_rotor_dead_before_the_watch_fills_its_baseline_is_found(t_fail: float) -> None:
+    """Review (issue 13): a rotor already dead when the watch starts (t = 0: it starts with the flight) or
+    dead in its first HMQ_DETECT_FILL_S went into the residual's baseline as a steady mismatch and was never
+    reported: rect6 flew on with the allocation still counting on it (83 mm RMSE, 6.8 deg)."""
+    r = run(preset_structure("rect6"), preset_trajectory("rect6"), 6.0, fail_rotors=[(1, 0, t_fail)], seed=2)
+    assert r.rotor_reports and all(i == 1 and bits == 1 for i, bits, _ in r.rotor_reports)
+    assert all(m.failed_rotors == 1 << 4 for m in r.modules)
+    assert r.metrics["pos_rmse_m"] <= 0.02, r.metrics
+    report(f"rect6, module 2's M1 dead at {t_fail} s: reported at {r.rotor_reports[0][2]:.3f} s, "
+           f"RMSE {1e3 * r.metrics['pos_rmse_m']:.1f} mm")
+
+
+@pytest.mark.xfail(strict=True, reason="a rotor dead before the watch starts goes into its baseline")
+def test_a_rotor_dead_on_the_floor_is_found_after_lift_off() -> None:
+    """The same from the floor: module 2's M1 dead before arming (unplugged, a broken propeller). The watch
+    starts at 0.1 m on the take-off with the rotor already dead in its residual: nothing was reported."""
+    c, transport, world = fly_from_the_floor("rect6", dead=(4,))
+    assert [i for i, _, _ in c.rotor_reports] and all(i == 1 and r.rotors == 1 for i, r, _ in c.rotor_reports)
+    assert c.failed_rotors == 1 << 4
+    assert all(m.status().failed_rotors == 1 << 4 for m in transport.modules)
+    assert world.pose_at(transport.now_us())[0][2] > 0.5  # it flew
