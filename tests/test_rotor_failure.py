@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -256,3 +258,73 @@ def test_a_rotor_dead_on_the_floor_is_found_after_lift_off() -> None:
     assert c.failed_rotors == 1 << 4
     assert all(m.status().failed_rotors == 1 << 4 for m in transport.modules)
     assert world.pose_at(transport.now_us())[0][2] > 0.5  # it flew
+
+
+@pytest.mark.parametrize("kw, seed", [
+    ({"mass_error": 0.04, "com_offset_m": 0.004, "rotor_thrust_error": 0.05}, 2),
+    ({"mass_error": 0.04, "com_offset_m": 0.006}, 2),
+    ({"rotor_thrust_error": 0.0095, "rotor_tilt_error_deg": 0.27, "mass_error": 0.054, "inertia_error": 0.15,
+      "com_offset_m": 0.0045}, 57),
+])  # fmt: skip
+def test_no_false_alarm_at_take_off_with_a_mass_error_of_about_one_rotor(kw: dict, seed: int) -> None:
+    """Kept from the review of a check at the fill's end (taken out, docs/allocation.md): the false-alarm test took the top of each range (+10 % mass is 1.6 rotors of rect6, beyond
+    HMQ_DETECT_FILL_MAX_DEFICIT); a mass error of about one rotor's share with a few mm of centre-of-mass offset
+    (campaigns/robustness.yaml: mass 0-10 %, offset 0-5 mm, thrust 0-5 %) made a good rotor reported dead 0.24 s
+    into rect6's flight and left out of every module's allocation. In a random draw of all five differences
+    together inside the campaign's ranges, 2 of 60 rect6 flights (seed 7) did so; rect5 and helix4 0 of 60."""
+    from hmodquad.sim.world import Imperfections
+
+    r = run(preset_structure("rect6"), preset_trajectory("rect6"), 1.5, imperfections=Imperfections(**kw), seed=seed)
+    assert r.rotor_reports == [], (kw, seed, r.rotor_reports)
+    assert all(m.failed_rotors == 0 for m in r.modules)
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_no_false_alarm_at_take_off_on_grid8_with_a_centre_of_mass_offset(seed: int) -> None:
+    """Review (issue 13): the false-alarm flights were helix4, rect5 and rect6 only; the examples' structures were
+    not flown. grid8 hovering with the default sensors and a 5 mm offset alone (2 of 4 seeds)."""
+    from hmodquad.sim.world import Imperfections
+    from hmodquad.structure_file import load_structure_file
+    from hmodquad.trajectory_spec import parse_trajectory_spec
+
+    spec = load_structure_file(Path(__file__).resolve().parents[1] / "examples" / "grid8.yaml")
+    r = run(spec, parse_trajectory_spec("hover:z=1"), 1.5, imperfections=Imperfections(com_offset_m=0.005), seed=seed)
+    assert r.rotor_reports == [], r.rotor_reports
+    assert all(m.failed_rotors == 0 for m in r.modules)
+
+
+@pytest.mark.parametrize("c", [14, 23, 28])
+def test_a_rotor_dead_at_the_start_of_grid8_is_not_mistaken_for_its_neighbour(c: int) -> None:
+    from hmodquad.structure_file import load_structure_file
+    from hmodquad.trajectory_spec import parse_trajectory_spec
+
+    spec = load_structure_file(Path(__file__).resolve().parents[1] / "examples" / "grid8.yaml")
+    r = run(spec, parse_trajectory_spec("hover:z=1"), 1.5, fail_rotors=[(c // 4, c % 4, 0.0)], seed=c)
+    named = 0
+    for i, bits, _ in r.rotor_reports:
+        named |= bits << (4 * i)
+    assert named & ~(1 << c) == 0, (c, r.rotor_reports)  # no good rotor named (missing the dead one is the old gap)
+
+
+@pytest.mark.xfail(strict=True, reason="a start the rotors cannot fly (refused before flight; flown with --force): with "
+                   "the allocation at its bounds the in-flight watch names a good rotor 0.66-0.9 s in (module 1's M1, "
+                   "module 3's M4), no rotor dead: what the rotors cannot give looks like a rotor that stopped")
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_no_false_alarm_at_take_off_with_a_saturated_start(seed: int) -> None:
+    from hmodquad.trajectory_spec import parse_trajectory_spec
+
+    traj = parse_trajectory_spec("rectangle:z=1,length=1,width=0.6,period=3,corner=0.1,ramp=0")
+    r = run(preset_structure("rect6"), traj, 1.5, seed=seed)
+    assert r.rotor_reports == [], r.rotor_reports
+
+
+def test_no_false_alarm_at_take_off_on_a_pair_at_the_top_of_the_campaigns_ranges() -> None:
+    from hmodquad.sim.world import Imperfections
+    from hmodquad.structure_file import load_structure_file
+    from hmodquad.trajectory_spec import parse_trajectory_spec
+
+    spec = load_structure_file(Path(__file__).resolve().parents[1] / "examples" / "pair-cf2.yaml")
+    imp = Imperfections(mass_error=0.1, com_offset_m=0.005, rotor_thrust_error=0.05, rotor_tilt_error_deg=1.0,
+                        inertia_error=0.2)  # fmt: skip
+    r = run(spec, parse_trajectory_spec("hover:z=1"), 1.5, imperfections=imp, seed=2)
+    assert r.rotor_reports == [], r.rotor_reports
