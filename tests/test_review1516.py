@@ -1,0 +1,51 @@
+"""Review of issues 15/16's follow-ups (branches canbusoff, sweepholes): the holes found, one test each."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from hmodquad.sim.campaign import parse_campaign
+from hmodquad.sim.sweep import build_table
+
+# ---- sweep: NaN / inf metrics ----
+
+MIXED = {"flights": ["helix4"], "duration": 1.5, "runs": 8, "vary": {"mass_error": {"uniform": [0, 0.1]}},
+         "metrics": ["pos_rmse_m", "pos_max_m", "att_rmse_deg"], "worst": 3}  # fmt: skip
+
+
+def _mixed_table(bad: dict[tuple[int, str], float]):
+    """MIXED's runs, all ok, run i's metrics (i + 1) / 100 except those in bad."""
+    c = parse_campaign(MIXED, "c.yaml", Path("."))
+    plan = c.plan()
+    keys = [f"{i:064x}" for i in range(len(plan))]
+    results = {k: {"status": "ok", "error": "", "metrics": {m: bad.get((i, m), (i + 1) / 100) for m in c.metrics}, "modes": []}
+               for i, k in enumerate(keys)}  # fmt: skip
+    return c, build_table(c, plan, keys, results)
+
+
+def _strict(text: str):
+    def refuse(word: str):
+        raise ValueError(f"not JSON: {word}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+def test_summary_json_is_strict_json_when_a_worst_run_has_a_non_finite_metric(tmp_path: Path, bad: float) -> None:
+    """A non-finite metric now heads the worst runs, so summary.json carries it: written as NaN/Infinity it
+    is no JSON (jq, a browser, pandas.read_json refuse it); --json's summary already says null."""
+    from hmodquad.sim.sweep_report import write_outputs
+
+    c, table = _mixed_table({(2, "pos_rmse_m"): bad, (5, "pos_max_m"): bad, (6, "att_rmse_deg"): bad})
+    summary = {"runs": 8, "executed": 8, "cached": 0, "failed": 0, "wall_s": 1.0, "workers": 1}
+    files, a = write_outputs(table, c, summary, tmp_path)
+    assert a["worst"][0]["run"] == 2
+    data = _strict((tmp_path / "summary.json").read_text())
+    assert data["worst"][0]["run"] == 2 and data["worst"][0]["pos_rmse_m"] is None
+    for m in ("pos_max_m", "att_rmse_deg"):
+        assert data["groups"][0]["metrics"][m]["nonfinite"] == 1
+    assert {p.name for p in files} >= {"sensitivity.png", "report.md", "summary.json"}
