@@ -345,8 +345,22 @@ def write_outputs(table: pd.DataFrame, campaign: Campaign, summary: dict[str, An
     figures += [p for p in (plot_sensitivity(analysis, campaign, folder, moved), plot_scatter(table, campaign, folder, moved)) if p]
     report = write_report(table, analysis, campaign, summary, folder, figures)
     summary_path = folder / "summary.json"
-    summary_path.write_text(json.dumps({**summary, **analysis}, indent=1, default=_json_default) + "\n", encoding="utf-8")
+    text = json.dumps(_null_nonfinite({**summary, **analysis}), indent=1, default=_json_default, allow_nan=False)
+    summary_path.write_text(text + "\n", encoding="utf-8")
     return [*figures, report, summary_path], analysis
+
+
+def _null_nonfinite(value: Any) -> Any:
+    """NaN and inf as null: summary.json is strict JSON (a NaN metric heads the worst runs; jq refuses NaN)."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _null_nonfinite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_null_nonfinite(v) for v in value]
+    return value
 
 
 def _json_default(value: Any) -> Any:
