@@ -49,3 +49,40 @@ def test_summary_json_is_strict_json_when_a_worst_run_has_a_non_finite_metric(tm
     for m in ("pos_max_m", "att_rmse_deg"):
         assert data["groups"][0]["metrics"][m]["nonfinite"] == 1
     assert {p.name for p in files} >= {"sensitivity.png", "report.md", "summary.json"}
+
+
+# ---- CAN: a dead bus on a clock that stands still ----
+
+
+class _FrozenClock:
+    """A bus clock that does not move (a simulator stalled, a clock source that stopped)."""
+
+    def now_us(self) -> int:
+        return 5_000_000
+
+    def wait(self, timeout_s: float) -> None:
+        pass
+
+
+def test_sends_that_fail_for_ever_on_a_clock_that_stands_still_end_the_bus() -> None:
+    """The threshold is time between failures; on a clock that stands still, a dead bus was never lost:
+    any number of failed sends, each one frame silently gone. Consecutive failures are bounded too."""
+    import can
+
+    from hmodquad import protocol as P
+    from hmodquad.can_transport import CanBusError, CanTransport
+
+    from can.interfaces.virtual import VirtualBus
+
+    class DeadBus(VirtualBus):  # type: ignore[misc]
+        def send(self, msg, timeout=None):
+            raise can.CanOperationError("Transmit buffer full")
+
+    t = CanTransport(DeadBus(channel="review1516-frozen"), 1, name="can://virtual/frozen", clock=_FrozenClock())
+    try:
+        with pytest.raises(CanBusError, match="can://virtual/frozen: cannot send: Transmit buffer full"):
+            for _ in range(100_000):
+                t.send(0, P.Arm().encode())
+        assert t.errors["cannot send: Transmit buffer full"] < 100_000
+    finally:
+        t.close()
