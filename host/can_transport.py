@@ -43,6 +43,10 @@ SEND_TIMEOUT_S = 0.1  # a transmit queue full this long: frames are not leaving 
 # modules' default mocap_timeout_us (docs/runtime.md): by then a flying module has no fresh pose and fails
 # safe, whatever the bus does next. One failure alone is never fatal (its run spans 0 s).
 LINK_LOST_AFTER_S = 0.1
+# ... or this many in a row, whatever the clock says: a clock that stands still (a stalled simulator) or steps
+# back never reaches the span. The host's heaviest stream (8 modules x 120 Hz poses, beacons) sends ~1,000
+# frames/s, so on a running clock the span always comes first; a burst (an upload's chunks) is far shorter.
+LINK_LOST_AFTER_FAILURES = 1000
 
 # SocketCAN's error-frame classes (linux/can/error.h), the way python-can hands them on
 CAN_ERR_TX_TIMEOUT, CAN_ERR_LOSTARB, CAN_ERR_CRTL, CAN_ERR_PROT = 0x001, 0x002, 0x004, 0x008
@@ -365,7 +369,7 @@ class CanTransport:
         """A send or read that failed: counted, and the end of the bus once they have failed LINK_LOST_AFTER_S."""
         self.errors[what] += 1
         span_s = run.failed(self.now_us())
-        if span_s >= LINK_LOST_AFTER_S:
+        if span_s >= LINK_LOST_AFTER_S or run.count >= LINK_LOST_AFTER_FAILURES:
             self._fail(f"{what} ({run.count} tries failed over {span_s * 1e3:.0f} ms)")
 
     def _fail(self, what: str) -> None:
