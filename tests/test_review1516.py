@@ -86,3 +86,41 @@ def test_sends_that_fail_for_ever_on_a_clock_that_stands_still_end_the_bus() -> 
         assert t.errors["cannot send: Transmit buffer full"] < 100_000
     finally:
         t.close()
+
+
+# ---- CAN: hmodquad fly's exit code and one line before anything is armed ----
+
+
+def test_fly_over_a_bus_that_goes_off_while_synchronising_exits_2_with_one_line(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """The docs' claim (exit 2, one line) was shown only at fly()'s level: here through hmodquad fly itself."""
+    from types import SimpleNamespace
+
+    from can_flight import CanFlight
+    from test_can_link_lost import _bus_off
+
+    from hmodquad.cli import main
+    from hmodquad.commander import Commander
+
+    f = CanFlight()
+    sync = Commander.sync
+
+    def sync_then_cut(self, *a, **k):
+        _bus_off(f)
+        return sync(self, *a, **k)
+
+    monkeypatch.setattr(Commander, "sync", sync_then_cut)
+    monkeypatch.setattr("hmodquad.cli._open_can", lambda uri, spec, args: f.transport)
+    monkeypatch.setattr("hmodquad.mocap.open_source", lambda text, latency_us=0: SimpleNamespace(stream=f.poses, close=lambda: None))
+    try:
+        code = main(["fly", "rect5", "--uris", "can://virtual/sim", "--mocap", "simulated", "--duration", "4",
+                     "--takeoff", "1.5", "--out", str(tmp_path)])  # fmt: skip
+        modes = [m.status().mode for m in f.network.modules]
+    finally:
+        f.close()
+    out, err = capsys.readouterr()
+    assert code == 2, (code, err)
+    lines = err.strip().splitlines()  # not a terminal: the status lines are lines, the error the one last
+    assert lines[-1] == f"hmodquad: error: {f.transport.name}: bus-off" and "Traceback" not in err, err
+    assert sum(line.startswith("hmodquad:") for line in lines) == 1, err
+    assert all(m in ("configured", "synced") for m in modes), modes
