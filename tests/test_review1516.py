@@ -124,3 +124,27 @@ def test_fly_over_a_bus_that_goes_off_while_synchronising_exits_2_with_one_line(
     assert lines[-1] == f"hmodquad: error: {f.transport.name}: bus-off" and "Traceback" not in err, err
     assert sum(line.startswith("hmodquad:") for line in lines) == 1, err
     assert all(m in ("configured", "synced") for m in modes), modes
+
+
+@pytest.mark.parametrize("design", ["one-at-a-time", "random"])
+def test_a_metric_nan_in_every_run_and_inf_in_another_still_gives_the_report(tmp_path: Path, design: str) -> None:
+    """The plots and the report over a metric with no finite value at all (the fit got no point and
+    raised: reshape of an empty array, the whole report lost), another with an inf among numbers."""
+    from hmodquad.sim.sweep_report import write_outputs
+
+    data = {**MIXED, "design": design, "runs": 9,
+            "vary": {"mass_error": {"uniform": [0, 0.1]}, "rotor_thrust_error": {"uniform": [0, 0.05]}}}  # fmt: skip
+    c = parse_campaign(data, "c.yaml", Path("."))
+    plan = c.plan()
+    keys = [f"{i:064x}" for i in range(len(plan))]
+    results = {k: {"status": "ok", "error": "", "modes": [],
+                   "metrics": {"pos_rmse_m": (i + 1) / 100, "pos_max_m": math.nan, "att_rmse_deg": math.inf if i == 3 else i}}
+               for i, k in enumerate(keys)}  # fmt: skip
+    table = build_table(c, plan, keys, results)
+    summary = {"runs": 9, "executed": 9, "cached": 0, "failed": 0, "wall_s": 1.0, "workers": 1}
+    files, a = write_outputs(table, c, summary, tmp_path)
+    data = _strict((tmp_path / "summary.json").read_text())
+    g = data["groups"][0]["metrics"]
+    assert g["pos_max_m"]["nonfinite"] == 9 and g["pos_max_m"]["p50"] is None
+    assert g["att_rmse_deg"]["nonfinite"] == 1 and g["att_rmse_deg"]["max"] == 8
+    assert {p.name for p in files} >= {"distributions.png", "sensitivity.png", "report.md"}, files
