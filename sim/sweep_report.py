@@ -61,7 +61,7 @@ def _group_order(table: pd.DataFrame, campaign: Campaign, labels: pd.Series) -> 
 
 def _line(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
     """Least squares y = c0 + X c; returns (c, R^2), NaN where there are too few points."""
-    X = x.reshape(len(x), -1)
+    X = x[:, None] if x.ndim == 1 else x  # reshape(len, -1) cannot infer the width of no points
     if len(y) < X.shape[1] + 3:
         return np.full(X.shape[1] + 1, math.nan), math.nan
     A = np.column_stack([np.ones(len(y)), X])
