@@ -148,3 +148,21 @@ def test_a_metric_nan_in_every_run_and_inf_in_another_still_gives_the_report(tmp
     assert g["pos_max_m"]["nonfinite"] == 9 and g["pos_max_m"]["p50"] is None
     assert g["att_rmse_deg"]["nonfinite"] == 1 and g["att_rmse_deg"]["max"] == 8
     assert {p.name for p in files} >= {"distributions.png", "sensitivity.png", "report.md"}, files
+
+
+@pytest.mark.parametrize("design", ["one-at-a-time", "random"])
+def test_a_campaign_whose_every_run_timed_out_still_gives_the_report(tmp_path: Path, design: str) -> None:
+    """--run-timeout too small for the machine: every run a timeout row. The report must say so, not raise."""
+    from hmodquad.sim.sweep_report import write_outputs
+
+    c = parse_campaign({**MIXED, "design": design}, "c.yaml", Path("."))
+    plan = c.plan()
+    keys = [f"{i:064x}" for i in range(len(plan))]
+    results = {k: {"status": "timeout", "error": "timeout: no result within the run's limit of 0.01 s of wall clock",
+                   "metrics": {}, "modes": []} for k in keys}  # fmt: skip
+    table = build_table(c, plan, keys, results)
+    summary = {"runs": len(plan), "executed": 0, "cached": 0, "failed": len(plan), "wall_s": 1.0, "workers": 1}
+    files, a = write_outputs(table, c, summary, tmp_path)
+    assert a["failed_count"] == len(plan) and a["worst"] == []
+    assert "timeout: no result" in (tmp_path / "report.md").read_text()
+    _strict((tmp_path / "summary.json").read_text())
