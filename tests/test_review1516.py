@@ -166,3 +166,50 @@ def test_a_campaign_whose_every_run_timed_out_still_gives_the_report(tmp_path: P
     assert a["failed_count"] == len(plan) and a["worst"] == []
     assert "timeout: no result" in (tmp_path / "report.md").read_text()
     _strict((tmp_path / "summary.json").read_text())
+
+
+# ---- sweep: a run past its limit whose worker cannot be restarted ----
+
+
+def _stuck_run_0(run):  # pickled by value to the worker
+    import os as _os
+    import time as _time
+
+    from hmodquad.sim.campaign_run import code_version as _code
+
+    if run.index == 0:
+        _time.sleep(3600)
+    return {"code": _code(), "worker": f"w:{_os.getpid()}", "status": "ok", "error": "", "modes": [],
+            "metrics": {"pos_rmse_m": 0.01}, "run_wall_s": 0.0}  # fmt: skip
+
+
+@pytest.mark.xfail(strict=True, reason="review1516: when restart_workers fails the stuck worker keeps its thread and the "
+                   "runs queued behind it never start, so no limit applies to them: the campaign never ends. A fix needs "
+                   "a policy (retire the worker, or a limit on waiting to start) and Dask tests to match")  # fmt: skip
+def test_a_timed_out_run_whose_worker_cannot_be_restarted_does_not_hold_the_campaign_for_ever(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    import threading
+
+    import distributed
+
+    from hmodquad.sim.sweep import run_campaign
+
+    def refuse(self, *a, **k):
+        raise RuntimeError("the scheduler refuses")
+
+    monkeypatch.setattr(distributed.Client, "restart_workers", refuse)
+    c = parse_campaign({"flights": ["helix4"], "duration": 1.5, "runs": 3, "vary": {"mass_error": {"uniform": [0, 0.1]}}},
+                       "c.yaml", Path("."))  # fmt: skip
+    out: dict[str, object] = {}
+
+    def go() -> None:
+        try:
+            out["result"] = run_campaign(c, tmp_path / "cache", workers=1, run_timeout_s=2.0, fly=_stuck_run_0)
+        except BaseException as e:  # noqa: BLE001
+            out["error"] = e
+
+    t = threading.Thread(target=go, daemon=True)  # on failure it is left behind, stuck (the point of the test)
+    t.start()
+    t.join(30.0)  # 2 s limits on 3 runs: 30 s is ample even on a loaded machine
+    assert "result" in out, out.get("error", "run_campaign still waiting after 30 s")
+    assert list(out["result"].table["status"])[0] == "timeout"
