@@ -61,7 +61,7 @@ def _group_order(table: pd.DataFrame, campaign: Campaign, labels: pd.Series) -> 
 
 def _line(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
     """Least squares y = c0 + X c; returns (c, R^2), NaN where there are too few points."""
-    X = x.reshape(len(x), -1)
+    X = x[:, None] if x.ndim == 1 else x  # reshape(len, -1) cannot infer the width of no points
     if len(y) < X.shape[1] + 3:
         return np.full(X.shape[1] + 1, math.nan), math.nan
     A = np.column_stack([np.ones(len(y)), X])
@@ -345,8 +345,22 @@ def write_outputs(table: pd.DataFrame, campaign: Campaign, summary: dict[str, An
     figures += [p for p in (plot_sensitivity(analysis, campaign, folder, moved), plot_scatter(table, campaign, folder, moved)) if p]
     report = write_report(table, analysis, campaign, summary, folder, figures)
     summary_path = folder / "summary.json"
-    summary_path.write_text(json.dumps({**summary, **analysis}, indent=1, default=_json_default) + "\n", encoding="utf-8")
+    text = json.dumps(_null_nonfinite({**summary, **analysis}), indent=1, default=_json_default, allow_nan=False)
+    summary_path.write_text(text + "\n", encoding="utf-8")
     return [*figures, report, summary_path], analysis
+
+
+def _null_nonfinite(value: Any) -> Any:
+    """NaN and inf as null: summary.json is strict JSON (a NaN metric heads the worst runs; jq refuses NaN)."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _null_nonfinite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_null_nonfinite(v) for v in value]
+    return value
 
 
 def _json_default(value: Any) -> Any:
