@@ -322,6 +322,8 @@ def _set_tumble_check(spec: StructureSpec, program: list[tuple[float, Trajectory
         params.set_param(i, tumble.PARAM, int(decision.enable))  # raises ParamError if not kept
     say(decision.describe())
     return decision.describe()
+
+
 def _restore_tumble_check(spec: StructureSpec, params: BoardParams, say: StatusLine) -> None:
     """The check back on (the firmware's default) once the program that needed it off is over, landed or not:
     the board keeps a parameter until it reboots, and the next client (cfclient, a joystick) would fly unguarded."""
@@ -330,8 +332,8 @@ def _restore_tumble_check(spec: StructureSpec, params: BoardParams, say: StatusL
         try:
             if params.has_param(i, tumble.PARAM):
                 params.set_param(i, tumble.PARAM, 1)
-        except ParamError as e:  # the flight's outcome stands; say what could not be put back
-            say(f"tumble check not restored: {e}")
+        except Exception as e:  # noqa: BLE001 (a refusal, a link that died): the flight's outcome stands, said once
+            say(f"tumble check not restored on module {i + 1}: {e}")
             restored = False
     if restored:
         say("tumble check back on")

@@ -150,3 +150,38 @@ def test_fly_puts_the_tumble_check_back_on_when_it_ends() -> None:
     assert report.tumble_check.startswith("tumble check off")
     assert (0, 0) in boards.writes  # fly did turn it off
     assert boards.values == [1] * len(spec.modules), boards.writes
+
+
+def test_a_link_that_dies_before_the_tumble_check_is_restored_leaves_the_outcome_and_says_so() -> None:
+    """The restore runs in fly's finally: a board that can no longer be written (its link died, cflib raising what it
+    raises) must not replace the flight's outcome with a traceback; each board not restored is named."""
+    from types import SimpleNamespace
+
+    from hmodquad.fly import FlyOptions, fly
+    from hmodquad.transport import TransportError
+
+    spec = preset_structure("rect5")
+
+    class _DyingBoards(_FakeBoards):
+        def set_param(self, module: int, name: str, value: float) -> float:
+            if value == 1:  # the restore: the link is gone by now
+                raise TransportError("link to the board lost (test)")
+            return super().set_param(module, name, value)
+
+    boards = _DyingBoards(len(spec.modules))
+    here = SimpleNamespace(pos=np.zeros(3))
+
+    class _Mocap:
+        def wait_healthy(self, hz: float) -> None: ...
+        def __call__(self, t_us: int):  # type: ignore[no-untyped-def]
+            return here
+
+    said: list[str] = []
+    steep = Trajectory(kind="hover", z=1.0, roll=math.radians(60))
+    report = fly(_AbortAtSync(spec), _Mocap(), steep, FlyOptions(duration_s=2.0), params=boards,  # type: ignore[arg-type]
+                 status=said.append)  # fmt: skip
+    assert report.outcome == "sync: failed (test)", report.outcome
+    assert [line for line in said if line.startswith("tumble check not restored")] == [
+        f"tumble check not restored on module {i + 1}: link to the board lost (test)" for i in range(len(spec.modules))
+    ], said
+    assert "tumble check back on" not in said
