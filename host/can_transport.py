@@ -156,6 +156,20 @@ def open_log(path: str | Path) -> can.Listener:
         raise CanBusError(f"{path}: cannot write the CAN log: {e.strerror or e}") from e
 
 
+def write_or_stop(log: can.Listener, msg: can.Message) -> str | None:
+    """Write one frame to a log; a log that fails (a full disk) is stopped and the failure returned, so a log
+    never stops a flight (the caller drops the log and keeps the reason)."""
+    try:
+        log.on_message_received(msg)
+        return None
+    except Exception as e:
+        try:
+            log.stop()
+        except Exception:
+            pass
+        return f"{type(e).__name__}: {e}"
+
+
 def describe_error_frame(msg: can.Message) -> tuple[str, bool]:
     """What an error frame says, and whether it is a bus-off (python-can passes SocketCAN's classes on)."""
     cls = msg.arbitration_id
@@ -351,17 +365,8 @@ class CanTransport:
 
     def _write_log(self, msg: can.Message) -> None:
         """A log that fails (a full disk) stops, and says why in log_error: it never stops a flight."""
-        if self._log is None:
-            return
-        try:
-            self._log.on_message_received(msg)
-        except Exception as e:
-            self.log_error = f"{type(e).__name__}: {e}"
-            log, self._log = self._log, None
-            try:
-                log.stop()
-            except Exception:
-                pass
+        if self._log is not None and (error := write_or_stop(self._log, msg)) is not None:
+            self.log_error, self._log = error, None
 
     # ---- failure ----
 

@@ -35,7 +35,7 @@ import can
 import numpy as np
 
 from hmodquad import can_frames as F
-from hmodquad.can_transport import CanTransport, open_log
+from hmodquad.can_transport import CanTransport, open_log, write_or_stop
 from hmodquad.loopback import Link
 from hmodquad.runtime import ModuleRuntime
 
@@ -222,18 +222,10 @@ class CanNetwork:
         """As the transport's log: one that fails (a full disk) stops and says why in log_error, the flight goes on."""
         if self._log is None:
             return
-        try:
-            self._log.on_message_received(can.Message(
-                timestamp=tx.end_ns / 1e9, arbitration_id=tx.arbitration_id, is_extended_id=False, data=tx.data,
-                is_fd=True, bitrate_switch=self.link.timing.switches, is_rx=rx, channel=1,
-            ))  # fmt: skip
-        except Exception as e:
-            self.log_error = f"{type(e).__name__}: {e}"
-            log, self._log = self._log, None
-            try:
-                log.stop()
-            except Exception:
-                pass
+        msg = can.Message(timestamp=tx.end_ns / 1e9, arbitration_id=tx.arbitration_id, is_extended_id=False,
+                          data=tx.data, is_fd=True, bitrate_switch=self.link.timing.switches, is_rx=rx, channel=1)  # fmt: skip
+        if (error := write_or_stop(self._log, msg)) is not None:
+            self.log_error, self._log = error, None
 
     # ---- the bus's figures ----
 
