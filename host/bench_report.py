@@ -101,12 +101,15 @@ def _simulator_speed(s: Mapping[str, Any]) -> list[str]:
             k = case.get(streams, {})
             ceiling = (_num(k.get("loop_cpu_ceiling_session")) + "x / " + _num(k.get("loop_cpu_ceiling_flight")) + "x"
                        if streams == "c" else "-")  # fmt: skip
+            modules = (f"{_num(k.get('modules_ceiling_session'))}x ({_num(k.get('module_step_ns_mean'))} ns a step)"
+                       if streams == "c" and "modules_ceiling_session" in k else "-")  # fmt: skip
             rows.append([name.replace("_", " "), label, _num(k.get("session_realtime_factor")) + "x / " +
                          _num(k.get("flight_realtime_factor")) + "x", _num(k.get("session_cpu_realtime_factor")) + "x",
-                         ceiling, _num(k.get("load_average_1min"), 2)])  # fmt: skip
+                         ceiling, modules, _num(k.get("load_average_1min"), 2)])  # fmt: skip
     out = [f"Single runs, {s.get('what', '')}", ""]
     out += _table(["structure", "streams", "real time x, session / flight (wall clock)", "session (CPU time)",
-                   "the C loop alone, session / flight (CPU time)", "load"], rows)  # fmt: skip
+                   "the C loop alone, session / flight (CPU time)", "the modules' steps alone, session", "load"],
+                  rows)  # fmt: skip
     if "target_session_realtime_factor" in s:
         out += ["", f"Target: {s['target_session_realtime_factor']}x real time for rect6's whole session."]
     return out

@@ -106,6 +106,8 @@ class ModuleRuntime:
         self._lib.hmq_module_init(self._ptr)
         self._forces = (C.c_float * 4)()
         self._tx = C.create_string_buffer(32)
+        self._status_buf = N.ModuleStatus()
+        self._status_ref = C.byref(self._status_buf)
 
     def set_limits(self, limits: Limits) -> None:
         N.check(self._lib.hmq_module_set_limits(self._ptr, C.byref(limits.to_c())))
@@ -143,6 +145,13 @@ class ModuleRuntime:
         while (n := self._lib.hmq_module_pop_tx(self._ptr, self._tx)) > 0:
             out.append(self._tx.raw[:n])
         return out
+
+    def clock_reading(self) -> tuple[int, int]:
+        """(structure_time_us, pose_age_max_us) of status(), without building the rest: the simulator reads
+        them every 0.1 s of every flight, where status() would cost more than the module's own steps."""
+        s = self._status_buf
+        self._lib.hmq_module_get_status(self._ptr, self._status_ref)
+        return s.structure_time_us, s.pose_age_max_us
 
     def status(self) -> RuntimeStatus:
         s = N.ModuleStatus()

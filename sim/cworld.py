@@ -174,6 +174,9 @@ class _World(C.Structure):
         ("u", C.c_float * MAX_R),
         ("arm_with_mode", C.c_uint8),
         ("armed", C.c_uint8 * MAX_M),
+        ("time_modules", C.c_uint8),
+        ("module_step_ns", C.c_uint64),
+        ("module_steps", C.c_uint64),
     ]
 
 

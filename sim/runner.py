@@ -69,6 +69,9 @@ class SimResult:
     streams_note: str | None = None  # why they ran in Python when C was asked for
     # what the C streams sent and kept, the wall-clock time inside the loop (session, flight) (c only)
     stream_counts: dict[str, float] = field(default_factory=dict)
+    # with run(..., time_modules=True): the wall-clock time inside every module's steps over the session, and their number
+    module_step_s: float | None = None
+    module_steps: int = 0
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -97,6 +100,7 @@ def run(
     pose_hz: float = 120.0,
     radio: RadioParams | None = None,
     streams: str = "c",
+    time_modules: bool = False,
 ) -> SimResult:
     """Fly `trajectory` for duration_s seconds with the default imperfections unless told otherwise.
 
@@ -114,7 +118,8 @@ def run(
     (sim/fast_streams.py; the same flight bit for bit), "python" in the commander; a session the C
     streams cannot serve (the CAN bus) runs them in Python and says why in result.streams_note. Ctrl-C or
     SIGTERM during the flight raises SimInterrupted with what was flown (its metrics gain flown_s) once
-    more than the first second is in the log; before that, the interrupt itself.
+    more than the first second is in the log; before that, the interrupt itself. time_modules (for the
+    benchmark): the loop times every module's step (wall clock), in result.module_step_s and module_steps.
     """
     if streams not in STREAMS:
         raise ValueError(f"streams must be one of {', '.join(STREAMS)}, got {streams!r}")
@@ -126,6 +131,7 @@ def run(
     _, out0 = Controller(structure).thrusts(State.at_rest(r0.pos), r0)
     world = CWorld(structure, r0.pos, matrix_to_quat(out0.R_des @ structure.R_SF.T), imperfections=imp, seed=seed,
                    radios=radios, radio=radio)
+    world._w.time_modules = time_modules
     links = radio_links(imp, len(spec.modules), seed)
     transport, modules, network = _connect(world, links, can, can_log, seed, broadcast)
     if gains is not None:  # the firmware takes them as parameters; here straight into each runtime
@@ -178,10 +184,11 @@ def run(
             pumps += 1
             if pumps % COLLECT_EVERY == 0:
                 collect()
-            statuses = [m.status() for m in modules]
-            clocks.append([st.structure_time_us for st in statuses] + [world.next_step_us - CONTROL_PERIOD_US])
+            readings = [m.clock_reading() for m in modules]  # (structure time, oldest pose age), us
+            host_us = world.next_step_us - CONTROL_PERIOD_US
+            clocks.append([t for t, _ in readings] + [host_us])
             # the oldest pose on arrival in each module's current STATUS interval, less its clock's error
-            pose_ages.extend(st.pose_age_max_us - (st.structure_time_us - clocks[-1][-1]) for st in statuses if st.pose_age_max_us)
+            pose_ages.extend(age - (t - host_us) for t, age in readings if age)
             t_flown = (transport.now_us() - start_us) / 1e6
             if during is not None:
                 during(t_flown, world)
@@ -229,6 +236,8 @@ def run(
         result.metrics.update(network.figures())
         network.close()
         result.can_log_error = network.log_error
+    if time_modules:
+        result.module_step_s, result.module_steps = world._w.module_step_ns / 1e9, int(world._w.module_steps)
     result.rotor_reports = [(i, r.rotors, (t_us - start_us) / 1e6) for i, r, t_us in commander.rotor_reports]
     for module, rotor, t_fail in fail_rotors:  # how long the owner took to report it
         heard = [t for i, bits, t in result.rotor_reports if i == module and bits >> rotor & 1 and t >= t_fail]

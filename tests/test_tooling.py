@@ -60,6 +60,9 @@ def test_bench_prints_every_case_as_json() -> None:
             assert case[streams]["load_average_1min"] >= 0
         # the loop alone is at least as fast as the whole session it is part of
         assert case["c"]["loop_cpu_ceiling_session"] >= case["c"]["session_cpu_realtime_factor"]
+        # every step of every module timed: 500 Hz for the whole simulated session
+        assert case["c"]["module_steps"] >= 500 * case["c"]["session_simulated_s"] * (4 if case is speed["rect6"] else 1) - 4
+        assert case["c"]["module_steps_s"] > 0 and 0 < case["c"]["modules_share_of_loop_cpu"]
     can = report["can_vs_radio"]
     assert can["can"]["clock_skew_p99_us"]["max"] >= 0 and can["radio"]["clock_skew_p99_us"]["max"] >= 0
     assert 0 < can["can"]["can_host_to_module_p50_us"] <= can["can"]["can_host_to_module_p99_us"]

@@ -2,6 +2,7 @@
 
 #include <math.h>
 #include <string.h>
+#include <time.h>
 
 #include "hmq_rng.h"
 
@@ -146,33 +147,49 @@ static void physics_step(struct hmq_world *w, double dt, uint64_t now_us) {
 /* ---- sensors: at each module's board, in the module's own frame ---- */
 
 /*
- * The specific force (what an accelerometer reads, m/s^2, in S) at the point r (m, in S, from the
- * centre of mass) of the flying rigid body: f_COM + alpha x r + omega x (omega x r), with f_COM the
- * rotors' force over the mass and alpha the angular acceleration their torque gives now.
+ * What every board of the structure reads alike at one instant: the rotation, and the specific force at
+ * the centre of mass with the angular acceleration (m/s^2 and rad/s^2, in S) of the flying rigid body
+ * (the rotors' force over the mass; alpha from their torque now). Computed once per control step for
+ * all the modules: nothing changes between their sensors' samples.
  */
-static void specific_force_at(const struct hmq_world *w, const double r[3], double f_S[3]) {
-  double wrench[6] = {0}, alpha[3], tangential[3], wxr[3], centripetal[3];
+struct body_now {
+  double R[3][3];
+  bool still;                     /* held on its stand or resting on the floor */
+  double f_com[3], alpha[3];      /* when flying */
+};
+
+static void body_now(const struct hmq_world *w, struct body_now *b) {
+  rotation(w->quat, b->R);
+  b->still = w->held || w->on_ground;
+  if (b->still) return;
+  double wrench[6] = {0};
   for (int k = 0; k < 6; k++)
     for (int c = 0; c < w->n_rotors; c++) wrench[k] += w->A[k][c] * w->thrust[c];
-  angular_acceleration(w, w->omega, wrench + 3, alpha);
-  cross(alpha, r, tangential);
-  cross(w->omega, r, wxr);
-  cross(w->omega, wxr, centripetal);
-  for (int k = 0; k < 3; k++) f_S[k] = wrench[k] / w->mass + tangential[k] + centripetal[k];
+  angular_acceleration(w, w->omega, wrench + 3, b->alpha);
+  for (int k = 0; k < 3; k++) b->f_com[k] = wrench[k] / w->mass;
 }
 
-static void sense(struct hmq_world *w, int i, struct hmq_vec *gyro, struct hmq_vec *accel) {
-  double f_S[3], R[3][3], g[3], a[3];
-  rotation(w->quat, R);
-  if (w->held || w->on_ground) { /* the stand or the floor holds it still: the same at every board */
+/* the specific force (what an accelerometer reads, m/s^2, in S) at the point r (m, in S, from the centre
+ * of mass) of the flying rigid body: f_COM + alpha x r + omega x (omega x r) */
+static void specific_force_at(const struct hmq_world *w, const struct body_now *b, const double r[3], double f_S[3]) {
+  double tangential[3], wxr[3], centripetal[3];
+  cross(b->alpha, r, tangential);
+  cross(w->omega, r, wxr);
+  cross(w->omega, wxr, centripetal);
+  for (int k = 0; k < 3; k++) f_S[k] = b->f_com[k] + tangential[k] + centripetal[k];
+}
+
+static void sense(struct hmq_world *w, const struct body_now *b, int i, struct hmq_vec *gyro, struct hmq_vec *accel) {
+  double f_S[3], g[3], a[3];
+  if (b->still) { /* the stand or the floor holds it still: the same at every board */
     const double up[3] = {0.0, 0.0, GRAVITY};
-    mtv(R, up, f_S);
+    mtv(b->R, up, f_S);
   } else {
-    specific_force_at(w, w->board_S[i], f_S);
+    specific_force_at(w, b, w->board_S[i], f_S);
   }
   if (w->impact_dv[0] != 0.0 || w->impact_dv[1] != 0.0 || w->impact_dv[2] != 0.0) {
     double dv_S[3]; /* the impact, spread over the control step that felt it */
-    mtv(R, w->impact_dv, dv_S);
+    mtv(b->R, w->impact_dv, dv_S);
     for (int k = 0; k < 3; k++) f_S[k] += dv_S[k] / (CONTROL_US * 1e-6);
   }
   mtv(w->R_SM[i], w->omega, g);
@@ -189,7 +206,9 @@ static void sense(struct hmq_world *w, int i, struct hmq_vec *gyro, struct hmq_v
 void hmq_world_sense(struct hmq_world *w, int module, double gyro[3], double accel[3]) {
   if (module < 0 || module >= w->n_modules) return;
   struct hmq_vec g, a;
-  sense(w, module, &g, &a);
+  struct body_now b;
+  body_now(w, &b);
+  sense(w, &b, module, &g, &a);
   gyro[0] = g.x, gyro[1] = g.y, gyro[2] = g.z;
   accel[0] = a.x, accel[1] = a.y, accel[2] = a.z;
 }
@@ -198,17 +217,30 @@ static uint64_t local_us(const struct hmq_world *w, int i, uint64_t host_us) {
   return (uint64_t)(w->boot_us[i] + (1.0 + w->drift[i]) * (double)host_us);
 }
 
+static uint64_t monotonic_ns(void) {
+  struct timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return (uint64_t)t.tv_sec * 1000000000ull + (uint64_t)t.tv_nsec;
+}
+
 /* one control step at w->next_step_us; returns whether a module has a packet to send */
 static bool control_step(struct hmq_world *w, struct hmq_module *const *modules) {
   w->now_us = w->next_step_us;
   double command[HMQ_MAX_ROTORS];
   bool any_tx = false, any_thrust = false;
+  struct body_now b;
+  body_now(w, &b);
   for (int i = 0; i < w->n_modules; i++) {
     struct hmq_vec gyro, accel;
     float forces[HMQ_ROTORS_PER_MODULE];
-    sense(w, i, &gyro, &accel);
+    sense(w, &b, i, &gyro, &accel);
     hmq_module_set_motors_allowed(modules[i], !w->motors_locked[i]); /* the platform's word, as a board's supervisor */
+    uint64_t t0 = w->time_modules ? monotonic_ns() : 0;
     hmq_module_step(modules[i], local_us(w, i, w->now_us), gyro, accel, forces);
+    if (w->time_modules) {
+      w->module_step_ns += monotonic_ns() - t0;
+      w->module_steps++;
+    }
     uint8_t mode = modules[i]->mode;
     w->armed[i] = w->arm_with_mode ? (mode >= HMQ_MODE_ARMED && mode <= HMQ_MODE_FAILSAFE) : !w->motors_locked[i];
     for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
@@ -329,7 +361,9 @@ unsigned long hmq_world_sizeof(void) { return (unsigned long)sizeof(struct hmq_w
 
 void hmq_world_sense_module(struct hmq_world *w, int module, double gyro[3], double accel[3]) {
   struct hmq_vec g, a;
-  sense(w, module, &g, &a);
+  struct body_now b;
+  body_now(w, &b);
+  sense(w, &b, module, &g, &a);
   gyro[0] = g.x, gyro[1] = g.y, gyro[2] = g.z;
   accel[0] = a.x, accel[1] = a.y, accel[2] = a.z;
 }
