@@ -117,9 +117,10 @@ def simulator_speed(seconds: float, repeats: int) -> dict[str, Any]:
     the flight, a last STATUS round) and the flight alone, best of `repeats` runs (the least disturbed by
     the machine's other jobs). loop_ceiling: simulated time over the wall-clock time spent inside the C
     loop itself (physics, every module's step, the radio, the C streams), what no streams work can beat.
-    modules_ceiling: simulated time over the time inside the modules' own steps (hmq_module_step, every
-    module, the whole session, timed in a separate session of the same flight): what no work on the
-    simulator can beat without making the firmware's step cheaper.
+    modules_ceiling: simulated time over the time inside the modules' own code (every module's steps,
+    hmq_module_step, and every packet handed to it, hmq_module_receive; the whole session, timed in a
+    separate session of the same flight): what no work on the simulator can beat without making the
+    firmware cheaper.
     The cpu_ figures divide by this process's CPU time instead: what one core gives, whatever else runs.
     """
     import os
@@ -165,13 +166,16 @@ def simulator_speed(seconds: float, repeats: int) -> dict[str, Any]:
                 # one more session with every module step timed (wall clock around hmq_module_step): what the
                 # modules' own code costs, the ceiling no work on the simulator itself can beat
                 timed = min((run(spec, trajectory, seconds, time_modules=True) for _ in range(repeats)),
-                            key=lambda r: r.module_step_s or float("inf"))  # fmt: skip
-                assert timed.module_step_s is not None and timed.module_steps > 0
+                            key=lambda r: (r.module_step_s or 0.0) + (r.module_rx_s or 0.0))  # fmt: skip
+                assert timed.module_step_s is not None and timed.module_rx_s is not None and timed.module_steps > 0
+                modules_s = timed.module_step_s + timed.module_rx_s
                 fig["module_steps_s"] = round(timed.module_step_s, 4)
                 fig["module_steps"] = timed.module_steps
                 fig["module_step_ns_mean"] = round(1e9 * timed.module_step_s / timed.module_steps, 1)
-                fig["modules_ceiling_session"] = round(timed.metrics["simulated_s"] / timed.module_step_s, 1)
-                fig["modules_share_of_loop_cpu"] = round(timed.module_step_s / timed.stream_counts["loop_cpu_s"], 3)
+                fig["module_packets_s"] = round(timed.module_rx_s, 4)
+                fig["module_packets"] = timed.module_rx
+                fig["modules_ceiling_session"] = round(timed.metrics["simulated_s"] / modules_s, 1)
+                fig["modules_share_of_loop_cpu"] = round(modules_s / timed.stream_counts["loop_cpu_s"], 3)
             entry[streams] = fig
         entry["speedup_session"] = round(entry["c"]["session_realtime_factor"] / entry["python"]["session_realtime_factor"], 2)
         out[name] = entry

@@ -177,6 +177,8 @@ class _World(C.Structure):
         ("time_modules", C.c_uint8),
         ("module_step_ns", C.c_uint64),
         ("module_steps", C.c_uint64),
+        ("module_rx_ns", C.c_uint64),
+        ("module_rx", C.c_uint64),
     ]
 
 

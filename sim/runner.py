@@ -69,9 +69,12 @@ class SimResult:
     streams_note: str | None = None  # why they ran in Python when C was asked for
     # what the C streams sent and kept, the wall-clock time inside the loop (session, flight) (c only)
     stream_counts: dict[str, float] = field(default_factory=dict)
-    # with run(..., time_modules=True): the wall-clock time inside every module's steps over the session, and their number
+    # with run(..., time_modules=True): the wall-clock time inside every module's steps over the session, and their
+    # number; the same for the packets the radio delivered to them (hmq_module_receive)
     module_step_s: float | None = None
     module_steps: int = 0
+    module_rx_s: float | None = None
+    module_rx: int = 0
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -119,7 +122,8 @@ def run(
     streams cannot serve (the CAN bus) runs them in Python and says why in result.streams_note. Ctrl-C or
     SIGTERM during the flight raises SimInterrupted with what was flown (its metrics gain flown_s) once
     more than the first second is in the log; before that, the interrupt itself. time_modules (for the
-    benchmark): the loop times every module's step (wall clock), in result.module_step_s and module_steps.
+    benchmark): the loop times every module's step and every packet it hands a module (wall clock), in
+    result.module_step_s, module_steps, module_rx_s and module_rx.
     """
     if streams not in STREAMS:
         raise ValueError(f"streams must be one of {', '.join(STREAMS)}, got {streams!r}")
@@ -238,6 +242,7 @@ def run(
         result.can_log_error = network.log_error
     if time_modules:
         result.module_step_s, result.module_steps = world._w.module_step_ns / 1e9, int(world._w.module_steps)
+        result.module_rx_s, result.module_rx = world._w.module_rx_ns / 1e9, int(world._w.module_rx)
     result.rotor_reports = [(i, r.rotors, (t_us - start_us) / 1e6) for i, r, t_us in commander.rotor_reports]
     for module, rotor, t_fail in fail_rotors:  # how long the owner took to report it
         heard = [t for i, bits, t in result.rotor_reports if i == module and bits >> rotor & 1 and t >= t_fail]

@@ -62,7 +62,9 @@ def test_bench_prints_every_case_as_json() -> None:
         assert case["c"]["loop_cpu_ceiling_session"] >= case["c"]["session_cpu_realtime_factor"]
         # every step of every module timed: 500 Hz for the whole simulated session
         assert case["c"]["module_steps"] >= 500 * case["c"]["session_simulated_s"] * (4 if case is speed["rect6"] else 1) - 4
-        assert case["c"]["module_steps_s"] > 0 and 0 < case["c"]["modules_share_of_loop_cpu"]
+        assert case["c"]["module_steps_s"] > 0 and case["c"]["module_packets"] > 0 and 0 < case["c"]["modules_share_of_loop_cpu"]
+        # the modules' own code is part of the session: its ceiling is above the whole session's
+        assert case["c"]["modules_ceiling_session"] > case["c"]["session_cpu_realtime_factor"]
     can = report["can_vs_radio"]
     assert can["can"]["clock_skew_p99_us"]["max"] >= 0 and can["radio"]["clock_skew_p99_us"]["max"] >= 0
     assert 0 < can["can"]["can_host_to_module_p50_us"] <= can["can"]["can_host_to_module_p99_us"]

@@ -318,7 +318,12 @@ int hmq_world_run_radio(struct hmq_world *w, struct hmq_module *const *modules, 
     uint64_t t_step = w->next_step_us, t_radio = hmq_radio_next_start_us(r);
     if (t_down <= t_step && t_down <= t_up && t_down <= t_radio && t_down <= until_us) {
       struct hmq_radio_packet *p = &r->down[d];
+      uint64_t t0 = w->time_modules ? monotonic_ns() : 0;
       hmq_module_receive(modules[p->module], p->data, p->len, local_us(w, p->module, p->at_us));
+      if (w->time_modules) {
+        w->module_rx_ns += monotonic_ns() - t0;
+        w->module_rx++;
+      }
       hmq_radio_take(r->down, &r->n_down, d);
       continue;
     }

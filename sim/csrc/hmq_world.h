@@ -78,10 +78,11 @@ struct hmq_world {
    * sim, which has no platform arming), 0 = whenever its motors are not locked (the bridge) */
   uint8_t arm_with_mode;
   uint8_t armed[HMQ_MAX_MODULES];   /* this step's platform arming */
-  /* for the benchmark (make bench): when set, the wall-clock time spent inside hmq_module_step, summed
-   * over every module's steps, and how many there were: what the modules' own code costs the loop */
+  /* for the benchmark (make bench): when set, the wall-clock time spent inside hmq_module_step and
+   * inside hmq_module_receive (the radio's deliveries), each summed over every module, and how many
+   * calls there were: what the modules' own code costs the loop */
   uint8_t time_modules;
-  uint64_t module_step_ns, module_steps;
+  uint64_t module_step_ns, module_steps, module_rx_ns, module_rx;
 };
 
 /* sizeof(struct hmq_world), for the ctypes mirror's check */
