@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes as C
 import functools
+import mmap
 from pathlib import Path
 
 import numpy as np
@@ -267,7 +268,9 @@ class CWorld(WithMocap):
         self.imperfections = imp
         rng = np.random.default_rng(seed)
         n, nr = len(structure.spec.modules), len(structure.max_thrust)
-        w = self._w = _World()
+        # anonymous memory, zero pages mapped as they are first touched: the 4 MB step log costs nothing
+        # until steps are logged (ctypes' own zeroed buffer faulted it all in: 4 ms of every session's set-up)
+        w = self._w = _World.from_buffer(mmap.mmap(-1, C.sizeof(_World)))
         self._lib = _lib()
         self._lib.hmq_world_init(C.byref(w), seed)
         w.n_modules, w.n_rotors = n, nr

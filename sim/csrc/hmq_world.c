@@ -1,6 +1,7 @@
 #include "hmq_world.h"
 
 #include <math.h>
+#include <stddef.h>
 #include <string.h>
 #include <time.h>
 
@@ -17,7 +18,10 @@ static inline double uniform01(uint64_t s[4]) { return hmq_rng_uniform01(s); }
 static inline double gaussian(uint64_t s[4]) { return hmq_rng_gaussian(s); }
 
 void hmq_world_init(struct hmq_world *w, uint64_t seed) {
-  memset(w, 0, sizeof(*w));
+  /* everything but the step log, which is read only up to hist_count: its 4 MB stay untouched until
+   * steps are logged (a session's set-up otherwise spent milliseconds faulting them in) */
+  memset(w, 0, offsetof(struct hmq_world, hist));
+  memset(&w->hist_head, 0, sizeof(*w) - offsetof(struct hmq_world, hist_head));
   hmq_rng_seed(w->rng, seed);
   hmq_radio_init(&w->radio, 0, seed);
   w->quat[0] = 1.0;
