@@ -88,6 +88,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "failed": result.failed,
         "lost": result.lost,
         "timed_out": result.timed_out,
+        "retired_workers": result.retired,  # worker: why it could not be restarted (it was given no more runs)
         "workers": result.workers,
         "wall_s": round(result.wall_s, 3),
         "runs_per_s": round(result.executed / result.run_wall_s, 4) if result.run_wall_s > 0 else None,
@@ -122,5 +123,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             print(f"    run {w['run']} ({w['flight']}) {worst_text(w[first], first)}: {w['replay']}")
     for f in analysis["failed"][:5]:
         print(f"  failed run {f['run']} ({f['flight']}): {f['error']}")
+    for worker, why in result.retired.items():
+        print(f"  worker {worker} could not be restarted ({why}) and was given no more runs; its process may still be running "
+              "the stuck run: stop it on its machine")  # fmt: skip
     print(f"  wrote {', '.join(str(f) for f in files)}")
     return 0

@@ -18,6 +18,14 @@ cannot be stopped from outside, and a run stuck in C never returns to Python, so
 is given up by the client and its worker *process* is restarted by its nanny (the local cluster's workers
 all have one; so do ``dask worker``'s by default). The run is a row marked ``timeout``, not cached (on a
 less loaded machine it may finish), and the campaign goes on.
+
+A worker that cannot be restarted (a scheduler that refuses, no nanny, a nanny that cannot start a process)
+still holds the stuck thread: it is retired from the cluster (``Client.retire_workers``: the scheduler gives
+it no more runs and sends the runs queued on it to the other workers) or, if the scheduler keeps it, given no
+more runs by this client (the runs not started are submitted again restricted to the other workers). With no
+worker left, every run not finished is a ``lost`` row naming the worker and why, and the campaign ends.
+Whatever the cause, a campaign ends: when no run has started or finished for the longest run limit plus
+``WAIT_SLACK_S``, the cluster is flying none of them, and every run not finished is a ``lost`` row.
 """
 
 from __future__ import annotations
@@ -54,6 +62,11 @@ RESTARTED = {  # what Client.restart_workers says, as the timeout row says it
     "removed": "its worker had no nanny to restart it and was shut down",
     "timed out": f"its worker did not restart within {RESTART_WAIT_S:g} s and was removed from the cluster",
 }
+RETIRE_WAIT_S = 30.0  # for the scheduler to retire a worker that could not be restarted
+# How long the cluster may fly nothing (no run starting or finishing) while runs wait, beyond the longest run
+# limit: a healthy cluster starts or finishes a run at least once per run limit (a run ends by then or is
+# given up), plus a restart; after that every run not finished is lost and the campaign ends.
+WAIT_SLACK_S = 120.0
 
 
 class SweepError(Exception):
@@ -159,13 +172,14 @@ class SweepResult:
     executed: int  # runs flown by this invocation
     cached: int  # runs taken from the cache
     failed: int  # rows with an error (flown now or cached)
-    lost: int  # runs whose worker died or whose result came from other code
+    lost: int  # runs whose worker died, whose result came from other code, or that no worker was left to fly
     timed_out: int  # runs given up at their time limit (their workers restarted)
     workers: int
     wall_s: float
     run_wall_s: float  # from the first submission to the last result
     code: str
     cache: Path
+    retired: dict[str, str] = field(default_factory=dict)  # worker: why it could not be restarted (it got no more runs)
 
 
 @contextmanager
@@ -276,6 +290,7 @@ def run_campaign(
         progress(state)
     executed = lost = timed_out = 0
     n_workers = 0
+    retired: dict[str, str] = {}  # workers that could not be restarted, given no more runs by this campaign: why
     run_wall_s = 0.0
     if todo:
         with _sigterm_interrupts(), dask_client(workers, scheduler) as client:
@@ -285,26 +300,39 @@ def run_campaign(
             t0 = state.started = time.perf_counter()  # the rate counts from here, not from the cluster's start
             weight = Counter(keys)  # rows each result fills
             pending = iter(todo.items())
-            futures: dict[Any, str] = {}
+            futures: dict[Any, str] = {}  # in flight: the run's key
             finished = as_completed()
-            started: dict[str, tuple[float, str]] = {}  # key: (when the client heard it start, monotonic s; worker)
+            started: dict[str, tuple[float, str]] = {}  # Dask key: (when the client heard it start, monotonic s; worker)
+            tries: Counter[str] = Counter()  # submissions of each run (a run moved off a worker is submitted again)
             limit = {key: run_timeout_s if run_timeout_s is not None else campaign.timeout_for(run.duration_s)
                      for key, run in todo.items()}  # fmt: skip
+            wait_s = max(limit.values()) + WAIT_SLACK_S  # the longest the cluster may fly nothing while runs wait
+            allowed: list[str] | None = None  # the workers a run may go to, once one is kept out from this side
+            last_news = time.monotonic()  # when a run last started or finished
 
             def heard_start(event: tuple[float, dict[str, str]]) -> None:
-                started[event[1]["key"]] = (time.monotonic(), event[1]["worker"])  # a retried run starts again
+                nonlocal last_news
+                last_news = time.monotonic()
+                started[event[1]["key"]] = (last_news, event[1]["worker"])  # a retried run starts again
 
             client.subscribe_topic(RUN_STARTED_TOPIC, heard_start)
 
+            def submit(key: str, run: RunSpec) -> None:
+                tries[key] += 1
+                name = f"hmodquad-run-{key}" + (f"-{tries[key]}" if tries[key] > 1 else "")
+                where = {"workers": allowed, "allow_other_workers": False} if allowed is not None else {}
+                future = client.submit(announced, fly, run, name, key=name, pure=False, **where)
+                futures[future] = key
+                finished.add(future)
+
             def submit_next() -> None:
                 for key, run in pending:
-                    future = client.submit(announced, fly, run, key, key=f"hmodquad-run-{key}", pure=False)
-                    futures[future] = key
-                    finished.add(future)
+                    submit(key, run)
                     return
 
-            def record(key: str, result: dict[str, Any]) -> None:
-                nonlocal executed, lost, timed_out
+            def record(key: str, result: dict[str, Any], more: bool = True) -> None:
+                nonlocal executed, lost, timed_out, last_news
+                last_news = time.monotonic()
                 if result["status"] in ("lost", "timeout"):
                     lost += result["status"] == "lost"
                     timed_out += result["status"] == "timeout"
@@ -321,25 +349,84 @@ def run_campaign(
                 state.failed += weight[key] if result["status"] != "ok" else 0
                 if progress is not None:
                     progress(state)
-                submit_next()
+                if more:
+                    submit_next()
+
+            def abandon(reason: str) -> None:
+                """The cluster cannot fly what is left: every run not finished is a lost row, and the campaign ends."""
+                for future in futures:
+                    future.cancel()
+                left = [*futures.values(), *(key for key, _ in pending)]
+                futures.clear()
+                for key in left:
+                    record(key, {"status": "lost", "error": f"lost: {reason}", "metrics": {}, "modes": []}, more=False)
+
+            def cluster_workers() -> set[str]:
+                """The scheduler's workers now (none if it cannot be asked: it has none for this campaign)."""
+                try:
+                    return set(client.scheduler_info(n_workers=-1)["workers"])
+                except Exception:  # noqa: BLE001 - a scheduler that does not answer
+                    return set()
+
+            def keep_out(worker: str, why: str) -> str:
+                """A worker that could not be restarted still runs the stuck run: no more runs go to it.
+
+                The scheduler retires it (the runs queued on it go to the other workers); if it keeps it, the runs
+                not started are submitted again, restricted to the other workers. With no other worker, every run
+                not finished is lost and the campaign ends. Returns what the timed-out run's row says."""
+                nonlocal allowed
+                retired[worker] = why
+                try:
+                    out = client.retire_workers([worker], close_workers=True, callback_timeout=RETIRE_WAIT_S)
+                    refused = None if worker in out else "the scheduler kept it"
+                except Exception as e:  # noqa: BLE001 - the scheduler refuses this too, or does not answer
+                    refused = f"{type(e).__name__}: {e}"
+                present = cluster_workers()
+                fate = f"worker {worker} could not be restarted ({why})"
+                if refused is None:
+                    fate += " and was retired from the cluster"
+                elif worker not in present:
+                    fate += " and has left the cluster"
+                else:
+                    fate += f" nor retired ({refused}): this campaign gives it no more runs"
+                others = sorted(present - set(retired))
+                if not others:
+                    abandon(f"no worker left to fly it: {fate}")
+                elif refused is not None and worker in present:
+                    allowed = others
+                    for future, key in list(futures.items()):
+                        if future.key not in started:  # not started, as far as this client heard: maybe queued on it
+                            del futures[future]
+                            future.cancel()
+                            submit(key, todo[key])
+                return f"its {fate}"
 
             def give_up_late_runs() -> None:
                 """A run past its limit: a timeout row, and its worker restarted (the only way to stop it)."""
                 now = time.monotonic()
                 for future, key in list(futures.items()):
-                    heard = started.get(key)
-                    if heard is None or now - heard[0] <= limit[key]:
+                    heard = started.get(future.key)
+                    if future not in futures or heard is None or now - heard[0] <= limit[key]:
                         continue
                     del futures[future]
                     future.cancel()
                     worker = heard[1]
                     try:
                         status = client.restart_workers([worker], timeout=RESTART_WAIT_S, raise_for_error=False).get(worker)
-                        how = RESTARTED.get(status, f"restarting its worker answered {status!r}")
-                    except Exception as e:  # noqa: BLE001 - a scheduler that refuses, a connection lost
-                        how = f"its worker could not be restarted ({type(e).__name__}: {e}) and stays busy until the run returns"
+                    except Exception as e:  # noqa: BLE001 - a scheduler that refuses, no nanny, a connection lost
+                        how = keep_out(worker, f"{type(e).__name__}: {e}")
+                    else:
+                        how = RESTARTED[status] if status in RESTARTED else keep_out(worker, f"restarting it answered {status!r}")
                     record(key, {"status": "timeout", "metrics": {}, "modes": [], "worker": worker, "run_wall_s": now - heard[0],
                                  "error": f"timeout: no result within the run's limit of {limit[key]:g} s of wall clock; {how}"})  # fmt: skip
+
+            def cluster_stalled() -> bool:
+                """Runs wait and none has started or finished for wait_s: the cluster flies none of them."""
+                if not futures or time.monotonic() - last_news <= wait_s:
+                    return False
+                abandon(f"no run started or finished for {wait_s:g} s (the longest run limit + {WAIT_SLACK_S:g} s): "
+                        "the cluster is flying none of the runs left")  # fmt: skip
+                return True
 
             for _ in range(max(IN_FLIGHT_MIN, IN_FLIGHT_PER_WORKER * n_workers)):
                 submit_next()
@@ -348,11 +435,13 @@ def run_campaign(
                     ready = finished.next_batch(block=False)
                     if not ready:
                         give_up_late_runs()
+                        if cluster_stalled():
+                            break
                         time.sleep(POLL_S)
                         continue
                     for future in ready:
                         key = futures.pop(future, None)
-                        if key is None:  # a run given up at its limit, cancelled since
+                        if key is None:  # a run given up at its limit, or moved to another worker, cancelled since
                             continue
                         try:
                             result = future.result()
@@ -374,7 +463,7 @@ def run_campaign(
     table = build_table(campaign, plan, keys, results)
     failed = int((table["status"] != "ok").sum())
     return SweepResult(table, executed, state.cached, failed, lost, timed_out, n_workers, time.perf_counter() - wall0, run_wall_s, code,
-                       cache_dir)  # fmt: skip
+                       cache_dir, retired)  # fmt: skip
 
 
 def build_table(campaign: Campaign, plan: list[RunSpec], keys: list[str], results: dict[str, dict[str, Any]]) -> pd.DataFrame:

@@ -291,6 +291,9 @@ def write_report(table: pd.DataFrame, analysis: dict[str, Any], campaign: Campai
                  f"{summary['wall_s']:.0f} s in all on {summary['workers']} worker(s) this time; "
                  f"the runs themselves took {flown:.0f} s of worker time (each run's own wall time, summed, "
                  "whenever it was flown).")  # fmt: skip
+    for worker, why in (summary.get("retired_workers") or {}).items():
+        lines += ["", f"Worker {worker} could not be restarted to stop a run past its limit ({why}) and was given no more "
+                  "runs; its process may still be running that run."]  # fmt: skip
     lines += ["", f"Design: {campaign.design}" + (" (each run draws one quantity, the others at their baseline)"
               if campaign.design == "one-at-a-time" else " (every quantity drawn in every run)") + ".",
               "", "Flights: " + "; ".join(f"{f.label} ({f.duration_s:g} s)" for f in campaign.flights) + ".",
