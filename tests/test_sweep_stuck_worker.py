@@ -1,0 +1,255 @@
+"""`hmodquad sweep` when the worker of a run past its limit cannot be restarted (docs/campaigns.md, "A worker that
+cannot be restarted"): the worker is retired, or kept out from the client's side, its queued runs are flown by
+the others, with no worker left the rest are lost rows, and a cluster that flies nothing ends the campaign.
+
+The cluster is a `dask scheduler` and a `dask worker` started here as processes on 127.0.0.1 and killed at the
+end of each test (the stuck worker process too: it is checked gone); the restart is refused by patching the
+client in this process. Each campaign runs in a daemon thread joined with a bound, so a campaign that never
+ends fails the test instead of holding the suite."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pytest
+
+from hmodquad.sim.campaign import parse_campaign
+
+VENV_BIN = Path(sys.executable).parent
+LIMIT_S = 2.0  # each run's limit here
+BOUND_S = 45.0  # a campaign here must end within this (a 2 s limit, a refused restart, a retirement: about 3 s)
+
+
+def _descendants(pid: int) -> set[int]:
+    found, todo = set(), [pid]
+    while todo:
+        for task in Path(f"/proc/{todo.pop()}/task").glob("*"):
+            try:
+                children = {int(c) for c in (task / "children").read_text().split()}
+            except OSError:
+                continue
+            found |= children
+            todo += children
+    return found
+
+
+def _alive(pids: set[int]) -> set[int]:
+    """Those of pids that `ps` still lists as running (a zombie is not)."""
+    out = subprocess.run(["ps", "-o", "pid=,stat=", "-p", ",".join(map(str, pids))], capture_output=True, text=True).stdout
+    return {int(pid) for pid, stat in (line.split() for line in out.splitlines()) if not stat.startswith("Z")}
+
+
+@contextmanager
+def dask_cluster(tmp_path: Path, workers: int, nanny: bool = True) -> Iterator[str]:
+    """A scheduler and `workers` one-thread workers (with nannies: one `dask worker` command; without: one command
+    each), every one its own process; yields the scheduler's address. All killed at the end, checked gone with ps."""
+    scheduler_file = tmp_path / "scheduler.json"
+    common = ["--no-dashboard", "--scheduler-file", str(scheduler_file)]
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    worker = [str(VENV_BIN / "dask"), "worker", "--host", "127.0.0.1", "--nthreads", "1", *common]
+    commands = [[str(VENV_BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0", *common]]
+    commands += [[*worker, "--nworkers", str(workers)]] if nanny else [[*worker, "--no-nanny"]] * workers
+    procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=(logs / f"{i}.log").open("w"))  # the workers wait for the file
+             for i, cmd in enumerate(commands)]  # fmt: skip
+    seen: set[int] = set()
+    try:
+        deadline = time.monotonic() + 60
+        while not scheduler_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        address = json.loads(scheduler_file.read_text())["address"]
+        from distributed import Client
+
+        with Client(address, timeout=30) as c:
+            c.wait_for_workers(workers, timeout=60)
+        yield address
+    finally:
+        for p in procs:
+            seen |= {p.pid} | _descendants(p.pid)
+        for p in reversed(procs):  # the worker commands first (their nannies would start new processes), then the rest
+            p.kill()
+            p.wait()
+        for pid in seen - {p.pid for p in procs}:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + 10
+        while _alive(seen) and time.monotonic() < deadline:
+            time.sleep(0.1)
+    assert not _alive(seen), f"processes of the test's cluster still running: {sorted(_alive(seen))}"
+
+
+def _fly(marks: Path, stuck: set[int], others_s: float = 0.0):
+    """What each worker calls: run i in `stuck` sleeps for an hour, outside Python's reach as a run stuck in C would
+    be; the others take others_s. Each run leaves marks/INDEX.PID as it starts."""
+
+    def fly(run):  # a local function: pickled by value to the workers
+        import os as _os
+        import time as _time
+
+        from hmodquad.sim.campaign_run import code_version as _code
+
+        (marks / f"{run.index}.{_os.getpid()}").touch()
+        _time.sleep(3600 if run.index in stuck else others_s)
+        return {"code": _code(), "worker": f"w:{_os.getpid()}", "status": "ok", "error": "", "modes": [],
+                "metrics": {"pos_rmse_m": 0.01 * (run.index + 1)}, "run_wall_s": 0.0}  # fmt: skip
+
+    return fly
+
+
+def _campaign(runs: int):
+    return parse_campaign({"flights": ["helix4"], "duration": 1.5, "runs": runs, "vary": {"mass_error": {"uniform": [0, 0.1]}}},
+                          "c.yaml", Path("."))  # fmt: skip
+
+
+def _ends(call, bound_s: float = BOUND_S) -> tuple[Any, float]:
+    """call() in a daemon thread; its result and wall time, or the test fails if it is still running after bound_s."""
+    out: dict[str, Any] = {}
+
+    def go() -> None:
+        try:
+            out["result"] = call()
+        except BaseException as e:  # noqa: BLE001 - handed to the test
+            out["error"] = e
+
+    t0 = time.monotonic()
+    t = threading.Thread(target=go, daemon=True)  # if it never ends, the cluster's processes are killed all the same
+    t.start()
+    t.join(bound_s)
+    wall = time.monotonic() - t0
+    assert not t.is_alive(), f"the campaign is still running after {bound_s:g} s"
+    if "error" in out:
+        raise out["error"]
+    return out["result"], wall
+
+
+def _refuse(monkeypatch: pytest.MonkeyPatch, *methods: str) -> None:
+    import distributed
+
+    def refuse(self, *a, **k):
+        raise RuntimeError("the scheduler refuses")
+
+    for m in methods:
+        monkeypatch.setattr(distributed.Client, m, refuse)
+
+
+def _started(marks: Path) -> dict[int, set[int]]:
+    """run index: the pids of the processes that started it."""
+    runs: dict[int, set[int]] = {}
+    for p in marks.glob("*.*"):
+        index, pid = map(int, p.name.split("."))
+        runs.setdefault(index, set()).add(pid)
+    return runs
+
+
+@pytest.mark.parametrize("retire", ["accepted", "refused"])
+def test_a_worker_that_cannot_be_restarted_gets_no_more_runs_and_the_others_fly_its_queue(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, retire: str) -> None:  # fmt: skip
+    """Two workers; run 0 is stuck past its limit and restarting its worker is refused. The other runs take 0.5 s
+    each, so when run 0 is given up at 2 s runs are still queued, and the scheduler, seeing that worker's thread
+    free, hands it more (before the fix they never started: the campaign never ended). The worker is retired (or,
+    the scheduler refusing that too, kept out by this client: the runs not started are submitted again to the
+    other worker only); every other run is flown by the other worker; the campaign ends."""
+    from hmodquad.sim.sweep import run_campaign
+
+    _refuse(monkeypatch, "restart_workers", *(["retire_workers"] if retire == "refused" else []))
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    with dask_cluster(tmp_path, 2) as address:
+        r, wall = _ends(lambda: run_campaign(_campaign(8), tmp_path / "cache", scheduler=address, run_timeout_s=LIMIT_S,
+                                             fly=_fly(marks, {0}, 0.5)))  # fmt: skip
+        starts = _started(marks)
+    table = r.table
+    assert list(table["status"]) == ["timeout"] + ["ok"] * 7, table[["status", "error"]]
+    assert (r.timed_out, r.lost, r.executed, r.failed) == (1, 0, 7, 1)
+    [stuck_pid] = starts[0]
+    assert sorted(starts) == list(range(8)) and all(stuck_pid not in starts[i] for i in range(1, 8)), starts  # none started on it
+    assert {int(w.split(":")[1]) for w in table["worker"][1:]} == {pid for i in range(1, 8) for pid in starts[i]}
+    [(worker, why)] = r.retired.items()
+    assert why == "RuntimeError: the scheduler refuses" and table["worker"][0] == worker
+    fate = ("and was retired from the cluster" if retire == "accepted" else
+            "nor retired (RuntimeError: the scheduler refuses): this campaign gives it no more runs")  # fmt: skip
+    assert table["error"][0] == (f"timeout: no result within the run's limit of {LIMIT_S:g} s of wall clock; its worker {worker} "
+                                 f"could not be restarted (RuntimeError: the scheduler refuses) {fate}"), table["error"][0]  # fmt: skip
+    assert len(list((tmp_path / "cache").glob("*/*.json"))) == 7  # the timed-out run is not cached
+    assert wall < 30, wall
+    print(f"2 workers, restart refused, retire {retire}: the campaign ended in {wall:.1f} s")
+
+
+def test_with_no_worker_left_every_run_not_finished_is_a_lost_row_and_the_campaign_ends(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """hmodquad sweep --scheduler on one worker without a nanny (`dask worker --no-nanny`: Dask itself refuses to
+    restart it): run 0 stuck, the worker retired, no worker is left, so runs 1 and 2 (queued behind it) are lost
+    rows naming the worker and why; the campaign ends with its table, report and summary (exit 0 as for any lost
+    row: the same command flies them again)."""
+    import functools
+
+    from hmodquad.cli import main
+    from hmodquad.sim import sweep
+
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    monkeypatch.setattr(sweep, "run_campaign", functools.partial(sweep.run_campaign, fly=_fly(marks, {0})))
+    path = tmp_path / "c.yaml"
+    path.write_text("flights: [helix4]\nduration: 1.5\nruns: 3\nvary: {mass_error: {uniform: [0, 0.1]}}\n")
+    out = tmp_path / "out"
+    with dask_cluster(tmp_path, 1, nanny=False) as address:
+        code, wall = _ends(lambda: main(["sweep", str(path), "--out", str(out), "--scheduler", address,
+                                         "--run-timeout", f"{LIMIT_S:g}", "--json"]))  # fmt: skip
+        starts = _started(marks)
+    stdout, err = capsys.readouterr()
+    assert code == 0, err
+    summary = json.loads(stdout)
+    assert (summary["timed_out"], summary["lost"], summary["failed"], summary["executed"]) == (1, 2, 3, 0), summary
+    [(worker, why)] = summary["retired_workers"].items()
+    assert why == f"ValueError: Restarting workers requires a nanny to be used. Worker {worker} has type Worker.", why
+    table = pd.read_parquet(out / "runs.parquet")
+    assert list(table["status"]) == ["timeout", "lost", "lost"], table[["status", "error"]]
+    fate = f"worker {worker} could not be restarted ({why}) and was retired from the cluster"
+    assert table["error"][0].endswith(f"; its {fate}"), table["error"][0]
+    assert list(table["error"][1:]) == [f"lost: no worker left to fly it: {fate}"] * 2
+    assert list(starts) == [0], starts  # runs 1 and 2 never started: they were queued on the stuck worker
+    report = (out / "report.md").read_text()
+    assert f"Worker {worker} could not be restarted" in report and "lost: no worker left to fly it" in report
+    assert not list((out / "cache").glob("*/*.json"))  # lost and timed-out runs are not cached: the same command flies them
+    assert wall < 30, wall
+    print(f"1 worker without a nanny, no worker left: the campaign ended in {wall:.1f} s")
+
+
+def test_a_cluster_that_flies_nothing_ends_the_campaign(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Whatever the cause, no run waits for ever: here the client never hears a run start (the events do not reach
+    it), so no run limit applies and run 0 holds the only worker; once no run has started or finished for the
+    longest limit + WAIT_SLACK_S, every run not finished is a lost row saying so, and the campaign ends."""
+    import distributed
+
+    from hmodquad.sim import sweep
+
+    monkeypatch.setattr(distributed.Client, "subscribe_topic", lambda self, topic, handler: None)
+    monkeypatch.setattr(distributed.Client, "unsubscribe_topic", lambda self, topic: None)
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 2.0)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    with dask_cluster(tmp_path, 1) as address:
+        r, wall = _ends(lambda: sweep.run_campaign(_campaign(3), tmp_path / "cache", scheduler=address,
+                                                   run_timeout_s=LIMIT_S, fly=_fly(marks, {0})))  # fmt: skip
+        starts = _started(marks)
+    assert list(r.table["status"]) == ["lost"] * 3, r.table[["status", "error"]]
+    wait_s = LIMIT_S + 2.0
+    assert set(r.table["error"]) == {f"lost: no run started or finished for {wait_s:g} s (the longest run limit + 2 s): "
+                                     "the cluster is flying none of the runs left"}, set(r.table["error"])  # fmt: skip
+    assert (r.lost, r.timed_out, r.retired) == (3, 0, {})
+    assert list(starts) == [0], starts
+    assert wait_s <= wall < 30, wall
+    print(f"a cluster flying nothing (no start heard, a {wait_s:g} s bound): the campaign ended in {wall:.1f} s")
