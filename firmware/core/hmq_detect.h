@@ -54,7 +54,9 @@ struct hmq_detect {
   float time_s;                          /* since the detector started */
   struct hmq_mat33 I_inv;                /* 1/(kg m^2): the structure's inverse inertia, in S */
   struct hmq_vec board;                  /* m: the module's board (its IMU) in S */
-  float sig[HMQ_MAX_ROTORS][6];          /* each rotor's signature per newton, over the noise scales */
+  float inv_mass;                        /* 1/kg: the structure's */
+  float sig_dir[HMQ_MAX_ROTORS][6];      /* each rotor's signature per newton, over the noise scales: its direction */
+  float sig_norm[HMQ_MAX_ROTORS];        /* and its length */
   struct hmq_vec prev_omega;             /* rad/s, S */
   float u_lag[HMQ_MAX_ROTORS];           /* N: the model of what each rotor gives */
   float meas[6], pred[6];                /* low-passed */
