@@ -17,14 +17,7 @@ static const struct hmq_clock_sample *bucket(const struct hmq_clock *c, int i) {
 
 static int64_t delay(const struct hmq_clock_sample *s) { return (int64_t)(s->local_us - s->host_us); }
 
-static void close_bucket(struct hmq_clock *c) {
-  c->bucket[c->bucket_head] = c->open;
-  c->bucket_head = (uint8_t)((c->bucket_head + 1) % HMQ_CLOCK_BUCKETS);
-  if (c->bucket_count < HMQ_CLOCK_BUCKETS) c->bucket_count++;
-  c->open_valid = false;
-}
-
-/* least-squares slope of delay against local time through the bucket minima (and the open bucket) */
+/* least-squares slope of delay against local time through the bucket minima (closed buckets only) */
 static float drift_from_buckets(const struct hmq_clock *c) {
   int n = c->bucket_count;
   if (n < 4) return 0.0f;
@@ -49,26 +42,33 @@ static float drift_from_buckets(const struct hmq_clock *c) {
   return slope;
 }
 
+/* the drift depends on the closed buckets alone: it is computed again when they change, not per sample */
+static void close_bucket(struct hmq_clock *c) {
+  c->bucket[c->bucket_head] = c->open;
+  c->bucket_head = (uint8_t)((c->bucket_head + 1) % HMQ_CLOCK_BUCKETS);
+  if (c->bucket_count < HMQ_CLOCK_BUCKETS) c->bucket_count++;
+  c->open_valid = false;
+  c->drift = drift_from_buckets(c);
+}
+
+/* the offset (least drift-corrected delay) and the spread (mean corrected delay above it) at the newest
+ * sample, in one pass over the window in storage order: the least does not depend on the order, and the
+ * sum is taken modulo 2^64 as before, so sum - n * least is exactly the sum of the differences */
 static void estimate(struct hmq_clock *c) {
   int n = c->count;
   if (n < 1) return;
   c->ref_local_us = sample(c, n - 1)->local_us;
-  c->drift = drift_from_buckets(c);
   int64_t best = INT64_MAX;
-  for (int i = 0; i < n; i++) {
-    const struct hmq_clock_sample *s = sample(c, i);
+  uint64_t sum = 0;
+  for (int i = 0; i < n; i++) { /* the window's n samples are c->s[0 .. n-1], oldest or not */
+    const struct hmq_clock_sample *s = &c->s[i];
     float back = (float)(int64_t)(s->local_us - c->ref_local_us); /* <= 0 */
     int64_t corrected = delay(s) - (int64_t)(c->drift * back);
     if (corrected < best) best = corrected;
-  }
-  uint64_t above = 0;
-  for (int i = 0; i < n; i++) {
-    const struct hmq_clock_sample *s = sample(c, i);
-    float back = (float)(int64_t)(s->local_us - c->ref_local_us);
-    above += (uint64_t)(delay(s) - (int64_t)(c->drift * back) - best);
+    sum += (uint64_t)corrected;
   }
   c->offset_us = best;
-  c->spread_us = (uint32_t)(above / (uint64_t)n);
+  c->spread_us = (uint32_t)((sum - (uint64_t)n * (uint64_t)best) / (uint64_t)n);
 }
 
 /* drop every sample, keep the round trips (the link has not changed) */
@@ -76,6 +76,7 @@ static void forget_samples(struct hmq_clock *c) {
   c->head = c->count = 0;
   c->bucket_head = c->bucket_count = 0;
   c->open_valid = false;
+  c->drift = 0.0f; /* drift_from_buckets() of no bucket */
 }
 
 /* the line alone at local_us (structure time, us): no pending slew */
@@ -118,9 +119,10 @@ bool hmq_clock_add_sample(struct hmq_clock *c, uint64_t local_us, uint64_t host_
   if (c->count > 0) {
     const struct hmq_clock_sample *last = sample(c, c->count - 1);
     int64_t d = (int64_t)(local_us - host_us);
-    bool far_future = synced && d < predicted_delay(c, local_us) - HMQ_CLOCK_RESET_US;
-    bool from_future = synced && d < predicted_delay(c, local_us) - HMQ_CLOCK_OUTLIER_US;
-    bool late = synced && d > predicted_delay(c, local_us) + HMQ_CLOCK_LATE_US;
+    int64_t line = synced ? predicted_delay(c, local_us) : 0;
+    bool far_future = synced && d < line - HMQ_CLOCK_RESET_US;
+    bool from_future = synced && d < line - HMQ_CLOCK_OUTLIER_US;
+    bool late = synced && d > line + HMQ_CLOCK_LATE_US;
     if (host_us + HMQ_CLOCK_RESET_US < last->host_us || far_future) {
       if (c->held) { /* in flight a restart is never followed: the poses would all go stale instead */
         c->outliers++;

@@ -39,8 +39,9 @@
  *     no longer be trusted: `fault` is set (hmq_clock_trusted() is false) until
  *     the clock is released on the ground; the module then fails safe.
  *
- * The estimate is recomputed when a sample arrives (tens of Hz), never in the
- * control step, which only evaluates the line.
+ * The estimate is recomputed when a sample arrives (tens of Hz; the drift only
+ * when a bucket closes, the one thing it depends on), never in the control
+ * step, which only evaluates the line.
  */
 #ifndef HMQ_CLOCK_H
 #define HMQ_CLOCK_H
