@@ -93,10 +93,16 @@ int hmq_alloc_build(const struct hmq_structure *s, struct hmq_mat33 R_SF, int do
 }
 
 void hmq_alloc_apply(const struct hmq_alloc *a, const float w[HMQ_LA_MAX_ROWS], int first, int count, float *u) {
+  /* every row of B^+ summed over all HMQ_LA_MAX_ROWS columns, a fixed count the compiler unrolls: w is
+   * copied with zeros beyond dof (u may also be w), and B^+'s columns beyond dof are zero (hmq_alloc_build),
+   * so the terms added are those of the dof-long sum, in the same order, then +0s, which change no sum
+   * that starts from +0 */
+  float wr[HMQ_LA_MAX_ROWS] = {0.0f};
+  for (int r = 0; r < a->dof; r++) wr[r] = w[r];
   for (int k = 0; k < count; k++) {
     const float *row = a->pinv[first + k];
     float acc = 0.0f;
-    for (int r = 0; r < a->dof; r++) acc += row[r] * w[r];
+    for (int r = 0; r < HMQ_LA_MAX_ROWS; r++) acc += row[r] * wr[r];
     u[k] = acc;
   }
 }
