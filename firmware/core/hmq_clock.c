@@ -17,6 +17,17 @@ static const struct hmq_clock_sample *bucket(const struct hmq_clock *c, int i) {
 
 static int64_t delay(const struct hmq_clock_sample *s) { return (int64_t)(s->local_us - s->host_us); }
 
+/*
+ * The drift's share of the delay dt_us from the reference: (int64_t)(drift * (float)dt_us), through 32-bit
+ * integers when dt_us fits them (35 minutes). The value is the same (the same integer rounds to the same
+ * float, and |drift * dt_us| <= HMQ_CLOCK_MAX_DRIFT * 2^31 truncates to the same integer); on a Cortex-M4
+ * the 32-bit conversions are single instructions, the 64-bit ones library calls.
+ */
+static int64_t drift_us(float drift, int64_t dt_us) {
+  if (dt_us > INT32_MIN && dt_us < INT32_MAX) return (int32_t)(drift * (float)(int32_t)dt_us);
+  return (int64_t)(drift * (float)dt_us);
+}
+
 /* least-squares slope of delay against local time through the bucket minima (closed buckets only) */
 static float drift_from_buckets(const struct hmq_clock *c) {
   int n = c->bucket_count;
@@ -62,8 +73,7 @@ static void estimate(struct hmq_clock *c) {
   uint64_t sum = 0;
   for (int i = 0; i < n; i++) { /* the window's n samples are c->s[0 .. n-1], oldest or not */
     const struct hmq_clock_sample *s = &c->s[i];
-    float back = (float)(int64_t)(s->local_us - c->ref_local_us); /* <= 0 */
-    int64_t corrected = delay(s) - (int64_t)(c->drift * back);
+    int64_t corrected = delay(s) - drift_us(c->drift, (int64_t)(s->local_us - c->ref_local_us)); /* back: <= 0 */
     if (corrected < best) best = corrected;
     sum += (uint64_t)corrected;
   }
@@ -81,8 +91,7 @@ static void forget_samples(struct hmq_clock *c) {
 
 /* the line alone at local_us (structure time, us): no pending slew */
 static int64_t line_time(const struct hmq_clock *c, uint64_t local_us) {
-  float ahead = (float)(int64_t)(local_us - c->ref_local_us);
-  int64_t delay_now = c->offset_us + (int64_t)(c->drift * ahead);
+  int64_t delay_now = c->offset_us + drift_us(c->drift, (int64_t)(local_us - c->ref_local_us));
   return (int64_t)local_us - delay_now + (int64_t)c->latency_us;
 }
 
