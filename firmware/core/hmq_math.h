@@ -124,31 +124,26 @@ static inline struct hmq_mat33 hmq_mscl(float s, struct hmq_mat33 a) {
     for (int j = 0; j < 3; j++) r.m[i][j] = s * a.m[i][j];
   return r;
 }
-static inline struct hmq_mat33 hmq_mmul(struct hmq_mat33 a, struct hmq_mat33 b) {
-  struct hmq_mat33 r;
-  for (int i = 0; i < 3; i++)
-    for (int j = 0; j < 3; j++)
-      r.m[i][j] = a.m[i][0] * b.m[0][j] + a.m[i][1] * b.m[1][j] + a.m[i][2] * b.m[2][j];
-  return r;
-}
 static inline struct hmq_vec hmq_mvmul(struct hmq_mat33 a, struct hmq_vec v) {
   return hmq_mkvec(a.m[0][0] * v.x + a.m[0][1] * v.y + a.m[0][2] * v.z,
                    a.m[1][0] * v.x + a.m[1][1] * v.y + a.m[1][2] * v.z,
                    a.m[2][0] * v.x + a.m[2][1] * v.y + a.m[2][2] * v.z);
-}
-/* a^T b without forming the transpose */
-static inline struct hmq_mat33 hmq_mtmul(struct hmq_mat33 a, struct hmq_mat33 b) {
-  struct hmq_mat33 r;
-  for (int i = 0; i < 3; i++)
-    for (int j = 0; j < 3; j++)
-      r.m[i][j] = a.m[0][i] * b.m[0][j] + a.m[1][i] * b.m[1][j] + a.m[2][i] * b.m[2][j];
-  return r;
 }
 /* a^T v without forming the transpose */
 static inline struct hmq_vec hmq_mtvmul(struct hmq_mat33 a, struct hmq_vec v) {
   return hmq_mkvec(a.m[0][0] * v.x + a.m[1][0] * v.y + a.m[2][0] * v.z,
                    a.m[0][1] * v.x + a.m[1][1] * v.y + a.m[2][1] * v.z,
                    a.m[0][2] * v.x + a.m[1][2] * v.y + a.m[2][2] * v.z);
+}
+/* a b, column by column: the same sums as the element loops (a.m[i][0] b.m[0][j] + ... in that order),
+ * written out, which the compilers turn into straight-line code (the loops cost more than the sums) */
+static inline struct hmq_mat33 hmq_mmul(struct hmq_mat33 a, struct hmq_mat33 b) {
+  return hmq_mcolumns(hmq_mvmul(a, hmq_mcolumn(b, 0)), hmq_mvmul(a, hmq_mcolumn(b, 1)), hmq_mvmul(a, hmq_mcolumn(b, 2)));
+}
+/* a^T b without forming the transpose, column by column as hmq_mmul */
+static inline struct hmq_mat33 hmq_mtmul(struct hmq_mat33 a, struct hmq_mat33 b) {
+  return hmq_mcolumns(hmq_mtvmul(a, hmq_mcolumn(b, 0)), hmq_mtvmul(a, hmq_mcolumn(b, 1)),
+                      hmq_mtvmul(a, hmq_mcolumn(b, 2)));
 }
 /* outer product a b^T */
 static inline struct hmq_mat33 hmq_mouter(struct hmq_vec a, struct hmq_vec b) {
