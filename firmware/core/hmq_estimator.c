@@ -206,10 +206,11 @@ int hmq_est_mocap(struct hmq_estimator *e, uint64_t t_meas_us, struct hmq_vec po
   struct hmq_vec err_S = hmq_mtvmul(hmq_quat2rotmat(e->q), rot_err);
   if (!after_gap)
     e->gyro_bias = clamp_vec(hmq_vsub(e->gyro_bias, hmq_vscl(e->gains.gyro_bias * dt, err_S)), HMQ_EST_MAX_GYRO_BIAS);
-  /* the history after t_meas was predicted without this correction */
+  /* the history after t_meas was predicted without this correction: its newest entries, newest first
+   * (the ring is in time order; after a restart it starts mid-ring, so its first slots are not its entries) */
   for (int k = 0; k < e->hist_count; k++) {
-    struct hmq_est_entry *h = &e->hist[k];
-    if (h->t_us < t_meas_us) continue;
+    struct hmq_est_entry *h = &e->hist[(e->hist_head + HMQ_EST_HISTORY - 1 - k) % HMQ_EST_HISTORY];
+    if (h->t_us < t_meas_us) break;
     h->pos = hmq_vadd(h->pos, dp);
     h->q = hmq_qnormalize(hmq_qqmul(dq, h->q));
   }
