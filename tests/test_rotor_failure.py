@@ -306,11 +306,12 @@ def test_a_rotor_dead_at_the_start_of_grid8_is_not_mistaken_for_its_neighbour(c:
     assert named & ~(1 << c) == 0, (c, r.rotor_reports)  # no good rotor named (missing the dead one is the old gap)
 
 
-@pytest.mark.xfail(strict=True, reason="a start the rotors cannot fly (refused before flight; flown with --force): with "
-                   "the allocation at its bounds the in-flight watch names a good rotor 0.66-0.9 s in (module 1's M1, "
-                   "module 3's M4), no rotor dead: what the rotors cannot give looks like a rotor that stopped")
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_no_false_alarm_at_take_off_with_a_saturated_start(seed: int) -> None:
+    """A start the rotors cannot fly (refused before flight; flown with --force): with the allocation at its
+    bounds, what the rotors cannot give looked like a good rotor that stopped (module 1's M1, module 3's M4,
+    0.66-0.9 s in) until the deficit got its upper bound, HMQ_DETECT_MAX_DEFICIT: it grows through 1.1 .. 5
+    there, a stopped rotor shows 1."""
     from hmodquad.trajectory_spec import parse_trajectory_spec
 
     traj = parse_trajectory_spec("rectangle:z=1,length=1,width=0.6,period=3,corner=0.1,ramp=0")

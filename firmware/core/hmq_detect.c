@@ -144,7 +144,7 @@ uint8_t hmq_detect_step(struct hmq_detect *d, const struct hmq_structure *s, int
   /* the baseline follows the residual: quickly for its first fill, then slowly, and not at all while a
    * rotor looks stopped. (It used to follow quickly for the whole settling time: a rotor that stopped
    * then went into it and was never found.) */
-  bool looks_stopped = best >= 0 && best_deficit >= HMQ_DETECT_MIN_DEFICIT &&
+  bool looks_stopped = best >= 0 && best_deficit >= HMQ_DETECT_MIN_DEFICIT && best_deficit <= HMQ_DETECT_MAX_DEFICIT &&
                        best_explained >= HMQ_DETECT_MIN_EXPLAINED && best_snr >= HMQ_DETECT_MIN_SNR;
   if (d->time_s < HMQ_DETECT_FILL_S || !looks_stopped) {
     float slow_tau = d->time_s < HMQ_DETECT_FILL_S ? HMQ_DETECT_FILL_TAU : HMQ_DETECT_SLOW_TAU;

@@ -19,7 +19,7 @@
  * For every rotor k still in the allocation the deficit d_k = -(s_k . r) /
  * (s_k . s_k) (weighted by the noise scales) and how much of r it explains are
  * computed; this module suspects its own rotor j when j explains r best, with
- * d_j >= HMQ_DETECT_MIN_DEFICIT, at least HMQ_DETECT_MIN_EXPLAINED of r and a
+ * HMQ_DETECT_MIN_DEFICIT <= d_j <= HMQ_DETECT_MAX_DEFICIT, at least HMQ_DETECT_MIN_EXPLAINED of r and a
  * signal at least HMQ_DETECT_MIN_SNR noise scales strong, for HMQ_DETECT_CONFIRM_S
  * in a row. Its effectiveness estimate of rotor j is 1 - d_j. Only its own
  * rotors are reported: the others' owners see the same motion.
@@ -39,6 +39,10 @@
 #define HMQ_DETECT_NOISE_ACCEL 0.05f /* m/s^2: scale of the specific-force residual */
 #define HMQ_DETECT_NOISE_ALPHA 1.5f  /* rad/s^2: scale of the angular-acceleration residual */
 #define HMQ_DETECT_MIN_DEFICIT 0.6f  /* of the rotor's thrust */
+#define HMQ_DETECT_MAX_DEFICIT 1.5f  /* a rotor cannot lose more than it gives: a stopped one shows d = 1 (0.99 at
+                                      * the median, 1.02 at p90 of the steps tests/test_rotor_failure.py's stops are
+                                      * seen at), plus the thrust model's error; what the allocation cannot give at
+                                      * its bounds (a saturated start) grows d through 1.1 .. 5 on a good rotor */
 #define HMQ_DETECT_MIN_EXPLAINED 0.8f
 #define HMQ_DETECT_MIN_SNR 8.0f
 #define HMQ_DETECT_CONFIRM_S 0.03f   /* s in a row */
