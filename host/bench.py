@@ -371,6 +371,58 @@ def m4_figures(elf: str) -> dict[str, Any]:
     return m4
 
 
+_SESSIONS = """
+import sys
+from hmodquad.presets import preset_structure, preset_trajectory
+from hmodquad.sim.runner import run
+spec, traj = preset_structure("rect6"), preset_trajectory("rect6")
+run(spec, traj, 1.5)
+for _ in range(int(sys.argv[1])):
+    run(spec, traj, float(sys.argv[2]))
+"""
+
+
+def session_instructions(seconds: float) -> dict[str, Any]:
+    """rect6's whole session (default imperfections, seed 0) in instructions executed, counted by valgrind's
+    callgrind: deterministic, whatever else the machine runs, unlike every timing here. One process that
+    flies one session after its imports and a warm-up flight, minus one that stops before the session;
+    the C loop is hmq_world_run_radio's inclusive count (physics, sensors, the modules, the radio, the streams),
+    the modules' own code hmq_module_step's and hmq_module_receive's."""
+    import re
+    import shutil
+    import tempfile
+
+    if not shutil.which("valgrind") or not shutil.which("callgrind_annotate"):
+        return {"skipped": "valgrind is not installed (apt-get install valgrind)"}
+
+    def count(sessions: int, out: str) -> dict[str, int]:
+        cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, "-c", _SESSIONS,
+               str(sessions), str(seconds)]  # fmt: skip
+        subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=900)
+        ann = subprocess.run(["callgrind_annotate", "--inclusive=yes", out], capture_output=True, text=True, check=True).stdout
+        figures = {}
+        for name, pattern in (("total", r"^([\d,]+) \(100.0%\)  PROGRAM TOTALS"),
+                              *((f, rf"^\s*([\d,]+) \([^)]*\)\s+\S*:{f} \[")
+                                for f in ("hmq_world_run_radio", "hmq_module_step", "hmq_module_receive"))):  # fmt: skip
+            m = re.search(pattern, ann, re.M)
+            if m is None and sessions > 0:  # a figure that cannot be read must not read as 0
+                raise RuntimeError(f"callgrind_annotate's output has no line for {name}")
+            figures[name] = int(m.group(1).replace(",", "")) if m else 0
+        return figures
+
+    with tempfile.TemporaryDirectory() as d:
+        zero, one = count(0, f"{d}/0.out"), count(1, f"{d}/1.out")
+    diff = {k: one[k] - zero[k] for k in one}
+    m = 1e-6
+    return {
+        "what": f"rect6, {seconds:g} s of its rectangle, the whole session; millions of instructions (callgrind)",
+        "session_minstr": round(diff["total"] * m, 1),
+        "c_loop_minstr": round(diff["hmq_world_run_radio"] * m, 1),
+        "modules_minstr": round((diff["hmq_module_step"] + diff["hmq_module_receive"]) * m, 1),
+        "rest_minstr": round((diff["total"] - diff["hmq_world_run_radio"]) * m, 1),  # Python, numpy, ctypes, set-up
+    }
+
+
 def run_facts(quick: bool) -> dict[str, Any]:
     """When, where and under what load the figures were taken (docs/benchmarks.md prints it with the tables)."""
     import datetime
@@ -410,6 +462,8 @@ def main(argv: list[str] | None = None) -> int:
     out["simulator"] = simulator_figures(4.0 if args.quick else 10.0)
     out["actuators"] = actuator_figures(args.quick)
     out["simulator_speed"] = simulator_speed(3.0 if args.quick else 10.0, 1 if args.quick else 3)
+    if not args.quick:  # two runs under valgrind: a minute or two
+        out["session_instructions"] = session_instructions(10.0)
     out["bridge"] = bridge_figures(3.0 if args.quick else 10.0)
     out["can_vs_radio"] = can_figures(3.0 if args.quick else 20.0, 1 if args.quick else 5)
     out["campaign"] = campaign_figures(2 if args.quick else 16, 1.5 if args.quick else 5.0)

@@ -245,12 +245,23 @@ def _generic(section: Any) -> list[str]:
     return _table(["key", "value"], rows)
 
 
+def _instructions(s: Mapping[str, Any]) -> list[str]:
+    if "skipped" in s:
+        return [f"Skipped: {s['skipped']}."]
+    rows = [["the whole session", _num(s.get("session_minstr"), 1)],
+            ["the C loop (physics, sensors, the modules, the radio, the streams)", _num(s.get("c_loop_minstr"), 1)],
+            ["of it, the modules' own code (their steps and the packets they take)", _num(s.get("modules_minstr"), 1)],
+            ["the rest (Python: the commander, the transport, set-up, the log)", _num(s.get("rest_minstr"), 1)]]  # fmt: skip
+    return [f"{s.get('what', '')}: counted, so the same on a loaded machine.", ""] + _table(["", "M instructions"], rows)
+
+
 SECTIONS: dict[str, tuple[str, Callable[[Any], list[str]]]] = {
     "core": ("Core (host C)", _core),
     "clock_sync": ("Clock synchronisation", _clock),
     "simulator": ("Simulator", _simulator),
     "actuators": ("Actuators", _actuators),
     "simulator_speed": ("Simulator speed: the streams in C beside Python", _simulator_speed),
+    "session_instructions": ("Simulator speed in instructions", _instructions),
     "bridge": ("Bridge", _bridge),
     "can_vs_radio": ("Clocks over CAN beside the radio", _can_vs_radio),
     "campaign": ("Campaigns", _campaign),

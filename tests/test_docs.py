@@ -206,6 +206,7 @@ def test_the_bench_tables_render_every_section_of_a_bench_report() -> None:
     speed = report["simulator_speed"]["cases"]["rect6"]
     assert f"| rect6 | C loop | {speed['c']['session_realtime_factor']:.0f}x / {speed['c']['flight_realtime_factor']:.0f}x |" in md
     assert "| 673x (738 ns a step) |" in md  # the modules' own steps' ceiling
+    assert "| the whole session | 427.8 |" in md and "### Simulator speed in instructions" in md
     assert "| `cases[0].p99_us` | 12.500 |" in md
     assert "| 2 | 16 | 0.81 | 14.3 s | 2.33 s | 0 |" in md  # the campaign's second case
     for line in md.splitlines():
