@@ -289,7 +289,7 @@ def metrics(columns: dict[str, np.ndarray], structure: Structure, simulated_s: f
     R_S = quat_to_matrix(np.column_stack([columns[k][m] for k in ("qw", "qx", "qy", "qz")]).T)
     R_ref = quat_to_matrix(np.column_stack([columns[k][m] for k in ("qw_ref", "qx_ref", "qy_ref", "qz_ref")]).T)
     R_S, R_ref = np.moveaxis(R_S, -1, 0), np.moveaxis(R_ref, -1, 0)  # (n, 3, 3)
-    att = _angle_deg(R_S @ structure.R_SF, R_ref)
+    att = _angle_deg((R_S.reshape(-1, 3) @ structure.R_SF).reshape(R_S.shape), R_ref)  # one (3n x 3) product, not n
     thrust = np.column_stack([v[m] for k, v in columns.items() if k.startswith("u")])
     clipped = (thrust <= structure.min_thrust * (1 + 1e-5) + 1e-9) | (thrust >= structure.max_thrust * (1 - 1e-6))
     return {
