@@ -253,3 +253,131 @@ def test_a_cluster_that_flies_nothing_ends_the_campaign(tmp_path: Path, monkeypa
     assert list(starts) == [0], starts
     assert wait_s <= wall < 30, wall
     print(f"a cluster flying nothing (no start heard, a {wait_s:g} s bound): the campaign ended in {wall:.1f} s")
+
+
+# ---- review (reviewsweep): holes in the keep-out and the stall bound ----
+
+
+def _fly_crash_once(marks: Path, stuck: set[int], crash_after_s: float, others_s: float):
+    """As _fly, and the first run that starts crash_after_s or more after run 0 kills its worker process (as a
+    segfault in C would): the worker's nanny starts a new process, at a new address; Dask flies that run again."""
+
+    def fly(run):
+        import os as _os
+        import time as _time
+
+        from hmodquad.sim.campaign_run import code_version as _code
+
+        (marks / f"{run.index}.{_os.getpid()}").touch()
+        zero = [p.stat().st_mtime for p in marks.glob("0.*")]
+        if zero and _time.time() - min(zero) >= crash_after_s and not (marks / "crashed").exists():
+            (marks / "crashed").write_text(str(run.index))
+            _os._exit(1)
+        _time.sleep(3600 if run.index in stuck else others_s)
+        return {"code": _code(), "worker": f"w:{_os.getpid()}", "status": "ok", "error": "", "modes": [],
+                "metrics": {"pos_rmse_m": 0.01 * (run.index + 1)}, "run_wall_s": 0.0}  # fmt: skip
+
+    return fly
+
+
+def test_runs_kept_off_a_stuck_worker_are_not_stranded_when_another_worker_comes_back_at_a_new_address(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """Two workers with nannies; run 0 is stuck, its worker can be neither restarted nor retired, so this client keeps
+    it out (the runs not started go to the other worker only). Then a run kills the other worker's process (once): its
+    nanny starts a new one at a new address. The runs restricted to the old address must still be flown (before the
+    fix they waited on a worker that no longer exists until the stall bound made them lost rows)."""
+    from hmodquad.sim import sweep
+
+    _refuse(monkeypatch, "restart_workers", "retire_workers")
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 15.0)  # before the fix: lost rows after 17 s instead of 122 s
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    with dask_cluster(tmp_path, 2) as address:
+        r, wall = _ends(lambda: sweep.run_campaign(_campaign(20), tmp_path / "cache", scheduler=address, run_timeout_s=LIMIT_S,
+                                                   fly=_fly_crash_once(marks, {0}, LIMIT_S + 1, 0.3)))  # fmt: skip
+        starts = _started(marks)
+        crashed = int((marks / "crashed").read_text())
+    table = r.table
+    assert list(table["status"]) == ["timeout"] + ["ok"] * 19, table[["status", "error"]]
+    assert (r.timed_out, r.lost, r.executed) == (1, 0, 19)
+    assert len(starts[crashed]) == 2, starts  # it killed its worker, and was flown again by the new process
+    print(f"a kept-out worker, then the other's process restarted at a new address: the campaign ended in {wall:.1f} s")
+
+
+def test_start_events_of_another_campaign_on_the_same_scheduler_do_not_hold_the_stall_bound_off(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """The run-started topic is the scheduler's, shared by every client: another campaign flying on the same cluster
+    sends its own start events. A campaign whose own runs are flying nothing (here its start events never reach it,
+    as in the test above) must still end at its bound; before the fix the other campaign's events counted as its
+    news and it waited as long as the other flew."""
+    import distributed
+
+    from hmodquad.sim import sweep
+
+    foreign = "tcp://192.0.2.1:1"  # the other campaign's worker (any address: only the event's words matter)
+    subscribe = distributed.Client.subscribe_topic
+
+    def only_foreign(self, topic, handler):  # this campaign's own start events do not reach it
+        return subscribe(self, topic, lambda event: handler(event) if event[1]["worker"] == foreign else None)
+
+    monkeypatch.setattr(distributed.Client, "subscribe_topic", only_foreign)
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 2.0)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    stop = threading.Event()
+    with dask_cluster(tmp_path, 1) as address:
+
+        def other_campaign() -> None:  # a run of the other campaign starts every 0.3 s
+            with distributed.Client(address, timeout=30) as other:
+                for i in range(1000):
+                    if stop.wait(0.3):
+                        return
+                    other.log_event(sweep.RUN_STARTED_TOPIC, {"key": f"hmodquad-run-{i:064x}", "worker": foreign})
+
+        emitter = threading.Thread(target=other_campaign, daemon=True)
+        emitter.start()
+        try:
+            r, wall = _ends(lambda: sweep.run_campaign(_campaign(3), tmp_path / "cache", scheduler=address,
+                                                       run_timeout_s=LIMIT_S, fly=_fly(marks, {0})), 20.0)  # fmt: skip
+        finally:
+            stop.set()
+            emitter.join(10)
+    assert list(r.table["status"]) == ["lost"] * 3, r.table[["status", "error"]]
+    assert set(r.table["error"]) == {f"lost: no run started or finished for {LIMIT_S + 2:g} s (the longest run limit + 2 s): "
+                                     "the cluster is flying none of the runs left"}, set(r.table["error"])  # fmt: skip
+    print(f"another campaign's start events, this one flying nothing: it ended in {wall:.1f} s")
+
+
+def test_the_next_campaign_on_the_cluster_keeps_out_a_worker_still_stuck_on_a_run_given_up_earlier(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """Run 0 is stuck and its worker can be neither restarted nor retired: the campaign keeps it out and ends, but the
+    worker stays in the cluster, its thread still in run 0, looking free to the scheduler. The next campaign on that
+    cluster (the same runs, and four more) must not hand it runs that never start (before the fix they were lost
+    rows at the stall bound) nor run 0 under the same Dask key (the stuck worker took it as the same task, resumed)."""
+    from hmodquad.sim import sweep
+
+    _refuse(monkeypatch, "restart_workers", "retire_workers")
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 5.0)  # before the fix: lost rows 7 s after the others are flown
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    cache = tmp_path / "cache"
+
+    def fly_first_stuck():  # run 0 is stuck the first time only
+        inner = _fly(marks, set(), 0.3)
+        stuck = _fly(marks, {0}, 0.3)
+        return lambda run: (stuck if run.index == 0 and not any(marks.glob("0.*")) else inner)(run)
+
+    with dask_cluster(tmp_path, 2) as address:
+        first, _ = _ends(lambda: sweep.run_campaign(_campaign(4), cache, scheduler=address, run_timeout_s=LIMIT_S,
+                                                    fly=fly_first_stuck()))  # fmt: skip
+        assert list(first.table["status"]) == ["timeout", "ok", "ok", "ok"], first.table[["status", "error"]]
+        [stuck_worker] = first.retired
+        second, wall = _ends(lambda: sweep.run_campaign(_campaign(8), cache, scheduler=address, run_timeout_s=LIMIT_S,
+                                                        fly=fly_first_stuck()))  # fmt: skip
+        starts = _started(marks)
+    table = second.table
+    assert list(table["status"]) == ["ok"] * 8, table[["status", "error"]]
+    assert (second.cached, second.executed, second.lost) == (3, 5, 0)
+    assert list(second.retired) == [stuck_worker], second.retired
+    assert len(starts[0]) == 2 and all(len(starts[i]) == 1 for i in range(1, 8)), starts
+    print(f"the next campaign beside a worker stuck since the last one: it ended in {wall:.1f} s")
