@@ -37,6 +37,7 @@ import os
 import signal
 import sys
 import time
+import uuid
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -63,6 +64,7 @@ RESTARTED = {  # what Client.restart_workers says, as the timeout row says it
     "timed out": f"its worker did not restart within {RESTART_WAIT_S:g} s and was removed from the cluster",
 }
 RETIRE_WAIT_S = 30.0  # for the scheduler to retire a worker that could not be restarted
+REFRESH_S = 1.0  # once a worker is kept out: how often the client looks at the cluster's workers (to follow a new address)
 # How long the cluster may fly nothing (no run starting or finishing) while runs wait, beyond the longest run
 # limit: a healthy cluster starts or finishes a run at least once per run limit (a run ends by then or is
 # given up), plus a restart; after that every run not finished is lost and the campaign ends.
@@ -153,6 +155,9 @@ class ProgressBar:
             self.stream.flush()
 
 
+_FLYING: dict[str, float] = {}  # on a worker: the runs its threads are flying (Dask key: when it started, monotonic s)
+
+
 def announced(fly: Callable[[RunSpec], dict[str, Any]], run: RunSpec, key: str) -> dict[str, Any]:
     """What a worker runs: say that the run starts (its time limit counts from here), then fly it."""
     from distributed import get_worker
@@ -163,7 +168,19 @@ def announced(fly: Callable[[RunSpec], dict[str, Any]], run: RunSpec, key: str) 
         pass
     else:
         worker.log_event(RUN_STARTED_TOPIC, {"key": key, "worker": worker.address})
-    return fly(run)
+    _FLYING[key] = time.monotonic()
+    try:
+        return fly(run)
+    finally:
+        _FLYING.pop(key, None)
+
+
+def abandoned_runs(dask_worker: Any) -> dict[str, float]:
+    """On a worker (Client.run): the runs its threads are still flying that no client wants any more (Dask's
+    "cancelled": given up at their limit, or their campaign gone), and for how long, s."""
+    now = time.monotonic()
+    tasks = dask_worker.state.tasks
+    return {k: now - t for k, t in list(_FLYING.items()) if k in tasks and tasks[k].state == "cancelled"}
 
 
 @dataclass
@@ -304,6 +321,12 @@ def run_campaign(
             finished = as_completed()
             started: dict[str, tuple[float, str]] = {}  # Dask key: (when the client heard it start, monotonic s; worker)
             tries: Counter[str] = Counter()  # submissions of each run (a run moved off a worker is submitted again)
+            # this invocation's Dask keys: the run's key, a token of this invocation (a run given up by an earlier one may
+            # still be running under its own Dask key on a stuck worker, which would take a new one of that key for it),
+            # and the submission; the run-started topic is the scheduler's, shared with every other client
+            token = uuid.uuid4().hex[:8]
+            ours: set[str] = set()  # every Dask key this invocation submitted: only their start events count
+            where: dict[Any, list[str] | None] = {}  # each future in flight: the workers it is restricted to
             limit = {key: run_timeout_s if run_timeout_s is not None else campaign.timeout_for(run.duration_s)
                      for key, run in todo.items()}  # fmt: skip
             wait_s = max(limit.values()) + WAIT_SLACK_S  # the longest the cluster may fly nothing while runs wait
@@ -312,6 +335,8 @@ def run_campaign(
 
             def heard_start(event: tuple[float, dict[str, str]]) -> None:
                 nonlocal last_news
+                if not isinstance(event[1], dict) or event[1].get("key") not in ours:
+                    return  # another campaign's run (or anything else on the topic): not news of this one
                 last_news = time.monotonic()
                 started[event[1]["key"]] = (last_news, event[1]["worker"])  # a retried run starts again
 
@@ -319,11 +344,32 @@ def run_campaign(
 
             def submit(key: str, run: RunSpec) -> None:
                 tries[key] += 1
-                name = f"hmodquad-run-{key}" + (f"-{tries[key]}" if tries[key] > 1 else "")
-                where = {"workers": allowed, "allow_other_workers": False} if allowed is not None else {}
-                future = client.submit(announced, fly, run, name, key=name, pure=False, **where)
+                name = f"hmodquad-run-{key}-{token}" + (f"-{tries[key]}" if tries[key] > 1 else "")
+                ours.add(name)
+                only = {"workers": allowed, "allow_other_workers": False} if allowed is not None else {}
+                future = client.submit(announced, fly, run, name, key=name, pure=False, **only)
                 futures[future] = key
+                where[future] = allowed
                 finished.add(future)
+
+            def move(future: Any) -> None:
+                """Submit a run in flight again, restricted to the workers allowed now (its old future cancelled)."""
+                key = futures.pop(future)
+                where.pop(future, None)
+                started.pop(future.key, None)
+                future.cancel()
+                submit(key, todo[key])
+
+            def move_waiting(present: set[str]) -> None:
+                """Runs that may be waiting where they will never start: not started (as far as this client heard) and
+                restricted to other workers than those allowed now (or to none), or heard starting on a worker that has
+                left since (Dask flies them again, anywhere)."""
+                for future in list(futures):
+                    heard = started.get(future.key)
+                    if future.done():
+                        continue  # its result (or error) is in: read it
+                    if (heard is None and where.get(future) != allowed) or (heard is not None and heard[1] not in present):
+                        move(future)
 
             def submit_next() -> None:
                 for key, run in pending:
@@ -358,6 +404,7 @@ def run_campaign(
                     future.cancel()
                 left = [*futures.values(), *(key for key, _ in pending)]
                 futures.clear()
+                where.clear()
                 for key in left:
                     record(key, {"status": "lost", "error": f"lost: {reason}", "metrics": {}, "modes": []}, more=False)
 
@@ -392,14 +439,39 @@ def run_campaign(
                 others = sorted(present - set(retired))
                 if not others:
                     abandon(f"no worker left to fly it: {fate}")
-                elif refused is not None and worker in present:
-                    allowed = others
-                    for future, key in list(futures.items()):
-                        if future.key not in started:  # not started, as far as this client heard: maybe queued on it
-                            del futures[future]
-                            future.cancel()
-                            submit(key, todo[key])
+                elif allowed is not None or (refused is not None and worker in present):
+                    allowed = others  # followed as workers leave and join (refresh_allowed)
+                    move_waiting(present)
                 return f"its {fate}"
+
+            def refresh_allowed() -> None:
+                """Once a worker is kept out, the runs go to the others by address; a worker restarted by its nanny (its
+                run given up, a crash) comes back at a new address, one may leave, one may join: follow them."""
+                nonlocal allowed, next_refresh
+                if allowed is None or time.monotonic() < next_refresh:
+                    return
+                next_refresh = time.monotonic() + REFRESH_S
+                present = cluster_workers()
+                others = sorted(present - set(retired))
+                if others:  # else nobody to move them to: they wait (for a worker to come back, or the stall bound)
+                    allowed = others
+                    move_waiting(present)
+
+            def stop(worker: str) -> str:
+                """Restart a worker whose thread is in a run nobody wants (the only way to stop it), else keep it out."""
+                try:
+                    status = client.restart_workers([worker], timeout=RESTART_WAIT_S, raise_for_error=False).get(worker)
+                except Exception as e:  # noqa: BLE001 - a scheduler that refuses, no nanny, a connection lost
+                    return keep_out(worker, f"{type(e).__name__}: {e}")
+                return RESTARTED[status] if status in RESTARTED else keep_out(worker, f"restarting it answered {status!r}")
+
+            def flown_again_elsewhere(name: str, worker: str) -> bool:
+                """Is a run heard starting on `worker` no longer processing there? Its worker died (or left) and Dask
+                flies it again: the start heard says nothing about the new try (which starts anew, or waits)."""
+                try:
+                    return name not in client.processing().get(worker, ())
+                except Exception:  # noqa: BLE001 - a scheduler that does not answer: as if it were still there
+                    return False
 
             def give_up_late_runs() -> None:
                 """A run past its limit: a timeout row, and its worker restarted (the only way to stop it)."""
@@ -408,15 +480,17 @@ def run_campaign(
                     heard = started.get(future.key)
                     if future not in futures or heard is None or now - heard[0] <= limit[key]:
                         continue
+                    if flown_again_elsewhere(future.key, heard[1]):
+                        if allowed is not None:
+                            move(future)  # it may be waiting on the worker kept out
+                        else:
+                            del started[future.key]
+                        continue
                     del futures[future]
+                    where.pop(future, None)
                     future.cancel()
                     worker = heard[1]
-                    try:
-                        status = client.restart_workers([worker], timeout=RESTART_WAIT_S, raise_for_error=False).get(worker)
-                    except Exception as e:  # noqa: BLE001 - a scheduler that refuses, no nanny, a connection lost
-                        how = keep_out(worker, f"{type(e).__name__}: {e}")
-                    else:
-                        how = RESTARTED[status] if status in RESTARTED else keep_out(worker, f"restarting it answered {status!r}")
+                    how = stop(worker)
                     record(key, {"status": "timeout", "metrics": {}, "modes": [], "worker": worker, "run_wall_s": now - heard[0],
                                  "error": f"timeout: no result within the run's limit of {limit[key]:g} s of wall clock; {how}"})  # fmt: skip
 
@@ -428,10 +502,25 @@ def run_campaign(
                         "the cluster is flying none of the runs left")  # fmt: skip
                 return True
 
-            for _ in range(max(IN_FLIGHT_MIN, IN_FLIGHT_PER_WORKER * n_workers)):
-                submit_next()
+            def stop_stuck_workers() -> None:
+                """A worker still flying a run given up earlier (by a campaign that could not restart it), for longer than
+                any run of this campaign may take, is stuck: it would take runs and never start them. Restart it, else
+                keep it out, as a worker whose run passed its limit."""
+                try:
+                    abandoned = client.run(abandoned_runs)
+                except Exception:  # noqa: BLE001 - a worker that cannot say (other hmodquad code): left to the stall bound
+                    return
+                for worker, runs in sorted(abandoned.items()):
+                    if isinstance(runs, dict) and runs and max(runs.values()) > max(limit.values()):
+                        stop(worker)
+
+            next_refresh = 0.0
             try:
+                stop_stuck_workers()
+                for _ in range(max(IN_FLIGHT_MIN, IN_FLIGHT_PER_WORKER * n_workers)):
+                    submit_next()
                 while futures:
+                    refresh_allowed()
                     ready = finished.next_batch(block=False)
                     if not ready:
                         give_up_late_runs()
@@ -443,6 +532,7 @@ def run_campaign(
                         key = futures.pop(future, None)
                         if key is None:  # a run given up at its limit, or moved to another worker, cancelled since
                             continue
+                        where.pop(future, None)
                         try:
                             result = future.result()
                         except Exception as e:  # noqa: BLE001 - a worker that died, a cancelled task

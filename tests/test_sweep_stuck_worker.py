@@ -372,12 +372,16 @@ def test_the_next_campaign_on_the_cluster_keeps_out_a_worker_still_stuck_on_a_ru
                                                     fly=fly_first_stuck()))  # fmt: skip
         assert list(first.table["status"]) == ["timeout", "ok", "ok", "ok"], first.table[["status", "error"]]
         [stuck_worker] = first.retired
+        entries = {p: p.stat().st_mtime_ns for p in cache.glob("*/*.json")}
+        assert len(entries) == 3
         second, wall = _ends(lambda: sweep.run_campaign(_campaign(8), cache, scheduler=address, run_timeout_s=LIMIT_S,
                                                         fly=fly_first_stuck()))  # fmt: skip
         starts = _started(marks)
     table = second.table
     assert list(table["status"]) == ["ok"] * 8, table[["status", "error"]]
     assert (second.cached, second.executed, second.lost) == (3, 5, 0)
+    after = {p: p.stat().st_mtime_ns for p in cache.glob("*/*.json")}
+    assert len(after) == 8 and all(after[p] == t for p, t in entries.items())  # the earlier entries not written again
     assert list(second.retired) == [stuck_worker], second.retired
     assert len(starts[0]) == 2 and all(len(starts[i]) == 1 for i in range(1, 8)), starts
     print(f"the next campaign beside a worker stuck since the last one: it ended in {wall:.1f} s")
