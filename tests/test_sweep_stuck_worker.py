@@ -385,3 +385,45 @@ def test_the_next_campaign_on_the_cluster_keeps_out_a_worker_still_stuck_on_a_ru
     assert list(second.retired) == [stuck_worker], second.retired
     assert len(starts[0]) == 2 and all(len(starts[i]) == 1 for i in range(1, 8)), starts
     print(f"the next campaign beside a worker stuck since the last one: it ended in {wall:.1f} s")
+
+
+@pytest.mark.parametrize("deaf", ["after", "before"])
+def test_a_client_that_was_not_listening_reads_the_results_before_giving_anything_up(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, deaf: str) -> None:  # fmt: skip
+    """The client's own clock runs on while it cannot hear (the process stopped with Ctrl-Z, or starved): back, it must
+    not take its stale view for the cluster's. Here its IO thread is held for 3 s as it hears the first run start,
+    while the cluster flies every run (0.3 s each). Held "after" that start is heard, that run looks past its 1 s limit
+    (before the fix it was given up: a timeout row, its worker restarted); held "before", nothing looks started or
+    finished for longer than the bound (1 s + 1 s: every run was a lost row). Every run finished: every row is ok."""
+    import distributed
+
+    from hmodquad.sim import sweep
+
+    subscribe = distributed.Client.subscribe_topic
+    held = threading.Event()
+
+    def deaf_after_the_first(self, topic, handler):
+        def hear(event):
+            if deaf == "after":
+                handler(event)
+            if not held.is_set():
+                held.set()
+                time.sleep(3.0)  # the client's IO thread: no event, no result reaches it meanwhile
+            if deaf == "before":
+                handler(event)
+
+        return subscribe(self, topic, hear)
+
+    monkeypatch.setattr(distributed.Client, "subscribe_topic", deaf_after_the_first)
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 1.0)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    with dask_cluster(tmp_path, 2) as address:
+        r, wall = _ends(lambda: sweep.run_campaign(_campaign(6), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
+                                                   fly=_fly(marks, set(), 0.3)))  # fmt: skip
+        starts = _started(marks)
+    assert held.is_set()
+    assert list(r.table["status"]) == ["ok"] * 6, r.table[["status", "error"]]
+    assert (r.executed, r.timed_out, r.lost) == (6, 0, 0)
+    assert all(len(pids) == 1 for pids in starts.values()), starts  # none flown twice
+    print(f"a client deaf for 3 s while the cluster flew: the campaign ended in {wall:.1f} s")
