@@ -404,9 +404,12 @@ def test_a_campaign_runs_on_a_separately_started_scheduler(tmp_path: Path, capsy
                               stdout=subprocess.DEVNULL, stderr=(logs / "scheduler.log").open("w"))]  # fmt: skip
     try:
         deadline = time.monotonic() + 60
-        while not scheduler_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        address = json.loads(scheduler_file.read_text())["address"]
+        address = ""
+        while not address and time.monotonic() < deadline:  # the scheduler writes the file: it may be there, empty
+            try:
+                address = json.loads(scheduler_file.read_text())["address"]
+            except (OSError, ValueError, KeyError):
+                time.sleep(0.1)
         assert address.startswith("tcp://127.0.0.1:")
         procs.append(subprocess.Popen([str(VENV_BIN / "dask"), "worker", "--host", "127.0.0.1", "--nworkers", "1",
                                        "--nthreads", "1", *common], stdout=subprocess.DEVNULL,

@@ -66,9 +66,13 @@ def dask_cluster(tmp_path: Path, workers: int, nanny: bool = True) -> Iterator[s
     seen: set[int] = set()
     try:
         deadline = time.monotonic() + 60
-        while not scheduler_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        address = json.loads(scheduler_file.read_text())["address"]
+        address = None
+        while address is None and time.monotonic() < deadline:  # the scheduler writes the file: it may be there, empty
+            try:
+                address = json.loads(scheduler_file.read_text())["address"]
+            except (OSError, ValueError, KeyError):
+                time.sleep(0.05)
+        assert address, f"the scheduler wrote no address within 60 s: {scheduler_file}"
         from distributed import Client
 
         with Client(address, timeout=30) as c:
