@@ -465,13 +465,26 @@ def run_campaign(
                     return keep_out(worker, f"{type(e).__name__}: {e}")
                 return RESTARTED[status] if status in RESTARTED else keep_out(worker, f"restarting it answered {status!r}")
 
-            def flown_again_elsewhere(name: str, worker: str) -> bool:
-                """Is a run heard starting on `worker` no longer processing there? Its worker died (or left) and Dask
-                flies it again: the start heard says nothing about the new try (which starts anew, or waits)."""
+            def finished_there(candidates: list[Any]) -> bool:
+                """Has the cluster finished any of these runs, their results not yet heard here? (This client's view may
+                be stale: its process stopped (Ctrl-Z) or starved while its clock ran on.) Asked of the scheduler."""
+                if any(f.done() for f in candidates):
+                    return True
                 try:
-                    return name not in client.processing().get(worker, ())
-                except Exception:  # noqa: BLE001 - a scheduler that does not answer: as if it were still there
+                    return any(client.who_has(candidates).values())
+                except Exception:  # noqa: BLE001 - a scheduler that does not answer: nothing known to be finished
                     return False
+
+            def whereabouts(future: Any, worker: str) -> str:
+                """A run past its limit as this client heard it: "flying" on `worker` still (the scheduler says so),
+                "finished" (its result on its way here), or "again" (its worker died or left and Dask flies it again:
+                the start heard says nothing about the new try, which starts anew or waits)."""
+                try:
+                    if future.key in client.processing().get(worker, ()):
+                        return "flying"
+                except Exception:  # noqa: BLE001 - a scheduler that does not answer: as if it were still there
+                    return "flying"
+                return "finished" if finished_there([future]) else "again"
 
             def give_up_late_runs() -> None:
                 """A run past its limit: a timeout row, and its worker restarted (the only way to stop it)."""
@@ -480,7 +493,10 @@ def run_campaign(
                     heard = started.get(future.key)
                     if future not in futures or heard is None or now - heard[0] <= limit[key]:
                         continue
-                    if flown_again_elsewhere(future.key, heard[1]):
+                    fate = "finished" if future.done() else whereabouts(future, heard[1])
+                    if fate == "finished":
+                        continue  # read with the next results
+                    if fate == "again":
                         if allowed is not None:
                             move(future)  # it may be waiting on the worker kept out
                         else:
@@ -496,7 +512,11 @@ def run_campaign(
 
             def cluster_stalled() -> bool:
                 """Runs wait and none has started or finished for wait_s: the cluster flies none of them."""
+                nonlocal last_news
                 if not futures or time.monotonic() - last_news <= wait_s:
+                    return False
+                if finished_there(list(futures)):  # results this client has not heard yet: news after all
+                    last_news = time.monotonic()
                     return False
                 abandon(f"no run started or finished for {wait_s:g} s (the longest run limit + {WAIT_SLACK_S:g} s): "
                         "the cluster is flying none of the runs left")  # fmt: skip
@@ -519,6 +539,7 @@ def run_campaign(
                 stop_stuck_workers()
                 for _ in range(max(IN_FLIGHT_MIN, IN_FLIGHT_PER_WORKER * n_workers)):
                     submit_next()
+                last_news = time.monotonic()  # the stall bound counts from the first submission (not the restarts above)
                 while futures:
                     refresh_allowed()
                     ready = finished.next_batch(block=False)
