@@ -165,16 +165,27 @@ def test_a_worker_that_cannot_be_restarted_gets_no_more_runs_and_the_others_fly_
     each, so when run 0 is given up at 2 s runs are still queued, and the scheduler, seeing that worker's thread
     free, hands it more (before the fix they never started: the campaign never ended). The worker is retired (or,
     the scheduler refusing that too, kept out by this client: the runs not started are submitted again to the
-    other worker only); every other run is flown by the other worker; the campaign ends."""
+    other worker only); every other run is flown by the other worker; the campaign ends.
+
+    Refused, the stuck worker stays in the cluster, its thread still in run 0 and free to the scheduler's eyes: the
+    next campaign there (the same runs and four more) keeps it out before submitting anything (review: it was handed
+    runs that never started, lost rows at the stall bound, and run 0 under its old Dask key, which the stuck worker
+    took for the cancelled task it still runs)."""
     from hmodquad.sim.sweep import run_campaign
 
     _refuse(monkeypatch, "restart_workers", *(["retire_workers"] if retire == "refused" else []))
     marks = tmp_path / "marks"
     marks.mkdir()
+    cache = tmp_path / "cache"
     with dask_cluster(tmp_path, 2) as address:
-        r, wall = _ends(lambda: run_campaign(_campaign(8), tmp_path / "cache", scheduler=address, run_timeout_s=LIMIT_S,
+        r, wall = _ends(lambda: run_campaign(_campaign(8), cache, scheduler=address, run_timeout_s=LIMIT_S,
                                              fly=_fly(marks, {0}, 0.5)))  # fmt: skip
         starts = _started(marks)
+        entries = {p: p.stat().st_mtime_ns for p in cache.glob("*/*.json")}
+        if retire == "refused":
+            nxt, nxt_wall = _ends(lambda: run_campaign(_campaign(12), cache, scheduler=address, run_timeout_s=LIMIT_S,
+                                                       fly=_fly(marks, set(), 0.3)))  # fmt: skip
+            nxt_starts = _started(marks)
     table = r.table
     assert list(table["status"]) == ["timeout"] + ["ok"] * 7, table[["status", "error"]]
     assert (r.timed_out, r.lost, r.executed, r.failed) == (1, 0, 7, 1)
@@ -187,9 +198,18 @@ def test_a_worker_that_cannot_be_restarted_gets_no_more_runs_and_the_others_fly_
             "nor retired (RuntimeError: the scheduler refuses): this campaign gives it no more runs")  # fmt: skip
     assert table["error"][0] == (f"timeout: no result within the run's limit of {LIMIT_S:g} s of wall clock; its worker {worker} "
                                  f"could not be restarted (RuntimeError: the scheduler refuses) {fate}"), table["error"][0]  # fmt: skip
-    assert len(list((tmp_path / "cache").glob("*/*.json"))) == 7  # the timed-out run is not cached
+    assert len(entries) == 7  # the timed-out run is not cached
     assert wall < 30, wall
     print(f"2 workers, restart refused, retire {retire}: the campaign ended in {wall:.1f} s")
+    if retire == "accepted":
+        return
+    assert list(nxt.table["status"]) == ["ok"] * 12, nxt.table[["status", "error"]]
+    assert (nxt.cached, nxt.executed, nxt.lost, nxt.timed_out) == (7, 5, 0, 0)
+    assert nxt.retired == {worker: "RuntimeError: the scheduler refuses"}, nxt.retired  # its restart refused again
+    assert nxt_starts[0] - {stuck_pid} and all(stuck_pid not in nxt_starts[i] for i in range(1, 12)), nxt_starts
+    after = {p: p.stat().st_mtime_ns for p in cache.glob("*/*.json")}
+    assert len(after) == 12 and all(after[p] == t for p, t in entries.items())  # the cached entries not written again
+    print(f"the next campaign beside that stuck worker: it ended in {nxt_wall:.1f} s")
 
 
 def test_with_no_worker_left_every_run_not_finished_is_a_lost_row_and_the_campaign_ends(
@@ -233,21 +253,45 @@ def test_with_no_worker_left_every_run_not_finished_is_a_lost_row_and_the_campai
 
 
 def test_a_cluster_that_flies_nothing_ends_the_campaign(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Whatever the cause, no run waits for ever: here the client never hears a run start (the events do not reach
-    it), so no run limit applies and run 0 holds the only worker; once no run has started or finished for the
-    longest limit + WAIT_SLACK_S, every run not finished is a lost row saying so, and the campaign ends."""
+    """Whatever the cause, no run waits for ever: here the client never hears its runs start (their events do not
+    reach it), so no run limit applies and run 0 holds the only worker; once no run has started or finished for the
+    longest limit + WAIT_SLACK_S, every run not finished is a lost row saying so, and the campaign ends.
+
+    Meanwhile another campaign on the same scheduler starts a run every 0.3 s: the run-started topic is the
+    scheduler's, and its events reach this client too; they are not news of this campaign (review: they held its
+    bound off, the campaign still running after 20 s)."""
     import distributed
 
     from hmodquad.sim import sweep
 
-    monkeypatch.setattr(distributed.Client, "subscribe_topic", lambda self, topic, handler: None)
-    monkeypatch.setattr(distributed.Client, "unsubscribe_topic", lambda self, topic: None)
+    foreign = "tcp://192.0.2.1:1"  # the other campaign's worker (any address: only the event's words matter)
+    subscribe = distributed.Client.subscribe_topic
+
+    def only_foreign(self, topic, handler):  # this campaign's own start events do not reach it
+        return subscribe(self, topic, lambda event: handler(event) if event[1]["worker"] == foreign else None)
+
+    monkeypatch.setattr(distributed.Client, "subscribe_topic", only_foreign)
     monkeypatch.setattr(sweep, "WAIT_SLACK_S", 2.0)
     marks = tmp_path / "marks"
     marks.mkdir()
+    stop = threading.Event()
     with dask_cluster(tmp_path, 1) as address:
-        r, wall = _ends(lambda: sweep.run_campaign(_campaign(3), tmp_path / "cache", scheduler=address,
-                                                   run_timeout_s=LIMIT_S, fly=_fly(marks, {0})))  # fmt: skip
+
+        def other_campaign() -> None:
+            with distributed.Client(address, timeout=30) as other:
+                for i in range(1000):
+                    if stop.wait(0.3):
+                        return
+                    other.log_event(sweep.RUN_STARTED_TOPIC, {"key": f"hmodquad-run-{i:064x}", "worker": foreign})
+
+        emitter = threading.Thread(target=other_campaign, daemon=True)
+        emitter.start()
+        try:
+            r, wall = _ends(lambda: sweep.run_campaign(_campaign(3), tmp_path / "cache", scheduler=address,
+                                                       run_timeout_s=LIMIT_S, fly=_fly(marks, {0})), 20.0)  # fmt: skip
+        finally:
+            stop.set()
+            emitter.join(10)
         starts = _started(marks)
     assert list(r.table["status"]) == ["lost"] * 3, r.table[["status", "error"]]
     wait_s = LIMIT_S + 2.0
@@ -293,112 +337,29 @@ def test_runs_kept_off_a_stuck_worker_are_not_stranded_when_another_worker_comes
     from hmodquad.sim import sweep
 
     _refuse(monkeypatch, "restart_workers", "retire_workers")
-    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 15.0)  # before the fix: lost rows after 17 s instead of 122 s
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 15.0)  # before the fix: lost rows after 16 s instead of 121 s
     marks = tmp_path / "marks"
     marks.mkdir()
-    with dask_cluster(tmp_path, 2) as address:
-        r, wall = _ends(lambda: sweep.run_campaign(_campaign(20), tmp_path / "cache", scheduler=address, run_timeout_s=LIMIT_S,
-                                                   fly=_fly_crash_once(marks, {0}, LIMIT_S + 1, 0.3)))  # fmt: skip
+    with dask_cluster(tmp_path, 2) as address:  # run 0 given up at 1 s, the crash 0.5 s later, runs of 0.2 s
+        r, wall = _ends(lambda: sweep.run_campaign(_campaign(14), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
+                                                   fly=_fly_crash_once(marks, {0}, 1.5, 0.2)))  # fmt: skip
         starts = _started(marks)
         crashed = int((marks / "crashed").read_text())
     table = r.table
-    assert list(table["status"]) == ["timeout"] + ["ok"] * 19, table[["status", "error"]]
-    assert (r.timed_out, r.lost, r.executed) == (1, 0, 19)
+    assert list(table["status"]) == ["timeout"] + ["ok"] * 13, table[["status", "error"]]
+    assert (r.timed_out, r.lost, r.executed) == (1, 0, 13)
     assert len(starts[crashed]) == 2, starts  # it killed its worker, and was flown again by the new process
     print(f"a kept-out worker, then the other's process restarted at a new address: the campaign ended in {wall:.1f} s")
-
-
-def test_start_events_of_another_campaign_on_the_same_scheduler_do_not_hold_the_stall_bound_off(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
-    """The run-started topic is the scheduler's, shared by every client: another campaign flying on the same cluster
-    sends its own start events. A campaign whose own runs are flying nothing (here its start events never reach it,
-    as in the test above) must still end at its bound; before the fix the other campaign's events counted as its
-    news and it waited as long as the other flew."""
-    import distributed
-
-    from hmodquad.sim import sweep
-
-    foreign = "tcp://192.0.2.1:1"  # the other campaign's worker (any address: only the event's words matter)
-    subscribe = distributed.Client.subscribe_topic
-
-    def only_foreign(self, topic, handler):  # this campaign's own start events do not reach it
-        return subscribe(self, topic, lambda event: handler(event) if event[1]["worker"] == foreign else None)
-
-    monkeypatch.setattr(distributed.Client, "subscribe_topic", only_foreign)
-    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 2.0)
-    marks = tmp_path / "marks"
-    marks.mkdir()
-    stop = threading.Event()
-    with dask_cluster(tmp_path, 1) as address:
-
-        def other_campaign() -> None:  # a run of the other campaign starts every 0.3 s
-            with distributed.Client(address, timeout=30) as other:
-                for i in range(1000):
-                    if stop.wait(0.3):
-                        return
-                    other.log_event(sweep.RUN_STARTED_TOPIC, {"key": f"hmodquad-run-{i:064x}", "worker": foreign})
-
-        emitter = threading.Thread(target=other_campaign, daemon=True)
-        emitter.start()
-        try:
-            r, wall = _ends(lambda: sweep.run_campaign(_campaign(3), tmp_path / "cache", scheduler=address,
-                                                       run_timeout_s=LIMIT_S, fly=_fly(marks, {0})), 20.0)  # fmt: skip
-        finally:
-            stop.set()
-            emitter.join(10)
-    assert list(r.table["status"]) == ["lost"] * 3, r.table[["status", "error"]]
-    assert set(r.table["error"]) == {f"lost: no run started or finished for {LIMIT_S + 2:g} s (the longest run limit + 2 s): "
-                                     "the cluster is flying none of the runs left"}, set(r.table["error"])  # fmt: skip
-    print(f"another campaign's start events, this one flying nothing: it ended in {wall:.1f} s")
-
-
-def test_the_next_campaign_on_the_cluster_keeps_out_a_worker_still_stuck_on_a_run_given_up_earlier(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
-    """Run 0 is stuck and its worker can be neither restarted nor retired: the campaign keeps it out and ends, but the
-    worker stays in the cluster, its thread still in run 0, looking free to the scheduler. The next campaign on that
-    cluster (the same runs, and four more) must not hand it runs that never start (before the fix they were lost
-    rows at the stall bound) nor run 0 under the same Dask key (the stuck worker took it as the same task, resumed)."""
-    from hmodquad.sim import sweep
-
-    _refuse(monkeypatch, "restart_workers", "retire_workers")
-    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 5.0)  # before the fix: lost rows 7 s after the others are flown
-    marks = tmp_path / "marks"
-    marks.mkdir()
-    cache = tmp_path / "cache"
-
-    def fly_first_stuck():  # run 0 is stuck the first time only
-        inner = _fly(marks, set(), 0.3)
-        stuck = _fly(marks, {0}, 0.3)
-        return lambda run: (stuck if run.index == 0 and not any(marks.glob("0.*")) else inner)(run)
-
-    with dask_cluster(tmp_path, 2) as address:
-        first, _ = _ends(lambda: sweep.run_campaign(_campaign(4), cache, scheduler=address, run_timeout_s=LIMIT_S,
-                                                    fly=fly_first_stuck()))  # fmt: skip
-        assert list(first.table["status"]) == ["timeout", "ok", "ok", "ok"], first.table[["status", "error"]]
-        [stuck_worker] = first.retired
-        entries = {p: p.stat().st_mtime_ns for p in cache.glob("*/*.json")}
-        assert len(entries) == 3
-        second, wall = _ends(lambda: sweep.run_campaign(_campaign(8), cache, scheduler=address, run_timeout_s=LIMIT_S,
-                                                        fly=fly_first_stuck()))  # fmt: skip
-        starts = _started(marks)
-    table = second.table
-    assert list(table["status"]) == ["ok"] * 8, table[["status", "error"]]
-    assert (second.cached, second.executed, second.lost) == (3, 5, 0)
-    after = {p: p.stat().st_mtime_ns for p in cache.glob("*/*.json")}
-    assert len(after) == 8 and all(after[p] == t for p, t in entries.items())  # the earlier entries not written again
-    assert list(second.retired) == [stuck_worker], second.retired
-    assert len(starts[0]) == 2 and all(len(starts[i]) == 1 for i in range(1, 8)), starts
-    print(f"the next campaign beside a worker stuck since the last one: it ended in {wall:.1f} s")
 
 
 @pytest.mark.parametrize("deaf", ["after", "before"])
 def test_a_client_that_was_not_listening_reads_the_results_before_giving_anything_up(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, deaf: str) -> None:  # fmt: skip
     """The client's own clock runs on while it cannot hear (the process stopped with Ctrl-Z, or starved): back, it must
-    not take its stale view for the cluster's. Here its IO thread is held for 3 s as it hears the first run start,
+    not take its stale view for the cluster's. Here its IO thread is held for 2.5 s as it hears the first run start,
     while the cluster flies every run (0.3 s each). Held "after" that start is heard, that run looks past its 1 s limit
     (before the fix it was given up: a timeout row, its worker restarted); held "before", nothing looks started or
-    finished for longer than the bound (1 s + 1 s: every run was a lost row). Every run finished: every row is ok."""
+    finished for longer than the bound (1 s + 0.5 s: every run was a lost row). Every run finished: every row is ok."""
     import distributed
 
     from hmodquad.sim import sweep
@@ -412,22 +373,22 @@ def test_a_client_that_was_not_listening_reads_the_results_before_giving_anythin
                 handler(event)
             if not held.is_set():
                 held.set()
-                time.sleep(3.0)  # the client's IO thread: no event, no result reaches it meanwhile
+                time.sleep(2.5)  # the client's IO thread: no event, no result reaches it meanwhile
             if deaf == "before":
                 handler(event)
 
         return subscribe(self, topic, hear)
 
     monkeypatch.setattr(distributed.Client, "subscribe_topic", deaf_after_the_first)
-    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 1.0)
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 0.5)
     marks = tmp_path / "marks"
     marks.mkdir()
-    with dask_cluster(tmp_path, 2) as address:
-        r, wall = _ends(lambda: sweep.run_campaign(_campaign(6), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
+    with dask_cluster(tmp_path, 1) as address:
+        r, wall = _ends(lambda: sweep.run_campaign(_campaign(4), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
                                                    fly=_fly(marks, set(), 0.3)))  # fmt: skip
         starts = _started(marks)
     assert held.is_set()
-    assert list(r.table["status"]) == ["ok"] * 6, r.table[["status", "error"]]
-    assert (r.executed, r.timed_out, r.lost) == (6, 0, 0)
-    assert all(len(pids) == 1 for pids in starts.values()), starts  # none flown twice
-    print(f"a client deaf for 3 s while the cluster flew: the campaign ended in {wall:.1f} s")
+    assert list(r.table["status"]) == ["ok"] * 4, r.table[["status", "error"]]
+    assert (r.executed, r.timed_out, r.lost) == (4, 0, 0)
+    assert sorted(starts) == [0, 1, 2, 3] and all(len(pids) == 1 for pids in starts.values()), starts  # each flown once
+    print(f"a client deaf for 2.5 s (held {deaf} the first start) while the cluster flew: the campaign ended in {wall:.1f} s")
