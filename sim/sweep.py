@@ -22,10 +22,14 @@ less loaded machine it may finish), and the campaign goes on.
 A worker that cannot be restarted (a scheduler that refuses, no nanny, a nanny that cannot start a process)
 still holds the stuck thread: it is retired from the cluster (``Client.retire_workers``: the scheduler gives
 it no more runs and sends the runs queued on it to the other workers) or, if the scheduler keeps it, given no
-more runs by this client (the runs not started are submitted again restricted to the other workers). With no
-worker left, every run not finished is a ``lost`` row naming the worker and why, and the campaign ends.
+more runs by this client (the runs not started are submitted again restricted to the other workers, a restriction
+that follows the workers as they come and go: a worker restarted by its nanny is back at a new address). With no
+worker left, every run not finished is a ``lost`` row naming the worker and why, and the campaign ends. The next
+campaign restarts, retires or keeps out a worker still stuck in a run given up earlier before it submits anything.
 Whatever the cause, a campaign ends: when no run has started or finished for the longest run limit plus
-``WAIT_SLACK_S``, the cluster is flying none of them, and every run not finished is a ``lost`` row.
+``WAIT_SLACK_S``, the cluster is flying none of them, and every run not finished is a ``lost`` row. Only this
+invocation's start events count, and nothing is given up on the client's view alone (stale after it could not
+listen): the scheduler is asked first.
 """
 
 from __future__ import annotations
