@@ -66,9 +66,13 @@ def dask_cluster(tmp_path: Path, workers: int, nanny: bool = True) -> Iterator[s
     seen: set[int] = set()
     try:
         deadline = time.monotonic() + 60
-        while not scheduler_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        address = json.loads(scheduler_file.read_text())["address"]
+        address = None
+        while address is None and time.monotonic() < deadline:  # the scheduler writes the file: it may be there, empty
+            try:
+                address = json.loads(scheduler_file.read_text())["address"]
+            except (OSError, ValueError, KeyError):
+                time.sleep(0.05)
+        assert address, f"the scheduler wrote no address within 60 s: {scheduler_file}"
         from distributed import Client
 
         with Client(address, timeout=30) as c:
@@ -161,16 +165,27 @@ def test_a_worker_that_cannot_be_restarted_gets_no_more_runs_and_the_others_fly_
     each, so when run 0 is given up at 2 s runs are still queued, and the scheduler, seeing that worker's thread
     free, hands it more (before the fix they never started: the campaign never ended). The worker is retired (or,
     the scheduler refusing that too, kept out by this client: the runs not started are submitted again to the
-    other worker only); every other run is flown by the other worker; the campaign ends."""
+    other worker only); every other run is flown by the other worker; the campaign ends.
+
+    Refused, the stuck worker stays in the cluster, its thread still in run 0 and free to the scheduler's eyes: the
+    next campaign there (the same runs and four more) keeps it out before submitting anything (review: it was handed
+    runs that never started, lost rows at the stall bound, and run 0 under its old Dask key, which the stuck worker
+    took for the cancelled task it still runs)."""
     from hmodquad.sim.sweep import run_campaign
 
     _refuse(monkeypatch, "restart_workers", *(["retire_workers"] if retire == "refused" else []))
     marks = tmp_path / "marks"
     marks.mkdir()
+    cache = tmp_path / "cache"
     with dask_cluster(tmp_path, 2) as address:
-        r, wall = _ends(lambda: run_campaign(_campaign(8), tmp_path / "cache", scheduler=address, run_timeout_s=LIMIT_S,
+        r, wall = _ends(lambda: run_campaign(_campaign(8), cache, scheduler=address, run_timeout_s=LIMIT_S,
                                              fly=_fly(marks, {0}, 0.5)))  # fmt: skip
         starts = _started(marks)
+        entries = {p: p.stat().st_mtime_ns for p in cache.glob("*/*.json")}
+        if retire == "refused":
+            nxt, nxt_wall = _ends(lambda: run_campaign(_campaign(12), cache, scheduler=address, run_timeout_s=LIMIT_S,
+                                                       fly=_fly(marks, set(), 0.3)))  # fmt: skip
+            nxt_starts = _started(marks)
     table = r.table
     assert list(table["status"]) == ["timeout"] + ["ok"] * 7, table[["status", "error"]]
     assert (r.timed_out, r.lost, r.executed, r.failed) == (1, 0, 7, 1)
@@ -183,9 +198,18 @@ def test_a_worker_that_cannot_be_restarted_gets_no_more_runs_and_the_others_fly_
             "nor retired (RuntimeError: the scheduler refuses): this campaign gives it no more runs")  # fmt: skip
     assert table["error"][0] == (f"timeout: no result within the run's limit of {LIMIT_S:g} s of wall clock; its worker {worker} "
                                  f"could not be restarted (RuntimeError: the scheduler refuses) {fate}"), table["error"][0]  # fmt: skip
-    assert len(list((tmp_path / "cache").glob("*/*.json"))) == 7  # the timed-out run is not cached
+    assert len(entries) == 7  # the timed-out run is not cached
     assert wall < 30, wall
     print(f"2 workers, restart refused, retire {retire}: the campaign ended in {wall:.1f} s")
+    if retire == "accepted":
+        return
+    assert list(nxt.table["status"]) == ["ok"] * 12, nxt.table[["status", "error"]]
+    assert (nxt.cached, nxt.executed, nxt.lost, nxt.timed_out) == (7, 5, 0, 0)
+    assert nxt.retired == {worker: "RuntimeError: the scheduler refuses"}, nxt.retired  # its restart refused again
+    assert nxt_starts[0] - {stuck_pid} and all(stuck_pid not in nxt_starts[i] for i in range(1, 12)), nxt_starts
+    after = {p: p.stat().st_mtime_ns for p in cache.glob("*/*.json")}
+    assert len(after) == 12 and all(after[p] == t for p, t in entries.items())  # the cached entries not written again
+    print(f"the next campaign beside that stuck worker: it ended in {nxt_wall:.1f} s")
 
 
 def test_with_no_worker_left_every_run_not_finished_is_a_lost_row_and_the_campaign_ends(
@@ -229,21 +253,45 @@ def test_with_no_worker_left_every_run_not_finished_is_a_lost_row_and_the_campai
 
 
 def test_a_cluster_that_flies_nothing_ends_the_campaign(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Whatever the cause, no run waits for ever: here the client never hears a run start (the events do not reach
-    it), so no run limit applies and run 0 holds the only worker; once no run has started or finished for the
-    longest limit + WAIT_SLACK_S, every run not finished is a lost row saying so, and the campaign ends."""
+    """Whatever the cause, no run waits for ever: here the client never hears its runs start (their events do not
+    reach it), so no run limit applies and run 0 holds the only worker; once no run has started or finished for the
+    longest limit + WAIT_SLACK_S, every run not finished is a lost row saying so, and the campaign ends.
+
+    Meanwhile another campaign on the same scheduler starts a run every 0.3 s: the run-started topic is the
+    scheduler's, and its events reach this client too; they are not news of this campaign (review: they held its
+    bound off, the campaign still running after 20 s)."""
     import distributed
 
     from hmodquad.sim import sweep
 
-    monkeypatch.setattr(distributed.Client, "subscribe_topic", lambda self, topic, handler: None)
-    monkeypatch.setattr(distributed.Client, "unsubscribe_topic", lambda self, topic: None)
+    foreign = "tcp://192.0.2.1:1"  # the other campaign's worker (any address: only the event's words matter)
+    subscribe = distributed.Client.subscribe_topic
+
+    def only_foreign(self, topic, handler):  # this campaign's own start events do not reach it
+        return subscribe(self, topic, lambda event: handler(event) if event[1]["worker"] == foreign else None)
+
+    monkeypatch.setattr(distributed.Client, "subscribe_topic", only_foreign)
     monkeypatch.setattr(sweep, "WAIT_SLACK_S", 2.0)
     marks = tmp_path / "marks"
     marks.mkdir()
+    stop = threading.Event()
     with dask_cluster(tmp_path, 1) as address:
-        r, wall = _ends(lambda: sweep.run_campaign(_campaign(3), tmp_path / "cache", scheduler=address,
-                                                   run_timeout_s=LIMIT_S, fly=_fly(marks, {0})))  # fmt: skip
+
+        def other_campaign() -> None:
+            with distributed.Client(address, timeout=30) as other:
+                for i in range(1000):
+                    if stop.wait(0.3):
+                        return
+                    other.log_event(sweep.RUN_STARTED_TOPIC, {"key": f"hmodquad-run-{i:064x}", "worker": foreign})
+
+        emitter = threading.Thread(target=other_campaign, daemon=True)
+        emitter.start()
+        try:
+            r, wall = _ends(lambda: sweep.run_campaign(_campaign(3), tmp_path / "cache", scheduler=address,
+                                                       run_timeout_s=LIMIT_S, fly=_fly(marks, {0})), 20.0)  # fmt: skip
+        finally:
+            stop.set()
+            emitter.join(10)
         starts = _started(marks)
     assert list(r.table["status"]) == ["lost"] * 3, r.table[["status", "error"]]
     wait_s = LIMIT_S + 2.0
@@ -253,3 +301,94 @@ def test_a_cluster_that_flies_nothing_ends_the_campaign(tmp_path: Path, monkeypa
     assert list(starts) == [0], starts
     assert wait_s <= wall < 30, wall
     print(f"a cluster flying nothing (no start heard, a {wait_s:g} s bound): the campaign ended in {wall:.1f} s")
+
+
+# ---- review (reviewsweep): holes in the keep-out and the stall bound ----
+
+
+def _fly_crash_once(marks: Path, stuck: set[int], crash_after_s: float, others_s: float):
+    """As _fly, and the first run that starts crash_after_s or more after run 0 kills its worker process (as a
+    segfault in C would): the worker's nanny starts a new process, at a new address; Dask flies that run again."""
+
+    def fly(run):
+        import os as _os
+        import time as _time
+
+        from hmodquad.sim.campaign_run import code_version as _code
+
+        (marks / f"{run.index}.{_os.getpid()}").touch()
+        zero = [p.stat().st_mtime for p in marks.glob("0.*")]
+        if zero and _time.time() - min(zero) >= crash_after_s and not (marks / "crashed").exists():
+            (marks / "crashed").write_text(str(run.index))
+            _os._exit(1)
+        _time.sleep(3600 if run.index in stuck else others_s)
+        return {"code": _code(), "worker": f"w:{_os.getpid()}", "status": "ok", "error": "", "modes": [],
+                "metrics": {"pos_rmse_m": 0.01 * (run.index + 1)}, "run_wall_s": 0.0}  # fmt: skip
+
+    return fly
+
+
+def test_runs_kept_off_a_stuck_worker_are_not_stranded_when_another_worker_comes_back_at_a_new_address(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """Two workers with nannies; run 0 is stuck, its worker can be neither restarted nor retired, so this client keeps
+    it out (the runs not started go to the other worker only). Then a run kills the other worker's process (once): its
+    nanny starts a new one at a new address. The runs restricted to the old address must still be flown (before the
+    fix they waited on a worker that no longer exists until the stall bound made them lost rows)."""
+    from hmodquad.sim import sweep
+
+    _refuse(monkeypatch, "restart_workers", "retire_workers")
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 15.0)  # before the fix: lost rows after 16 s instead of 121 s
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    with dask_cluster(tmp_path, 2) as address:  # run 0 given up at 1 s, the crash 0.5 s later, runs of 0.2 s
+        r, wall = _ends(lambda: sweep.run_campaign(_campaign(14), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
+                                                   fly=_fly_crash_once(marks, {0}, 1.5, 0.2)))  # fmt: skip
+        starts = _started(marks)
+        crashed = int((marks / "crashed").read_text())
+    table = r.table
+    assert list(table["status"]) == ["timeout"] + ["ok"] * 13, table[["status", "error"]]
+    assert (r.timed_out, r.lost, r.executed) == (1, 0, 13)
+    assert len(starts[crashed]) == 2, starts  # it killed its worker, and was flown again by the new process
+    print(f"a kept-out worker, then the other's process restarted at a new address: the campaign ended in {wall:.1f} s")
+
+
+@pytest.mark.parametrize("deaf", ["after", "before"])
+def test_a_client_that_was_not_listening_reads_the_results_before_giving_anything_up(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, deaf: str) -> None:  # fmt: skip
+    """The client's own clock runs on while it cannot hear (the process stopped with Ctrl-Z, or starved): back, it must
+    not take its stale view for the cluster's. Here its IO thread is held for 2.5 s as it hears the first run start,
+    while the cluster flies every run (0.3 s each). Held "after" that start is heard, that run looks past its 1 s limit
+    (before the fix it was given up: a timeout row, its worker restarted); held "before", nothing looks started or
+    finished for longer than the bound (1 s + 0.5 s: every run was a lost row). Every run finished: every row is ok."""
+    import distributed
+
+    from hmodquad.sim import sweep
+
+    subscribe = distributed.Client.subscribe_topic
+    held = threading.Event()
+
+    def deaf_after_the_first(self, topic, handler):
+        def hear(event):
+            if deaf == "after":
+                handler(event)
+            if not held.is_set():
+                held.set()
+                time.sleep(2.5)  # the client's IO thread: no event, no result reaches it meanwhile
+            if deaf == "before":
+                handler(event)
+
+        return subscribe(self, topic, hear)
+
+    monkeypatch.setattr(distributed.Client, "subscribe_topic", deaf_after_the_first)
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 0.5)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    with dask_cluster(tmp_path, 1) as address:
+        r, wall = _ends(lambda: sweep.run_campaign(_campaign(4), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
+                                                   fly=_fly(marks, set(), 0.3)))  # fmt: skip
+        starts = _started(marks)
+    assert held.is_set()
+    assert list(r.table["status"]) == ["ok"] * 4, r.table[["status", "error"]]
+    assert (r.executed, r.timed_out, r.lost) == (4, 0, 0)
+    assert sorted(starts) == [0, 1, 2, 3] and all(len(pids) == 1 for pids in starts.values()), starts  # each flown once
+    print(f"a client deaf for 2.5 s (held {deaf} the first start) while the cluster flew: the campaign ended in {wall:.1f} s")
