@@ -41,3 +41,27 @@ def test_drains_without_keep_leave_nothing_behind() -> None:
     world.run_until(20_000)
     assert len(world.drain_log())
     assert world.kept_log() is None
+
+
+def test_a_forked_process_flies_its_own_copy_of_the_world() -> None:
+    """Review (b1a5b04): the world's struct moved into mmap.mmap(-1, size), whose default is MAP_SHARED, so a
+    process forked from one holding a world (multiprocessing's fork start method, a pool started after a
+    world was built) wrote into the parent's world: the child's steps moved the parent's structure (here
+    its z became the child's 42.0). ctypes' own buffer, before, was private to each process like any object."""
+    import os
+
+    world = _world()
+    world.run_until(20_000)
+    steps, z = int(world._w.total_steps), world._w.pos[2]
+    pid = os.fork()
+    if pid == 0:  # the child: its own world from here on
+        try:
+            world._w.pos[2] = 42.0
+            world.run_until(60_000)
+        finally:
+            os._exit(0)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status)
+    assert (int(world._w.total_steps), world._w.pos[2]) == (steps, z)
+    world.run_until(40_000)  # and the parent's world still steps on its own
+    assert int(world._w.total_steps) > steps
