@@ -269,8 +269,9 @@ class CWorld(WithMocap):
         rng = np.random.default_rng(seed)
         n, nr = len(structure.spec.modules), len(structure.max_thrust)
         # anonymous memory, zero pages mapped as they are first touched: the 4 MB step log costs nothing
-        # until steps are logged (ctypes' own zeroed buffer faulted it all in: 4 ms of every session's set-up)
-        w = self._w = _World.from_buffer(mmap.mmap(-1, C.sizeof(_World)))
+        # until steps are logged (ctypes' own zeroed buffer faulted it all in: 4 ms of every session's set-up).
+        # Private, as ctypes' buffer was: mmap's default, MAP_SHARED, gave a forked process the parent's world
+        w = self._w = _World.from_buffer(mmap.mmap(-1, C.sizeof(_World), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS))
         self._lib = _lib()
         self._lib.hmq_world_init(C.byref(w), seed)
         w.n_modules, w.n_rotors = n, nr
