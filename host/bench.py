@@ -117,10 +117,11 @@ def simulator_speed(seconds: float, repeats: int) -> dict[str, Any]:
     the flight, a last STATUS round) and the flight alone, best of `repeats` runs (the least disturbed by
     the machine's other jobs). loop_ceiling: simulated time over the wall-clock time spent inside the C
     loop itself (physics, every module's step, the radio, the C streams), what no streams work can beat.
-    modules_ceiling: simulated time over the time inside the modules' own code (every module's steps,
+    modules_ceiling: simulated time over the CPU time inside the modules' own code (every module's steps,
     hmq_module_step, and every packet handed to it, hmq_module_receive; the whole session, timed in a
-    separate session of the same flight): what no work on the simulator can beat without making the
-    firmware cheaper.
+    separate session of the same flight, whose loop the per-call timer slows several times): what no work on
+    the simulator can beat without making the firmware cheaper; modules_share_of_loop_cpu: that time over the
+    CPU time of the untimed sessions' loop (their least).
     The cpu_ figures divide by this process's CPU time instead: what one core gives, whatever else runs.
     """
     import os
@@ -163,8 +164,8 @@ def simulator_speed(seconds: float, repeats: int) -> dict[str, Any]:
                 fig["loop_cpu_ceiling_flight"] = round(c["flight_simulated_s"] / c["flight_loop_cpu_s"], 1)
                 fig["loop_share_of_session"] = round(c["loop_wall_s"] / best.metrics["wall_s"], 3)
                 fig["handbacks_to_python"] = int(c["handbacks"])
-                # one more session with every module step timed (wall clock around hmq_module_step): what the
-                # modules' own code costs, the ceiling no work on the simulator itself can beat
+                # one more session with every module step timed (the thread's CPU time around hmq_module_step):
+                # what the modules' own code costs, the ceiling no work on the simulator itself can beat
                 timed = min((run(spec, trajectory, seconds, time_modules=True) for _ in range(repeats)),
                             key=lambda r: (r.module_step_s or 0.0) + (r.module_rx_s or 0.0))  # fmt: skip
                 assert timed.module_step_s is not None and timed.module_rx_s is not None and timed.module_steps > 0
@@ -175,7 +176,9 @@ def simulator_speed(seconds: float, repeats: int) -> dict[str, Any]:
                 fig["module_packets_s"] = round(timed.module_rx_s, 4)
                 fig["module_packets"] = timed.module_rx
                 fig["modules_ceiling_session"] = round(timed.metrics["simulated_s"] / modules_s, 1)
-                fig["modules_share_of_loop_cpu"] = round(modules_s / timed.stream_counts["loop_cpu_s"], 3)
+                # of the untimed loop: the timed one carries the timer's own system calls
+                loop_cpu_s = min(r.stream_counts["loop_cpu_s"] for r in runs)
+                fig["modules_share_of_loop_cpu"] = round(modules_s / loop_cpu_s, 3)
             entry[streams] = fig
         entry["speedup_session"] = round(entry["c"]["session_realtime_factor"] / entry["python"]["session_realtime_factor"], 2)
         out[name] = entry

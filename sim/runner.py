@@ -69,7 +69,7 @@ class SimResult:
     streams_note: str | None = None  # why they ran in Python when C was asked for
     # what the C streams sent and kept, the wall-clock time inside the loop (session, flight) (c only)
     stream_counts: dict[str, float] = field(default_factory=dict)
-    # with run(..., time_modules=True): the wall-clock time inside every module's steps over the session, and their
+    # with run(..., time_modules=True): the CPU time inside every module's steps over the session, and their
     # number; the same for the packets the radio delivered to them (hmq_module_receive)
     module_step_s: float | None = None
     module_steps: int = 0
@@ -122,8 +122,9 @@ def run(
     streams cannot serve (the CAN bus) runs them in Python and says why in result.streams_note. Ctrl-C or
     SIGTERM during the flight raises SimInterrupted with what was flown (its metrics gain flown_s) once
     more than the first second is in the log; before that, the interrupt itself. time_modules (for the
-    benchmark): the loop times every module's step and every packet it hands a module (wall clock), in
-    result.module_step_s, module_steps, module_rx_s and module_rx.
+    benchmark): the loop times every module's step and every packet it hands a module (the thread's CPU
+    time, the timer's own share taken off; the loop runs several times slower), in result.module_step_s,
+    module_steps, module_rx_s and module_rx.
     """
     if streams not in STREAMS:
         raise ValueError(f"streams must be one of {', '.join(STREAMS)}, got {streams!r}")

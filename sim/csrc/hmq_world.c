@@ -221,10 +221,24 @@ static uint64_t local_us(const struct hmq_world *w, int i, uint64_t host_us) {
   return (uint64_t)(w->boot_us[i] + (1.0 + w->drift[i]) * (double)host_us);
 }
 
-static uint64_t monotonic_ns(void) {
+/* this thread's CPU time: what the code between two readings cost, whatever else the machine ran meanwhile
+ * (the wall clock counted every moment the process was off its core as the modules' work) */
+static uint64_t cpu_ns(void) {
   struct timespec t;
-  clock_gettime(CLOCK_MONOTONIC, &t);
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
   return (uint64_t)t.tv_sec * 1000000000ull + (uint64_t)t.tv_nsec;
+}
+
+/*
+ * The CPU time of one call between the readings t0 (taken just before it) and t1 (just after), less the
+ * clock's own share: an empty interval read at once, the same two halves of two readings. That share is
+ * about 1 us here (a system call: this clock has no vDSO), more than a module step, so it is measured at
+ * every call rather than assumed. A call's figure may come out below 0 by the jitter; the sums are modulo
+ * 2^64, so they are exact as long as the total is not.
+ */
+static uint64_t cpu_of_call_ns(uint64_t t0, uint64_t t1) {
+  uint64_t e0 = cpu_ns(), e1 = cpu_ns();
+  return (t1 - t0) - (e1 - e0);
 }
 
 /* one control step at w->next_step_us; returns whether a module has a packet to send */
@@ -239,10 +253,10 @@ static bool control_step(struct hmq_world *w, struct hmq_module *const *modules)
     float forces[HMQ_ROTORS_PER_MODULE];
     sense(w, &b, i, &gyro, &accel);
     hmq_module_set_motors_allowed(modules[i], !w->motors_locked[i]); /* the platform's word, as a board's supervisor */
-    uint64_t t0 = w->time_modules ? monotonic_ns() : 0;
+    uint64_t t0 = w->time_modules ? cpu_ns() : 0;
     hmq_module_step(modules[i], local_us(w, i, w->now_us), gyro, accel, forces);
     if (w->time_modules) {
-      w->module_step_ns += monotonic_ns() - t0;
+      w->module_step_ns += cpu_of_call_ns(t0, cpu_ns());
       w->module_steps++;
     }
     uint8_t mode = modules[i]->mode;
@@ -322,10 +336,10 @@ int hmq_world_run_radio(struct hmq_world *w, struct hmq_module *const *modules, 
     uint64_t t_step = w->next_step_us, t_radio = hmq_radio_next_start_us(r);
     if (t_down <= t_step && t_down <= t_up && t_down <= t_radio && t_down <= until_us) {
       struct hmq_radio_packet *p = &r->down[d];
-      uint64_t t0 = w->time_modules ? monotonic_ns() : 0;
+      uint64_t t0 = w->time_modules ? cpu_ns() : 0;
       hmq_module_receive(modules[p->module], p->data, p->len, local_us(w, p->module, p->at_us));
       if (w->time_modules) {
-        w->module_rx_ns += monotonic_ns() - t0;
+        w->module_rx_ns += cpu_of_call_ns(t0, cpu_ns());
         w->module_rx++;
       }
       hmq_radio_take(r->down, &r->n_down, d);

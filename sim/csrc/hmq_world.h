@@ -78,9 +78,11 @@ struct hmq_world {
    * sim, which has no platform arming), 0 = whenever its motors are not locked (the bridge) */
   uint8_t arm_with_mode;
   uint8_t armed[HMQ_MAX_MODULES];   /* this step's platform arming */
-  /* for the benchmark (make bench): when set, the wall-clock time spent inside hmq_module_step and
-   * inside hmq_module_receive (the radio's deliveries), each summed over every module, and how many
-   * calls there were: what the modules' own code costs the loop */
+  /* for the benchmark (make bench): when set, the CPU time spent inside hmq_module_step and inside
+   * hmq_module_receive (the radio's deliveries), each summed over every module, and how many calls there
+   * were: what the modules' own code costs the loop. The timer costs more than a step (two system calls per
+   * reading pair, its own share measured and taken off each call): the loop itself runs several times
+   * slower while it is set */
   uint8_t time_modules;
   uint64_t module_step_ns, module_steps, module_rx_ns, module_rx;
 };
