@@ -3,8 +3,8 @@
 Review (3077d71, 85aba13): the loop timed every hmq_module_step and hmq_module_receive with CLOCK_MONOTONIC,
 the wall clock, so every moment the process was off its core inside one counted as the modules' cost: on this
 shared two-core machine a rect6 session measured 1,959 ns a step, 31.7 ms for the modules against 22.9 ms of CPU
-for the whole loop they are part of (modules_share_of_loop_cpu 1.38), and 441..1,023 ns a step for the same
-flight in quieter minutes. The test makes the off-core time certain: a stand-in for hmq_module_step, preloaded
+for the whole loop they are part of (modules_share_of_loop_cpu 1.38); the same flight measured 441 ns a step in
+a quieter minute. The test makes the off-core time certain: a stand-in for hmq_module_step, preloaded
 ahead of the simulator's library, sleeps 2 ms every 16th step before calling the real one. None of that sleep
 is the modules' work.
 """
