@@ -90,7 +90,8 @@ struct hmq_world {
 /* sizeof(struct hmq_world), for the ctypes mirror's check */
 unsigned long hmq_world_sizeof(void);
 
-/* zero everything and seed the noise; the caller then fills the geometry, parameters and state */
+/* zero everything but the step log (read only up to hist_count) and seed the noise; the caller then fills
+ * the geometry, parameters and state */
 void hmq_world_init(struct hmq_world *w, uint64_t seed);
 
 /*
