@@ -29,7 +29,8 @@ campaign restarts, retires or keeps out a worker still stuck in a run given up e
 Whatever the cause, a campaign ends: when no run has started or finished for the longest run limit plus
 ``WAIT_SLACK_S``, the cluster is flying none of them, and every run not finished is a ``lost`` row. Only this
 invocation's start events count, and nothing is given up on the client's view alone (stale after it could not
-listen): the scheduler is asked first.
+listen): the scheduler is asked first. A result is read for at most ``RESULT_WAIT_S``: one that died with its
+worker before it was read is flown again by Dask, and stays in flight here like any run.
 """
 
 from __future__ import annotations
@@ -68,6 +69,10 @@ RESTARTED = {  # what Client.restart_workers says, as the timeout row says it
     "timed out": f"its worker did not restart within {RESTART_WAIT_S:g} s and was removed from the cluster",
 }
 RETIRE_WAIT_S = 30.0  # for the scheduler to retire a worker that could not be restarted
+# A finished run's result is fetched from its worker's memory; if that worker dies first (a crash in another run),
+# Dask flies the run again, and waiting for it here would block this loop (and stall the campaign for good if the
+# run is restricted to workers that have gone). A result not fetched within this is left to be read later.
+RESULT_WAIT_S = 5.0
 REFRESH_S = 1.0  # once a worker is kept out: how often the client looks at the cluster's workers (to follow a new address)
 # How long the cluster may fly nothing (no run starting or finishing) while runs wait, beyond the longest run
 # limit: a healthy cluster starts or finishes a run at least once per run limit (a run ends by then or is
@@ -554,14 +559,20 @@ def run_campaign(
                         time.sleep(POLL_S)
                         continue
                     for future in ready:
-                        key = futures.pop(future, None)
+                        key = futures.get(future)
                         if key is None:  # a run given up at its limit, or moved to another worker, cancelled since
                             continue
-                        where.pop(future, None)
                         try:
-                            result = future.result()
+                            result = future.result(timeout=RESULT_WAIT_S)
+                        except TimeoutError as e:
+                            if future.status != "error":  # its result died with its worker before it reached here:
+                                finished.add(future)  # Dask flies it again; it stays in flight (moved if its restriction
+                                continue  # is stale, given up at its limit, as any run)
+                            result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
                         except Exception as e:  # noqa: BLE001 - a worker that died, a cancelled task
                             result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
+                        del futures[future]
+                        where.pop(future, None)
                         future.release()
                         if result.get("status") != "lost" and result.get("code") != code:
                             result = {**result, "status": "lost",

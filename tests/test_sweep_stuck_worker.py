@@ -392,3 +392,75 @@ def test_a_client_that_was_not_listening_reads_the_results_before_giving_anythin
     assert (r.executed, r.timed_out, r.lost) == (4, 0, 0)
     assert sorted(starts) == [0, 1, 2, 3] and all(len(pids) == 1 for pids in starts.values()), starts  # each flown once
     print(f"a client deaf for 2.5 s (held {deaf} the first start) while the cluster flew: the campaign ended in {wall:.1f} s")
+
+
+def _fly_crash_on_signal(marks: Path, stuck: set[int], others_s: float):
+    """As _fly, and the first run that starts once marks/crash-now exists kills its worker process (once)."""
+
+    def fly(run):
+        import os as _os
+        import time as _time
+
+        from hmodquad.sim.campaign_run import code_version as _code
+
+        (marks / f"{run.index}.{_os.getpid()}").touch()
+        if (marks / "crash-now").exists() and not (marks / "crashed").exists():
+            (marks / "crashed").write_text(str(run.index))
+            _os._exit(1)
+        _time.sleep(3600 if run.index in stuck else others_s)
+        return {"code": _code(), "worker": f"w:{_os.getpid()}", "status": "ok", "error": "", "modes": [],
+                "metrics": {"pos_rmse_m": 0.01 * (run.index + 1)}, "run_wall_s": 0.0}  # fmt: skip
+
+    return fly
+
+
+def test_a_result_that_dies_with_its_worker_before_the_client_reads_it_does_not_hold_the_campaign(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """A run's result waits in its worker's memory until the client reads it. Here run 0 is stuck and its worker kept
+    out (neither restarted nor retired), so the runs go, restricted by address, to the other worker; as the client
+    starts reading the first such result, that worker's process dies (a crash in its next run) and comes back at a
+    new address. Dask flies the finished run again, restricted to an address that has gone: before the fix the
+    client waited for that result for ever (the stall bound never looked), found under load in make test."""
+    import distributed
+
+    from hmodquad.sim import sweep
+
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    kept_out = threading.Event()
+    held: list[str] = []
+
+    def refuse_restart(self, *a, **k):
+        raise RuntimeError("the scheduler refuses")
+
+    def refuse_retire(self, *a, **k):
+        kept_out.set()
+        raise RuntimeError("the scheduler refuses")
+
+    result = distributed.Future.result
+
+    def late_reader(self, *a, **k):
+        if kept_out.is_set() and not held and self.key.endswith("-2"):  # a run moved off the kept-out worker
+            held.append(self.key)
+            (marks / "crash-now").touch()  # the worker's next run kills it, this result still in its memory
+            deadline = time.monotonic() + 20
+            while not (marks / "crashed").exists() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(1.0)  # the scheduler hears the worker gone
+        return result(self, *a, **k)
+
+    monkeypatch.setattr(distributed.Client, "restart_workers", refuse_restart)
+    monkeypatch.setattr(distributed.Client, "retire_workers", refuse_retire)
+    monkeypatch.setattr(distributed.Future, "result", late_reader)
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 15.0)
+    with dask_cluster(tmp_path, 2) as address:
+        r, wall = _ends(lambda: sweep.run_campaign(_campaign(16), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
+                                                   fly=_fly_crash_on_signal(marks, {0}, 0.2)))  # fmt: skip
+        starts = _started(marks)
+    assert held, "no result read after the keep-out: the scenario did not happen"
+    assert (marks / "crashed").exists(), "no worker crashed: the scenario did not happen"
+    assert list(r.table["status"]) == ["timeout"] + ["ok"] * 15, r.table[["status", "error"]]
+    assert (r.timed_out, r.lost, r.executed) == (1, 0, 15)
+    held_run = int(r.table.loc[r.table["key"] == held[0].split("-")[2], "run"].iloc[0])  # hmodquad-run-KEY-TOKEN-2
+    assert len(starts[held_run]) == 2, starts  # finished, its result lost with its worker, flown again by the new one
+    print(f"a result gone with its worker before it was read: the campaign ended in {wall:.1f} s")
