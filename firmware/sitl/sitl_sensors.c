@@ -34,6 +34,7 @@
 #define IMU_RATE_HZ 1000
 #define GYRO_LPF_CUTOFF_HZ 80  /* sensors_bmi088_bmp3xx.c: GYRO_LPF_CUTOFF_FREQ */
 #define ACCEL_LPF_CUTOFF_HZ 30 /* ACCEL_LPF_CUTOFF_FREQ */
+#define PROPTEST_ACCEL_LPF_CUTOFF_HZ 500 /* sensorsBmi088Bmp3xxSetAccMode(ACC_MODE_PROPTEST) */
 #define BIAS_SAMPLES 512       /* SENSORS_NBR_OF_BIAS_SAMPLES */
 
 static bool isInit;
@@ -118,7 +119,13 @@ bool sensorsReadBaro(baro_t *baro) { return false; }
 void sensorsSuspend(void) {}
 void sensorsResume(void) {}
 bool isSensorsSuspended(void) { return false; }
-void sensorsSetAccMode(accModes accMode) {}
+/* the propeller test (health.c) listens to the motors' vibration: the driver opens its accelerometer filter to
+ * 500 Hz for it and back to 30 Hz for flight (sensors_bmi088_bmp3xx.c; the chip's own bandwidth, 280 / 145 Hz,
+ * is not modelled) */
+void sensorsSetAccMode(accModes accMode) {
+  for (int i = 0; i < 3; i++)
+    lpf2pInit(&accLpf[i], IMU_RATE_HZ, accMode == ACC_MODE_PROPTEST ? PROPTEST_ACCEL_LPF_CUTOFF_HZ : ACCEL_LPF_CUTOFF_HZ);
+}
 
 PARAM_GROUP_START(imu_sensors)
 PARAM_ADD(PARAM_UINT8 | PARAM_RONLY, BMP3XX, &barometerPresent)

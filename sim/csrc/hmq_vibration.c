@@ -23,7 +23,7 @@ static double lpf2_apply(const struct hmq_lpf2 *f, double d[2], double x) {
 }
 
 void hmq_vibration_sample(struct hmq_vibration *v, int n_rotors, const double *thrust, const double *max_thrust,
-                          double dt) {
+                          double dt, bool filtered) {
   if (!(v->amplitude_m_s2 > 0.0)) return;
   double raw[HMQ_MAX_MODULES][3] = {{0.0}};
   for (int c = 0; c < n_rotors; c++) {
@@ -35,5 +35,5 @@ void hmq_vibration_sample(struct hmq_vibration *v, int n_rotors, const double *t
     for (int k = 0; k < 3; k++) board[k] += cs * v->disk[c][0][k] + sn * v->disk[c][1][k];
   }
   for (int i = 0; i < (n_rotors + HMQ_ROTORS_PER_MODULE - 1) / HMQ_ROTORS_PER_MODULE; i++)
-    for (int k = 0; k < 3; k++) v->out[i][k] = lpf2_apply(&v->lpf, v->delay[i][k], raw[i][k]);
+    for (int k = 0; k < 3; k++) v->out[i][k] = filtered ? lpf2_apply(&v->lpf, v->delay[i][k], raw[i][k]) : raw[i][k];
 }

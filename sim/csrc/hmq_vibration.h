@@ -13,10 +13,14 @@
  * firmware 2a18fc29: lpf2pInit(&accLpf[i], 1000, ACCEL_LPF_CUTOFF_FREQ = 30)).
  * out[] is that filtered vibration, added to what the accelerometer reads.
  * The filter acts on the vibration only: the lag it gives the rest of the
- * signal is not modelled (docs/simulator.md).
+ * signal is not modelled (docs/simulator.md). The firmware in the loop takes
+ * it unfiltered: there the firmware's own driver filters (sitl_sensors.c, at
+ * 30 Hz in flight and 500 Hz in its propeller test, as sensors_bmi088_bmp3xx.c).
  */
 #ifndef HMQ_VIBRATION_H
 #define HMQ_VIBRATION_H
+
+#include <stdbool.h>
 
 #include "hmq_structure.h"
 
@@ -41,8 +45,9 @@ struct hmq_vibration {
 /* the Butterworth low-pass at cutoff_hz for samples at sample_hz (bilinear, prewarped: the firmware's design) */
 struct hmq_lpf2 hmq_lpf2_butterworth(double sample_hz, double cutoff_hz);
 
-/* one sample, dt seconds after the last: advance each rotor's phase at its thrust (N), filter, update out[] */
+/* one sample, dt seconds after the last: advance each rotor's phase at its thrust (N), update out[] (through
+ * the board's low-pass when filtered, else as the accelerometer feels it) */
 void hmq_vibration_sample(struct hmq_vibration *v, int n_rotors, const double *thrust, const double *max_thrust,
-                          double dt);
+                          double dt, bool filtered);
 
 #endif /* HMQ_VIBRATION_H */

@@ -276,7 +276,8 @@ static bool control_step(struct hmq_world *w, struct hmq_module *const *modules)
   if (!w->held)
     for (int s = 0; s < PHYSICS_SUBSTEPS; s++) {
       physics_step(w, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS, w->now_us + (uint64_t)(s * CONTROL_US / PHYSICS_SUBSTEPS));
-      hmq_vibration_sample(&w->vibration, w->n_rotors, w->thrust, w->max_thrust, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS);
+      hmq_vibration_sample(&w->vibration, w->n_rotors, w->thrust, w->max_thrust, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS,
+                           true);
     }
   w->next_step_us += CONTROL_US;
   struct hmq_world_step *h = &w->hist[w->hist_head];
@@ -404,7 +405,11 @@ void hmq_world_physics(struct hmq_world *w, const float *u, double dt_s) {
   /* the firmware's ratios carry its supervisor's idle thrust already: the boards' chains add none */
   for (int i = 0; i < w->n_modules; i++) w->armed[i] = 0;
   if (w->held && any_thrust) w->held = false;
-  if (!w->held) physics_step(w, dt_s, w->now_us);
+  if (w->held) return;
+  physics_step(w, dt_s, w->now_us);
+  /* the rotors shake the boards, on the floor too (the firmware's propeller test listens for that); unfiltered:
+   * the firmware's own driver filters what its accelerometer reads */
+  hmq_vibration_sample(&w->vibration, w->n_rotors, w->thrust, w->max_thrust, dt_s, false);
 }
 
 void hmq_world_log_step(struct hmq_world *w, uint64_t t_us, const double *command, uint8_t mode0, const float ref_pos[3]) {
