@@ -255,6 +255,91 @@ class CflibTransport:
             raise ParamError(f"{who}: {name} = {value:g} was refused; the module keeps {kept:g}")
         return kept
 
+    def get_param(self, module: int, name: str, timeout_s: float = 2.0) -> float:
+        """Read a parameter from the module (not cflib's cached value); raises ParamError."""
+        who = f"{self.names[module]} ({self.uris[module]})"
+        if not self.has_param(module, name):
+            raise ParamError(f"{who}: no parameter {name}")
+        seen = self._param_exchange(module, name, None, timeout_s)
+        return float(seen)
+
+    def write_param(self, module: int, name: str, value: float, timeout_s: float = 2.0) -> None:
+        """Write a parameter and wait for the module's echo, without a read-back: for a command the firmware
+        takes and clears at once (health.startPropTest); raises ParamError."""
+        who = f"{self.names[module]} ({self.uris[module]})"
+        if not self.has_param(module, name):
+            raise ParamError(f"{who}: no parameter {name}")
+        self._param_exchange(module, name, value, timeout_s)
+
+    def _param_exchange(self, module: int, name: str, value: float | None, timeout_s: float) -> str:
+        """Write value (None: request a read) and return what the module answers."""
+        cf = self.cfs[module]
+        group, _, short = name.partition(".")
+        seen: list[str] = []
+        got = threading.Condition()
+
+        def on_update(_name: str, v: str) -> None:
+            with got:
+                seen.append(v)
+                got.notify_all()
+
+        cf.param.add_update_callback(group=group, name=short, cb=on_update)
+        try:
+            if value is None:
+                cf.param.request_param_update(name)
+            else:
+                cf.param.set_value(name, value)
+            with got:
+                if not got.wait_for(lambda: len(seen) >= 1, timeout_s):
+                    what = "read" if value is None else "write"
+                    raise ParamError(f"{self.names[module]} ({self.uris[module]}): no answer to the {what} of {name}")
+        finally:
+            cf.param.remove_update_callback(group=group, name=short, cb=on_update)
+        return seen[0]
+
+    # ---- logs ----
+
+    def has_log(self, module: int, name: str) -> bool:
+        toc = self.cfs[module].log.toc
+        group, _, short = name.partition(".")
+        return toc is not None and short in toc.toc.get(group, {})
+
+    def read_log(self, module: int, names: Sequence[str], timeout_s: float = 2.0) -> dict[str, float]:
+        """One sample of these log variables (at most 26 bytes of them: one log packet); raises ParamError."""
+        from cflib.crazyflie.log import LogConfig
+
+        who = f"{self.names[module]} ({self.uris[module]})"
+        toc = self.cfs[module].log.toc
+        conf = LogConfig(name="hmq_read", period_in_ms=20)
+        for n in names:
+            if not self.has_log(module, n):
+                raise ParamError(f"{who}: no log variable {n}")
+            group, _, short = n.partition(".")
+            conf.add_variable(n, toc.toc[group][short].ctype)
+        sample: list[dict[str, float]] = []
+        got = threading.Event()
+
+        def on_data(_t: int, data: dict, _c: object) -> None:
+            if not sample:
+                sample.append({k: float(v) for k, v in data.items()})
+                got.set()
+
+        conf.data_received_cb.add_callback(on_data)
+        try:
+            self.cfs[module].log.add_config(conf)
+            conf.start()
+        except (KeyError, AttributeError) as e:
+            raise ParamError(f"{who}: cannot log {', '.join(names)}: {e}") from None
+        try:
+            if not got.wait(timeout_s):
+                raise ParamError(f"{who}: no log packet of {', '.join(names)} within {timeout_s:g} s")
+        finally:
+            try:
+                conf.delete()
+            except Exception:  # a dead link: the block goes with it
+                pass
+        return sample[0]
+
     # ---- links and platform ----
 
     def lost_links(self) -> dict[int, str]:

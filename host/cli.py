@@ -210,6 +210,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from .commander import Commander
     from .fly import FlyOptions, fly, write_outputs
     from .mocap import MocapError, open_source
+    from .prop_test_command import check_motors, check_options, failures, print_results
     from .streams import StreamRates
 
     spec, source = resolve_structure(args.structure)
@@ -232,6 +233,13 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise CliError(f"--mocap-latency-ms must be >= 0, got {args.mocap_latency_ms:g}")
     if not 1.0 <= args.pose_hz <= 500.0:
         raise CliError(f"--pose-hz must be within 1..500 Hz, got {args.pose_hz:g}")
+    if args.prop_test:
+        check_options(args.prop_test_ratio, args.prop_test_timeout, "prop-test-")
+        if can_uri is not None:
+            raise CliError("--prop-test: the propeller test is the firmware's parameters and logs, which only cflib's links "
+                           "carry; not over can://")  # fmt: skip
+    elif args.prop_test_ratio is not None:
+        raise CliError("--prop-test-ratio is given without --prop-test")
     try:
         mocap = open_source(args.mocap, latency_us=int(args.mocap_latency_ms * 1000))
     except MocapError as e:
@@ -249,6 +257,13 @@ def cmd_fly(args: argparse.Namespace) -> int:
         try:
             for warning in getattr(transport, "warnings", []):
                 status(warning)
+            if args.prop_test:  # on the floor, before anything is configured or armed
+                results = check_motors(transport, spec, args.prop_test_ratio, args.prop_test_timeout, status)
+                status.done()
+                print_results(results)
+                if failed := failures(results):
+                    print(f"hmodquad: propeller test failed: {failed}: not flown", file=sys.stderr)
+                    return 1
             commander = Commander(transport, spec, mocap=mocap.stream, rates=StreamRates(pose_hz=args.pose_hz))
             commander.plan_streams(probes=True)  # refuses, exit 2, a flight whose traffic cannot fit
             options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff, check=not args.force)
@@ -702,7 +717,8 @@ def parser() -> argparse.ArgumentParser:
     mf.set_defaults(func=cmd_motor_fit)
     f = sub.add_parser("fly", help="fly a structure of real (or bridged) modules under motion capture",
                        **_page("Fly a structure of real (or bridged) modules running the app: connect, configure, take off, fly the "
-                               "trajectory, land, disarm; on any failure land and disarm. Exit 0 landed, 1 stopped early, "
+                               "trajectory, land, disarm; on any failure land and disarm. Exit 0 landed, 1 stopped early (or not flown: a motor "
+                               "failed --prop-test), "
                                "2 bad arguments, a module that does not connect or a CAN bus-off before the flight, "
                                "3 the CAN bus lost in flight (the modules fail safe on their own), 130 Ctrl-C, "
                                "143 SIGTERM (both land first).",
@@ -727,11 +743,18 @@ def parser() -> argparse.ArgumentParser:
                    help="the most motion-capture poses per second relayed to the modules (default 120)")
     f.add_argument("--out", help="folder for flight.json, flight.csv and position_error.png")
     f.add_argument("--json", action="store_true", help="print the flight report as one JSON object")
+    f.add_argument("--prop-test", action="store_true",
+                   help="first run the firmware's propeller test on every module (as hmodquad prop-test); a motor that "
+                        "fails it: not flown, exit 1")  # fmt: skip
+    from .prop_test_command import add_prop_test_options, add_prop_test_parser  # the propeller test's own file
+
+    add_prop_test_options(f, "prop-test-")
     f.set_defaults(func=cmd_fly)
     _add_decode_parser(sub)
     from .sweep_command import add_sweep_parser  # the campaign command lives in its own file
 
     add_sweep_parser(sub)
+    add_prop_test_parser(sub)
     return p
 
 
@@ -753,4 +776,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run as the package's module, not as __main__: the commands in their own files (sweep_command.py,
+    # prop_test_command.py) raise hmodquad.cli's CliError, which a second copy of this file would not catch
+    from hmodquad.cli import main as package_main
+
+    sys.exit(package_main())

@@ -183,3 +183,14 @@ def test_console_script_exit_code_and_no_traceback(tmp_path: Path) -> None:
     assert "Traceback" not in proc.stderr and "modules[0].mass" in proc.stderr
     ok = subprocess.run([str(exe), "design", "rect6", "--json"], capture_output=True, text=True, check=True)
     assert json.loads(ok.stdout)["dof"] == 6
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["sweep", "campaign.yaml", "--workers", "0"], "--workers must be in [1, 1024], got 0"),
+    (["prop-test", "helix4", "--uris", "udp://127.0.0.1:9", "--ratio", "0"], "--ratio must be within 1..65535, got 0"),
+])  # fmt: skip
+def test_commands_in_their_own_files_refuse_in_one_line_under_python_m(argv: list[str], message: str) -> None:
+    """`python -m hmodquad.cli` ran cli.py as __main__, a second copy of it: the CliError that sweep_command.py
+    raised (hmodquad.cli's) was not the one main() caught, and a bad option printed a traceback."""
+    proc = subprocess.run([sys.executable, "-m", "hmodquad.cli", *argv], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr == f"hmodquad: error: {message}\n", proc.stderr

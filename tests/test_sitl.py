@@ -562,3 +562,63 @@ def test_hmodquad_fly_lands_rect6_through_the_firmware_over_udp(firmware: Path, 
     # the bridge's URIs carry its radio's broadcast endpoint: beacons and poses went there, once per radio
     assert session.bridge["broadcasts_in"] > 0 and session.bridge["broadcasts_dropped"] == 0, session.bridge
     assert session.flight["clock_skew_method"] == "broadcast probes"
+
+
+# ---- the propeller test (hmodquad prop-test, fly --prop-test): the firmware's own health.c ----
+
+
+@contextmanager
+def bridged_firmware(firmware: Path, preset: str, *extra: str) -> Iterator[tuple[list[str], int]]:
+    """`hmodquad bridge PRESET --firmware` as a process: its URIs and its motion capture's port; stopped after."""
+    spec = preset_structure(preset)
+    port, mav = free_port_base(2 * len(spec.modules)), free_port_base(1)
+    cmd = [sys.executable, "-m", "hmodquad.cli", "bridge", preset, "--firmware", str(firmware), "--port", str(port),
+           "--mocap-out", f"udpout:127.0.0.1:{mav}", "--duration", "120", *extra]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.startswith("hmodquad bridge:"), line + proc.stderr.read()
+        yield [u.split(";")[0].strip() for u in line.split(": ", 2)[2].split(", ")], mav
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+
+
+def _prop_test(uris: list[str], tmp_path: Path, *extra: str) -> tuple[int, dict]:
+    cmd = [sys.executable, "-m", "hmodquad.cli", "prop-test", "helix4", "--uris", ",".join(uris),
+           "--cache", str(tmp_path / "cache"), "--json", *extra]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    return proc.returncode, (json.loads(proc.stdout) if proc.stdout.strip() else {"stderr": proc.stderr})
+
+
+def test_the_propeller_test_finds_a_motor_dead_on_the_floor(firmware: Path, tmp_path: Path) -> None:
+    """The rotor the in-flight watch cannot find (dead before take-off: tests/test_rotor_failure.py's strict
+    xfails) fails the firmware's propeller test: M3 gives no thrust, so it does not shake the board; stock cflib
+    over UDP, the firmware's health.c, the ratio written for the test and put back."""
+    with bridged_firmware(firmware, "helix4", "--fail-rotor", "1:3@0") as (uris, _mav):
+        code, out = _prop_test(uris, tmp_path, "--ratio", "30000")
+        again, refused = _prop_test(uris, tmp_path)  # the board's ratio is 0 again: a Bolt spins nothing
+    assert code == 1, out
+    (module,) = out["modules"]
+    assert module["failed"] == [3] and module["ratio"] == 30000 and module["motor_pass"] == 0x80, module
+    xy = {m["motor"]: m["var_x"] + m["var_y"] for m in module["motors"]}
+    assert module["low"] == pytest.approx(0.01) and module["high"] == 0.0, module  # the firmware's defaults
+    assert xy[3] < module["low"] and min(xy[1], xy[2], xy[4]) > 100 * module["low"], xy
+    assert again == 2 and "health.propTestPWMRatio is 0" in refused["stderr"], refused
+    print(f"propeller test, helix4 with M3 dead: X+Y {', '.join(f'M{k} {v:.4g}' for k, v in xy.items())}")
+
+
+def test_fly_with_the_propeller_test_does_not_take_off_on_a_dead_motor(firmware: Path, tmp_path: Path) -> None:
+    with bridged_firmware(firmware, "helix4", "--fail-rotor", "1:2@0") as (uris, mav):
+        cmd = [sys.executable, "-m", "hmodquad.cli", "fly", "helix4", "--uris", ",".join(uris),
+               "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--prop-test", "--prop-test-ratio", "30000",
+               "--cache", str(tmp_path / "cache")]  # fmt: skip
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert "hmodquad: propeller test failed: module 1 (m1) M2: not flown" in proc.stderr, proc.stderr
+    assert "configuring" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
