@@ -622,3 +622,19 @@ def test_fly_with_the_propeller_test_does_not_take_off_on_a_dead_motor(firmware:
     assert proc.returncode == 1, proc.stderr
     assert "hmodquad: propeller test failed: module 1 (m1) M2: not flown" in proc.stderr, proc.stderr
     assert "configuring" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_fly_with_the_propeller_test_passed_then_flies_and_lands(firmware: Path, tmp_path: Path) -> None:
+    """The test takes the stabilizer loop from the app for 12 s (health.c runs instead of the controller):
+    after it the app flies as ever."""
+    with bridged_firmware(firmware, "helix4") as (uris, mav):
+        cmd = [sys.executable, "-m", "hmodquad.cli", "fly", "helix4", "--uris", ",".join(uris), "--duration", "6",
+               "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--prop-test", "--prop-test-ratio", "30000",
+               "--cache", str(tmp_path / "cache"), "--json"]  # fmt: skip
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+        code, after = _prop_test(uris, tmp_path)  # the ratio was put back: 0, refused again
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(proc.stdout)["outcome"] == "landed"
+    line = next(ln for ln in proc.stderr.splitlines() if ln.startswith("  module 1 (m1):"))
+    assert line.endswith("pass") and "ratio 30000" in line, line
+    assert code == 2 and "health.propTestPWMRatio is 0" in after["stderr"], after
