@@ -131,8 +131,11 @@ def run_prop_test(
         if ratio is None and found == 0 and not brushed[i]:
             raise PropTestError(f"{who}: {RATIO} is 0, so a brushless board's motors do not spin in the test (the "
                                 "firmware's default); give the ratio to spin them at (of 65535, e.g. 20000)")  # fmt: skip
-        used = found if ratio is None else int(link.set_param(i, RATIO, ratio))
+        changed = ratio is not None and found != ratio
+        used = found
         try:
+            if changed:  # inside: a write that landed but whose read-back was lost is put back too
+                used = int(link.set_param(i, RATIO, ratio))
             before = int(link.read_log(i, [COUNT])[COUNT])
             say(f"propeller test: {who}, each motor alone (keep clear of the propellers)")
             link.write_param(i, START, 1)
@@ -146,9 +149,15 @@ def run_prop_test(
                     raise PropTestError(f"{who}: the propeller test did not finish within {timeout_s:g} s "
                                         f"({COUNT} {int(got[COUNT])}, {PASS} 0x{int(got[PASS]):02x})")  # fmt: skip
             values = link.read_log(i, VARIANCES[:4]) | link.read_log(i, VARIANCES[4:])
-        finally:
-            if ratio is not None and found != ratio:
-                link.set_param(i, RATIO, found)  # the board as it was found
+        except BaseException:
+            if changed:  # the board as it was found; a restore that fails too does not hide why the test stopped
+                try:
+                    link.set_param(i, RATIO, found)
+                except Exception as e:  # noqa: BLE001 - a dead link, a refusal: the first failure is the one to report
+                    say(f"{who}: {RATIO} could not be put back to {found} ({e})")
+            raise
+        if changed:
+            link.set_param(i, RATIO, found)  # the board as it was found
         bits = int(got[PASS])
         motors = []
         for m in range(1, MOTORS + 1):

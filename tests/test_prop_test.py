@@ -209,3 +209,58 @@ def test_fly_refuses_bad_prop_test_options(extra: list[str], message: str) -> No
     proc = subprocess.run([sys.executable, "-m", "hmodquad.cli", "fly", "helix4", "--uris", "udp://127.0.0.1:9",
                            "--mocap", "mavlink:udpin:127.0.0.1:9", *extra], capture_output=True, text=True)  # fmt: skip
     assert proc.returncode == 2 and proc.stderr == f"hmodquad: error: {message}\n", proc.stderr
+
+
+def test_a_ratio_written_whose_read_back_is_lost_is_put_back() -> None:
+    """set_param writes, then its read-back gets no answer (ParamError): the board holds --ratio all the same."""
+    from hmodquad.cflib_transport import ParamError
+
+    fw = Firmware([Board()])
+    original = fw.set_param
+    calls: list[float] = []
+
+    def lost_read_back(i: int, name: str, value: float) -> float:
+        calls.append(value)
+        original(i, name, value)
+        if len(calls) == 1:
+            raise ParamError(f"m{i + 1}: no answer to the read-back of {name}")
+        return value
+
+    fw.set_param = lost_read_back  # type: ignore[method-assign]
+    with pytest.raises(ParamError, match="read-back"):
+        run(fw)
+    assert fw.boards[0].ratio == 0 and calls == [30000, 0], calls
+
+
+@pytest.mark.parametrize("stop", [KeyboardInterrupt, ConnectionError])
+def test_the_ratio_is_put_back_when_the_test_is_stopped_midway(stop: type[BaseException]) -> None:
+    fw = Firmware([Board()])
+    original = fw.read_log
+
+    def stopped(i: int, names: Sequence[str]) -> dict[str, float]:
+        if fw.now > 3.0:
+            raise stop()
+        return original(i, names)
+
+    fw.read_log = stopped  # type: ignore[method-assign]
+    with pytest.raises(stop):
+        run(fw)
+    assert fw.boards[0].ratio == 0
+
+
+def test_a_restore_that_fails_does_not_hide_why_the_test_stopped() -> None:
+    from hmodquad.cflib_transport import ParamError
+
+    fw = Firmware([Board(hangs=True)])
+    original = fw.set_param
+
+    def restore_fails(i: int, name: str, value: float) -> float:
+        if value == 0:
+            raise ParamError(f"m{i + 1}: no answer to the write of {name}")
+        return original(i, name, value)
+
+    fw.set_param = restore_fails  # type: ignore[method-assign]
+    said: list[str] = []
+    with pytest.raises(PropTestError, match="did not finish within 30 s"):
+        run(fw, say=said.append)
+    assert any("could not be put back to 0" in s for s in said), said
