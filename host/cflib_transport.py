@@ -53,6 +53,27 @@ def _init_drivers() -> None:
         _init_drivers.done = True  # type: ignore[attr-defined]
 
 
+class _LogRead:
+    """One log block of read_log: its newest sample and when it arrived (monotonic s)."""
+
+    def __init__(self, conf: object) -> None:
+        self.conf = conf
+        self.arrived = -1.0
+        self.values: dict[str, float] = {}
+        self.cond = threading.Condition()
+
+    def take(self, _t: int, data: dict, _c: object) -> None:
+        with self.cond:
+            self.arrived, self.values = time.monotonic(), {k: float(v) for k, v in data.items()}
+            self.cond.notify_all()
+
+    def after(self, t: float, timeout_s: float, missing: str) -> dict[str, float]:
+        with self.cond:
+            if not self.cond.wait_for(lambda: self.arrived > t, timeout_s):
+                raise ParamError(missing)
+            return dict(self.values)
+
+
 class CflibTransport:
     def __init__(
         self,
@@ -86,6 +107,7 @@ class CflibTransport:
             cf.appchannel.packet_received.add_callback(lambda data, i=i: self._rx.put((i, bytes(data))))
             cf.connection_lost.add_callback(lambda uri, msg, i=i: self._lost.__setitem__(i, str(msg)))
         self._vbat: list[float | None] = [None] * len(self.uris)
+        self._log_reads: dict[tuple[int, tuple[str, ...]], _LogRead] = {}
         self.channels, self.warnings = group_links(self.links, broadcast)
         self._broadcasters: list[Broadcaster | None] = []
         try:
@@ -305,40 +327,40 @@ class CflibTransport:
         return toc is not None and short in toc.toc.get(group, {})
 
     def read_log(self, module: int, names: Sequence[str], timeout_s: float = 2.0) -> dict[str, float]:
-        """One sample of these log variables (at most 26 bytes of them: one log packet); raises ParamError."""
+        """A sample of these log variables (at most 26 bytes of them: one log packet) sampled after this call; raises
+        ParamError. The log block is made once per module and set of names and streams on (every 50 ms) until
+        end_log_reads: one made and deleted per read ran cflib's block ids round (they wrap at 255) onto blocks in
+        use (the battery's)."""
         from cflib.crazyflie.log import LogConfig
 
         who = f"{self.names[module]} ({self.uris[module]})"
-        toc = self.cfs[module].log.toc
-        conf = LogConfig(name="hmq_read", period_in_ms=20)
-        for n in names:
-            if not self.has_log(module, n):
-                raise ParamError(f"{who}: no log variable {n}")
-            group, _, short = n.partition(".")
-            conf.add_variable(n, toc.toc[group][short].ctype)
-        sample: list[dict[str, float]] = []
-        got = threading.Event()
-
-        def on_data(_t: int, data: dict, _c: object) -> None:
-            if not sample:
-                sample.append({k: float(v) for k, v in data.items()})
-                got.set()
-
-        conf.data_received_cb.add_callback(on_data)
-        try:
-            self.cfs[module].log.add_config(conf)
-            conf.start()
-        except (KeyError, AttributeError) as e:
-            raise ParamError(f"{who}: cannot log {', '.join(names)}: {e}") from None
-        try:
-            if not got.wait(timeout_s):
-                raise ParamError(f"{who}: no log packet of {', '.join(names)} within {timeout_s:g} s")
-        finally:
+        key = (module, tuple(names))
+        entry = self._log_reads.get(key)
+        if entry is None:
+            toc = self.cfs[module].log.toc
+            conf = LogConfig(name=f"hmq_read{len(self._log_reads)}", period_in_ms=50)
+            for n in names:
+                if not self.has_log(module, n):
+                    raise ParamError(f"{who}: no log variable {n}")
+                group, _, short = n.partition(".")
+                conf.add_variable(n, toc.toc[group][short].ctype)
+            entry = _LogRead(conf)
+            conf.data_received_cb.add_callback(entry.take)
             try:
-                conf.delete()
-            except Exception:  # a dead link: the block goes with it
+                self.cfs[module].log.add_config(conf)
+                conf.start()
+            except (KeyError, AttributeError) as e:
+                raise ParamError(f"{who}: cannot log {', '.join(names)}: {e}") from None
+            self._log_reads[key] = entry
+        return entry.after(time.monotonic(), timeout_s, f"{who}: no log packet of {', '.join(names)} within {timeout_s:g} s")
+
+    def end_log_reads(self, module: int) -> None:
+        """Delete the module's log blocks of read_log (a dead link: they went with it)."""
+        for key in [k for k in self._log_reads if k[0] == module]:
+            try:
+                self._log_reads.pop(key).conf.delete()
+            except Exception:  # noqa: BLE001 - a dead link
                 pass
-        return sample[0]
 
     # ---- links and platform ----
 

@@ -210,6 +210,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from .commander import Commander
     from .fly import FlyOptions, fly, write_outputs
     from .mocap import MocapError, open_source
+    from .prop_test import TEST_TIMEOUT_S as PROP_TEST_TIMEOUT_S
     from .prop_test_command import check_motors, check_options, failures, print_results
     from .streams import StreamRates
 
@@ -240,6 +241,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
                            "carry; not over can://")  # fmt: skip
     elif args.prop_test_ratio is not None:
         raise CliError("--prop-test-ratio is given without --prop-test")
+    elif args.prop_test_timeout != PROP_TEST_TIMEOUT_S:
+        raise CliError("--prop-test-timeout is given without --prop-test")
     try:
         mocap = open_source(args.mocap, latency_us=int(args.mocap_latency_ms * 1000))
     except MocapError as e:
@@ -257,12 +260,17 @@ def cmd_fly(args: argparse.Namespace) -> int:
         try:
             for warning in getattr(transport, "warnings", []):
                 status(warning)
+            prop_test: list[dict[str, object]] = []
             if args.prop_test:  # on the floor, before anything is configured or armed
                 results = check_motors(transport, spec, args.prop_test_ratio, args.prop_test_timeout, status)
                 status.done()
                 print_results(results)
+                prop_test = [r.to_json() for r in results]
                 if failed := failures(results):
                     print(f"hmodquad: propeller test failed: {failed}: not flown", file=sys.stderr)
+                    if args.json:
+                        json.dump({"outcome": f"not flown: propeller test failed: {failed}", "prop_test": prop_test}, sys.stdout)
+                        sys.stdout.write("\n")
                     return 1
             commander = Commander(transport, spec, mocap=mocap.stream, rates=StreamRates(pose_hz=args.pose_hz))
             commander.plan_streams(probes=True)  # refuses, exit 2, a flight whose traffic cannot fit
@@ -281,6 +289,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
     out = report.to_json()
     if can_uri is not None:
         out["can_errors"] = can_errors
+    if args.prop_test:
+        out["prop_test"] = prop_test
     files = write_outputs(report, Path(args.out)) if args.out else []
     if report.link_lost:
         print(f"hmodquad: {report.outcome}; {report.link_lost}", file=sys.stderr)

@@ -21,7 +21,14 @@ boards, so two modules tested at once could each pass on the other's vibration):
 when high is 0 (its default on every platform: ``motorPass`` then carries only the finished bit); the
 bound that finds a dead motor is the low one (default 0.01), so the same rule is applied here with low
 alone. Where high > 0 the firmware's pass bits are the verdict (they follow the same rule; a disagreement
-is reported). low <= 0 with no high judges nothing and is refused.
+is reported). low <= 0 passes a motor that does not spin and is refused.
+
+**A test already running** (``motorPass`` without its finished bit, after a test had finished or with pass
+bits set) is not started over: the firmware's restart resets its state but not its sample index, which then
+runs past its 100-sample buffers. The first test since boot, still running, looks like no test at all
+(0 and 0) and cannot be told apart. A test stopped part way (Ctrl-C, a timeout) puts the board's ratio back
+at once: the motors not yet spun spin at the board's own ratio (a brushless board's 0: not at all; a
+brushed board's 0: full power for 50 ms, the firmware's default test).
 """
 
 from __future__ import annotations
@@ -62,6 +69,8 @@ class PropTestLink(Protocol):
     def write_param(self, module: int, name: str, value: float) -> None: ...
 
     def read_log(self, module: int, names: Sequence[str]) -> dict[str, float]: ...
+
+    def end_log_reads(self, module: int) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -125,8 +134,10 @@ def run_prop_test(
             raise PropTestError(f"{who} has no {missing[0]}: its firmware has no propeller test (the bridge without "
                                 "--firmware emulates none; fly through the firmware in the loop to rehearse it)")  # fmt: skip
         low, high = link.get_param(i, LOW), link.get_param(i, HIGH)
-        if not (low > 0.0 or high > 0.0):
-            raise PropTestError(f"{who}: {LOW} = {low:g} and {HIGH} = {high:g}: the test would judge nothing; set them")
+        if not low > 0.0:  # X + Y >= 0 always: a motor that does not spin would pass
+            raise PropTestError(f"{who}: {LOW} = {low:g}: a motor that does not spin would pass (its X + Y is the "
+                                "accelerometer's noise alone); set it above the board's noise (the firmware's default "
+                                "is 0.01)")  # fmt: skip
         found = int(link.get_param(i, RATIO))
         if ratio is None and found == 0 and not brushed[i]:
             raise PropTestError(f"{who}: {RATIO} is 0, so a brushless board's motors do not spin in the test (the "
@@ -136,7 +147,12 @@ def run_prop_test(
         try:
             if changed:  # inside: a write that landed but whose read-back was lost is put back too
                 used = int(link.set_param(i, RATIO, ratio))
-            before = int(link.read_log(i, [COUNT])[COUNT])
+            now = link.read_log(i, [COUNT, PASS])
+            before, bits = int(now[COUNT]), int(now[PASS])
+            if not bits & FINISHED_BIT and (before > 0 or bits):  # motorPass is zeroed as a test starts
+                raise PropTestError(f"{who}: a propeller test is running on it ({COUNT} {before}, {PASS} 0x{bits:02x}): "
+                                    "wait for its end (4.1 s on a brushed board, 12.1 s on a brushless one) and try "
+                                    "again; one started over it runs past the firmware's sample buffers")  # fmt: skip
             say(f"propeller test: {who}, each motor alone (keep clear of the propellers)")
             link.write_param(i, START, 1)
             deadline = clock() + timeout_s
@@ -149,7 +165,12 @@ def run_prop_test(
                     raise PropTestError(f"{who}: the propeller test did not finish within {timeout_s:g} s "
                                         f"({COUNT} {int(got[COUNT])}, {PASS} 0x{int(got[PASS]):02x})")  # fmt: skip
             values = link.read_log(i, VARIANCES[:4]) | link.read_log(i, VARIANCES[4:])
+            link.end_log_reads(i)  # nothing of the test streams on during the flight
         except BaseException:
+            try:
+                link.end_log_reads(i)
+            except Exception:  # noqa: BLE001 - a dead link: its log blocks went with it
+                pass
             if changed:  # the board as it was found; a restore that fails too does not hide why the test stopped
                 try:
                     link.set_param(i, RATIO, found)

@@ -330,6 +330,7 @@ def run_campaign(
             finished = as_completed()
             started: dict[str, tuple[float, str]] = {}  # Dask key: (when the client heard it start, monotonic s; worker)
             tries: Counter[str] = Counter()  # submissions of each run (a run moved off a worker is submitted again)
+            fetch_waits: Counter[str] = Counter()  # Dask key: reads of its result that timed out
             # this invocation's Dask keys: the run's key, a token of this invocation (a run given up by an earlier one may
             # still be running under its own Dask key on a stuck worker, which would take a new one of that key for it),
             # and the submission; the run-started topic is the scheduler's, shared with every other client
@@ -565,10 +566,17 @@ def run_campaign(
                         try:
                             result = future.result(timeout=RESULT_WAIT_S)
                         except TimeoutError as e:
-                            if future.status != "error":  # its result died with its worker before it reached here:
-                                finished.add(future)  # Dask flies it again; it stays in flight (moved if its restriction
-                                continue  # is stale, given up at its limit, as any run)
-                            result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
+                            fetch_waits[future.key] += 1
+                            if future.status == "error":  # the run's own TimeoutError
+                                result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
+                            elif fetch_waits[future.key] * RESULT_WAIT_S <= wait_s:  # its result died with its worker
+                                finished.add(future)  # before it reached here: Dask flies it again; it stays in flight
+                                continue  # (moved if its restriction is stale, given up at its limit, as any run)
+                            else:  # a result the scheduler holds finished that no fetch reaches: as the stall bound
+                                result = {"status": "lost", "metrics": {}, "modes": [],
+                                          "error": f"lost: its result could not be read from its worker for "
+                                                   f"{fetch_waits[future.key] * RESULT_WAIT_S:g} s (the stall bound: "
+                                                   f"{wait_s:g} s)"}  # fmt: skip
                         except Exception as e:  # noqa: BLE001 - a worker that died, a cancelled task
                             result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
                         del futures[future]

@@ -47,6 +47,7 @@ class Firmware:
         self.boards = boards
         self.now = 0.0
         self.running_together: list[tuple[int, int]] = []
+        self.ended: list[int] = []  # end_log_reads(module) calls
 
     def clock(self) -> float:
         return self.now
@@ -86,6 +87,9 @@ class Firmware:
         b.started_at, b.motor_pass = self.now, 0
         b.ratio_during.append(b.ratio)
 
+    def end_log_reads(self, i: int) -> None:
+        self.ended.append(i)
+
     def read_log(self, i: int, names: Sequence[str]) -> dict[str, float]:
         self._update(i)
         b = self.boards[i]
@@ -109,6 +113,7 @@ def test_every_motor_spinning_passes_and_a_dead_one_fails_by_the_low_threshold()
     assert all(r.motor_pass == FINISHED_BIT and r.ratio == 30000 for r in results)  # no pass bits: no high threshold
     assert fw.running_together == []  # one module at a time: docked, each shakes the others' boards
     assert [b.ratio for b in fw.boards] == [0, 0, 0] and all(b.ratio_during == [30000] for b in fw.boards)  # put back
+    assert fw.ended == [0, 1, 2]  # each module's log blocks deleted after its test: nothing streams in flight
     line = format_results(results)[1]
     assert "M2   0.0045 FAIL" in line and line.endswith("FAILED: M2"), line
 
@@ -161,8 +166,26 @@ def test_a_firmware_without_the_test_is_one_line(missing: str) -> None:
         run(Firmware([Board(missing=missing)]))
 
 
+@pytest.mark.parametrize("high", [0.0, 50.0])
+def test_a_low_threshold_of_0_is_refused_it_would_pass_a_dead_motor(high: float) -> None:
+    """Review: low 0 with high 50 passed a dead motor (X + Y 0.0045) without a word."""
+    with pytest.raises(PropTestError, match=r"health.propTestThresholdL = 0: a motor that does not spin would pass"):
+        run(Firmware([Board(low=0.0, high=high, var_xy=(SPIN_XY, DEAD_XY, SPIN_XY, SPIN_XY))]))
+
+
+@pytest.mark.parametrize("count, bits", [(3, 0x00), (0, 0x05), (7, 0x01)])
+def test_a_test_running_already_is_not_started_over(count: int, bits: int) -> None:
+    """Review: health.c's restart resets its state, not its sample index (tick), which then runs past its
+    100-sample buffers; motorPass without its finished bit after a finished test (or with pass bits being set)
+    is a test running."""
+    fw = Firmware([Board(count=count, motor_pass=bits)])
+    with pytest.raises(PropTestError, match=r"module 1 \(m1\): a propeller test is running on it"):
+        run(fw)
+    assert fw.boards[0].ratio_during == [] and fw.boards[0].ratio == 0 and fw.ended == [0]
+
+
 def test_thresholds_that_judge_nothing_and_a_bad_ratio_are_refused() -> None:
-    with pytest.raises(PropTestError, match="would judge nothing"):
+    with pytest.raises(PropTestError, match="would pass"):
         run(Firmware([Board(low=0.0, high=0.0)]))
     for bad in (0, 65536, -1):
         with pytest.raises(PropTestError, match="1..65535"):
@@ -204,6 +227,7 @@ def test_prop_test_against_the_bridge_says_it_has_no_test(tmp_path) -> None:
     (["--prop-test-ratio", "20000"], "--prop-test-ratio is given without --prop-test"),
     (["--prop-test", "--prop-test-ratio", "70000"], "--prop-test-ratio must be within 1..65535, got 70000"),
     (["--prop-test", "--prop-test-timeout", "0"], "--prop-test-timeout must be within (0, 600] s, got 0"),
+    (["--prop-test-timeout", "60"], "--prop-test-timeout is given without --prop-test"),
 ])  # fmt: skip
 def test_fly_refuses_bad_prop_test_options(extra: list[str], message: str) -> None:
     proc = subprocess.run([sys.executable, "-m", "hmodquad.cli", "fly", "helix4", "--uris", "udp://127.0.0.1:9",

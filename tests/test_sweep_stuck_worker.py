@@ -464,3 +464,37 @@ def test_a_result_that_dies_with_its_worker_before_the_client_reads_it_does_not_
     held_run = int(r.table.loc[r.table["key"] == held[0].split("-")[2], "run"].iloc[0])  # hmodquad-run-KEY-TOKEN-2
     assert len(starts[held_run]) == 2, starts  # finished, its result lost with its worker, flown again by the new one
     print(f"a result gone with its worker before it was read: the campaign ended in {wall:.1f} s")
+
+
+def test_a_result_that_no_read_reaches_is_a_lost_row_at_the_stall_bound(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Review of the fix above: a run the scheduler holds finished whose every read times out (a worker that
+    answers the scheduler but not this client) came straight back from as_completed at every pass, so the loop
+    never looked at the stall bound: the campaign never ended. Now after the bound's worth of reads it is a
+    lost row and the others are flown."""
+    import distributed
+
+    from hmodquad.sim import sweep
+
+    result = distributed.Future.result
+    unreadable: list[str] = []
+
+    def unreachable(self, *a, **k):
+        if not unreadable:
+            unreadable.append(self.key)
+        if self.key == unreadable[0]:
+            raise TimeoutError("no answer from the worker holding it")
+        return result(self, *a, **k)
+
+    monkeypatch.setattr(distributed.Future, "result", unreachable)
+    monkeypatch.setattr(sweep, "RESULT_WAIT_S", 0.2)  # each read "waits" that long here (it raises at once)
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 0.5)  # the bound: 1 s + 0.5 s, 8 reads
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    with dask_cluster(tmp_path, 1) as address:
+        r, wall = _ends(lambda: sweep.run_campaign(_campaign(3), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
+                                                   fly=_fly(marks, set(), 0.1)), 30.0)  # fmt: skip
+    table = r.table
+    lost = table[table["status"] == "lost"]
+    assert len(lost) == 1 and list(table["status"]).count("ok") == 2, table[["status", "error"]]
+    assert lost["error"].iloc[0] == "lost: its result could not be read from its worker for 1.6 s (the stall bound: 1.5 s)"
+    print(f"a result no read reaches: a lost row, the campaign over in {wall:.1f} s")
