@@ -96,8 +96,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "out": str(out),
         "cache": str(cache),
     }
-    files = write_table(result.table, out)
-    more, analysis = write_outputs(result.table, campaign, summary, out)
+    try:
+        files = write_table(result.table, out)
+        more, analysis = write_outputs(result.table, campaign, summary, out)
+    except KeyboardInterrupt:  # every run is in the cache: the same command writes them without flying any
+        done = sum(1 for s in result.table["status"] if s not in ("lost", "timeout"))
+        print(f"hmodquad: sweep {campaign.name}: {SweepInterrupted(done, len(result.table), cache)} (the table and plots "
+              "were being written)", file=sys.stderr)  # fmt: skip
+        return 130
     files += more
     if args.json:
         groups = [{"group": g["group"], "runs": g["runs"], "ok": g["ok"],

@@ -319,281 +319,284 @@ def run_campaign(
     retired: dict[str, str] = {}  # workers that could not be restarted, given no more runs by this campaign: why
     run_wall_s = 0.0
     if todo:
-        with _sigterm_interrupts(), dask_client(workers, scheduler) as client:
-            from distributed import as_completed
+        try:
+            with _sigterm_interrupts(), dask_client(workers, scheduler) as client:
+                from distributed import as_completed
 
-            n_workers = _check_workers(client, code)
-            t0 = state.started = time.perf_counter()  # the rate counts from here, not from the cluster's start
-            weight = Counter(keys)  # rows each result fills
-            pending = iter(todo.items())
-            futures: dict[Any, str] = {}  # in flight: the run's key
-            finished = as_completed()
-            started: dict[str, tuple[float, str]] = {}  # Dask key: (when the client heard it start, monotonic s; worker)
-            tries: Counter[str] = Counter()  # submissions of each run (a run moved off a worker is submitted again)
-            fetch_waits: Counter[str] = Counter()  # Dask key: reads of its result that timed out
-            # this invocation's Dask keys: the run's key, a token of this invocation (a run given up by an earlier one may
-            # still be running under its own Dask key on a stuck worker, which would take a new one of that key for it),
-            # and the submission; the run-started topic is the scheduler's, shared with every other client
-            token = uuid.uuid4().hex[:8]
-            ours: set[str] = set()  # every Dask key this invocation submitted: only their start events count
-            where: dict[Any, list[str] | None] = {}  # each future in flight: the workers it is restricted to
-            limit = {key: run_timeout_s if run_timeout_s is not None else campaign.timeout_for(run.duration_s)
-                     for key, run in todo.items()}  # fmt: skip
-            wait_s = max(limit.values()) + WAIT_SLACK_S  # the longest the cluster may fly nothing while runs wait
-            allowed: list[str] | None = None  # the workers a run may go to, once one is kept out from this side
-            last_news = time.monotonic()  # when a run last started or finished
+                n_workers = _check_workers(client, code)
+                t0 = state.started = time.perf_counter()  # the rate counts from here, not from the cluster's start
+                weight = Counter(keys)  # rows each result fills
+                pending = iter(todo.items())
+                futures: dict[Any, str] = {}  # in flight: the run's key
+                finished = as_completed()
+                started: dict[str, tuple[float, str]] = {}  # Dask key: (when the client heard it start, monotonic s; worker)
+                tries: Counter[str] = Counter()  # submissions of each run (a run moved off a worker is submitted again)
+                fetch_waits: Counter[str] = Counter()  # Dask key: reads of its result that timed out
+                # this invocation's Dask keys: the run's key, a token of this invocation (a run given up by an earlier one may
+                # still be running under its own Dask key on a stuck worker, which would take a new one of that key for it),
+                # and the submission; the run-started topic is the scheduler's, shared with every other client
+                token = uuid.uuid4().hex[:8]
+                ours: set[str] = set()  # every Dask key this invocation submitted: only their start events count
+                where: dict[Any, list[str] | None] = {}  # each future in flight: the workers it is restricted to
+                limit = {key: run_timeout_s if run_timeout_s is not None else campaign.timeout_for(run.duration_s)
+                         for key, run in todo.items()}  # fmt: skip
+                wait_s = max(limit.values()) + WAIT_SLACK_S  # the longest the cluster may fly nothing while runs wait
+                allowed: list[str] | None = None  # the workers a run may go to, once one is kept out from this side
+                last_news = time.monotonic()  # when a run last started or finished
 
-            def heard_start(event: tuple[float, dict[str, str]]) -> None:
-                nonlocal last_news
-                if not isinstance(event[1], dict) or event[1].get("key") not in ours:
-                    return  # another campaign's run (or anything else on the topic): not news of this one
-                last_news = time.monotonic()
-                started[event[1]["key"]] = (last_news, event[1]["worker"])  # a retried run starts again
-
-            client.subscribe_topic(RUN_STARTED_TOPIC, heard_start)
-
-            def submit(key: str, run: RunSpec) -> None:
-                tries[key] += 1
-                name = f"hmodquad-run-{key}-{token}" + (f"-{tries[key]}" if tries[key] > 1 else "")
-                ours.add(name)
-                only = {"workers": allowed, "allow_other_workers": False} if allowed is not None else {}
-                future = client.submit(announced, fly, run, name, key=name, pure=False, **only)
-                futures[future] = key
-                where[future] = allowed
-                finished.add(future)
-
-            def move(future: Any) -> None:
-                """Submit a run in flight again, restricted to the workers allowed now (its old future cancelled)."""
-                key = futures.pop(future)
-                where.pop(future, None)
-                started.pop(future.key, None)
-                future.cancel()
-                submit(key, todo[key])
-
-            def move_waiting(present: set[str]) -> None:
-                """Runs that may be waiting where they will never start: not started (as far as this client heard) and
-                restricted to other workers than those allowed now (or to none), or heard starting on a worker that has
-                left since (Dask flies them again, anywhere)."""
-                for future in list(futures):
-                    heard = started.get(future.key)
-                    if future.done():
-                        continue  # its result (or error) is in: read it
-                    if (heard is None and where.get(future) != allowed) or (heard is not None and heard[1] not in present):
-                        move(future)
-
-            def submit_next() -> None:
-                for key, run in pending:
-                    submit(key, run)
-                    return
-
-            def record(key: str, result: dict[str, Any], more: bool = True) -> None:
-                nonlocal executed, lost, timed_out, last_news
-                last_news = time.monotonic()
-                if result["status"] in ("lost", "timeout"):
-                    lost += result["status"] == "lost"
-                    timed_out += result["status"] == "timeout"
-                else:
-                    try:
-                        cache.put(key, result)
-                    except OSError as e:  # a full disk: stop, keeping what is written
-                        for f in futures:
-                            f.cancel()
-                        raise SweepError(f"cannot write to the cache {cache_dir}: {e.strerror or e}") from None
-                    executed += 1
-                results[key] = {**result, "from_cache": False}
-                state.done += weight[key]
-                state.failed += weight[key] if result["status"] != "ok" else 0
-                if progress is not None:
-                    progress(state)
-                if more:
-                    submit_next()
-
-            def abandon(reason: str) -> None:
-                """The cluster cannot fly what is left: every run not finished is a lost row, and the campaign ends."""
-                for future in futures:
-                    future.cancel()
-                left = [*futures.values(), *(key for key, _ in pending)]
-                futures.clear()
-                where.clear()
-                for key in left:
-                    record(key, {"status": "lost", "error": f"lost: {reason}", "metrics": {}, "modes": []}, more=False)
-
-            def cluster_workers() -> set[str]:
-                """The scheduler's workers now (none if it cannot be asked: it has none for this campaign)."""
-                try:
-                    return set(client.scheduler_info(n_workers=-1)["workers"])
-                except Exception:  # noqa: BLE001 - a scheduler that does not answer
-                    return set()
-
-            def keep_out(worker: str, why: str) -> str:
-                """A worker that could not be restarted still runs the stuck run: no more runs go to it.
-
-                The scheduler retires it (the runs queued on it go to the other workers); if it keeps it, the runs
-                not started are submitted again, restricted to the other workers. With no other worker, every run
-                not finished is lost and the campaign ends. Returns what the timed-out run's row says."""
-                nonlocal allowed
-                retired[worker] = why
-                try:
-                    out = client.retire_workers([worker], close_workers=True, callback_timeout=RETIRE_WAIT_S)
-                    refused = None if worker in out else "the scheduler kept it"
-                except Exception as e:  # noqa: BLE001 - the scheduler refuses this too, or does not answer
-                    refused = f"{type(e).__name__}: {e}"
-                present = cluster_workers()
-                fate = f"worker {worker} could not be restarted ({why})"
-                if refused is None:
-                    fate += " and was retired from the cluster"
-                elif worker not in present:
-                    fate += " and has left the cluster"
-                else:
-                    fate += f" nor retired ({refused}): this campaign gives it no more runs"
-                others = sorted(present - set(retired))
-                if not others:
-                    abandon(f"no worker left to fly it: {fate}")
-                elif allowed is not None or (refused is not None and worker in present):
-                    allowed = others  # followed as workers leave and join (refresh_allowed)
-                    move_waiting(present)
-                return f"its {fate}"
-
-            def refresh_allowed() -> None:
-                """Once a worker is kept out, the runs go to the others by address; a worker restarted by its nanny (its
-                run given up, a crash) comes back at a new address, one may leave, one may join: follow them."""
-                nonlocal allowed, next_refresh
-                if allowed is None or time.monotonic() < next_refresh:
-                    return
-                next_refresh = time.monotonic() + REFRESH_S
-                present = cluster_workers()
-                others = sorted(present - set(retired))
-                if others:  # else nobody to move them to: they wait (for a worker to come back, or the stall bound)
-                    allowed = others
-                    move_waiting(present)
-
-            def stop(worker: str) -> str:
-                """Restart a worker whose thread is in a run nobody wants (the only way to stop it), else keep it out."""
-                try:
-                    status = client.restart_workers([worker], timeout=RESTART_WAIT_S, raise_for_error=False).get(worker)
-                except Exception as e:  # noqa: BLE001 - a scheduler that refuses, no nanny, a connection lost
-                    return keep_out(worker, f"{type(e).__name__}: {e}")
-                return RESTARTED[status] if status in RESTARTED else keep_out(worker, f"restarting it answered {status!r}")
-
-            def finished_there(candidates: list[Any]) -> bool:
-                """Has the cluster finished any of these runs, their results not yet heard here? (This client's view may
-                be stale: its process stopped (Ctrl-Z) or starved while its clock ran on.) Asked of the scheduler."""
-                if any(f.done() for f in candidates):
-                    return True
-                try:
-                    return any(client.who_has(candidates).values())
-                except Exception:  # noqa: BLE001 - a scheduler that does not answer: nothing known to be finished
-                    return False
-
-            def whereabouts(future: Any, worker: str) -> str:
-                """A run past its limit as this client heard it: "flying" on `worker` still (the scheduler says so),
-                "finished" (its result on its way here), or "again" (its worker died or left and Dask flies it again:
-                the start heard says nothing about the new try, which starts anew or waits)."""
-                try:
-                    if future.key in client.processing().get(worker, ()):
-                        return "flying"
-                except Exception:  # noqa: BLE001 - a scheduler that does not answer: as if it were still there
-                    return "flying"
-                return "finished" if finished_there([future]) else "again"
-
-            def give_up_late_runs() -> None:
-                """A run past its limit: a timeout row, and its worker restarted (the only way to stop it)."""
-                now = time.monotonic()
-                for future, key in list(futures.items()):
-                    heard = started.get(future.key)
-                    if future not in futures or heard is None or now - heard[0] <= limit[key]:
-                        continue
-                    fate = "finished" if future.done() else whereabouts(future, heard[1])
-                    if fate == "finished":
-                        continue  # read with the next results
-                    if fate == "again":
-                        if allowed is not None:
-                            move(future)  # it may be waiting on the worker kept out
-                        else:
-                            del started[future.key]
-                        continue
-                    del futures[future]
-                    where.pop(future, None)
-                    future.cancel()
-                    worker = heard[1]
-                    how = stop(worker)
-                    record(key, {"status": "timeout", "metrics": {}, "modes": [], "worker": worker, "run_wall_s": now - heard[0],
-                                 "error": f"timeout: no result within the run's limit of {limit[key]:g} s of wall clock; {how}"})  # fmt: skip
-
-            def cluster_stalled() -> bool:
-                """Runs wait and none has started or finished for wait_s: the cluster flies none of them."""
-                nonlocal last_news
-                if not futures or time.monotonic() - last_news <= wait_s:
-                    return False
-                if finished_there(list(futures)):  # results this client has not heard yet: news after all
+                def heard_start(event: tuple[float, dict[str, str]]) -> None:
+                    nonlocal last_news
+                    if not isinstance(event[1], dict) or event[1].get("key") not in ours:
+                        return  # another campaign's run (or anything else on the topic): not news of this one
                     last_news = time.monotonic()
-                    return False
-                abandon(f"no run started or finished for {wait_s:g} s (the longest run limit + {WAIT_SLACK_S:g} s): "
-                        "the cluster is flying none of the runs left")  # fmt: skip
-                return True
+                    started[event[1]["key"]] = (last_news, event[1]["worker"])  # a retried run starts again
 
-            def stop_stuck_workers() -> None:
-                """A worker still flying a run given up earlier (by a campaign that could not restart it), for longer than
-                any run of this campaign may take, is stuck: it would take runs and never start them. Restart it, else
-                keep it out, as a worker whose run passed its limit."""
-                try:
-                    abandoned = client.run(abandoned_runs)
-                except Exception:  # noqa: BLE001 - a worker that cannot say (other hmodquad code): left to the stall bound
-                    return
-                for worker, runs in sorted(abandoned.items()):
-                    if isinstance(runs, dict) and runs and max(runs.values()) > max(limit.values()):
-                        stop(worker)
+                client.subscribe_topic(RUN_STARTED_TOPIC, heard_start)
 
-            next_refresh = 0.0
-            try:
-                stop_stuck_workers()
-                for _ in range(max(IN_FLIGHT_MIN, IN_FLIGHT_PER_WORKER * n_workers)):
-                    submit_next()
-                last_news = time.monotonic()  # the stall bound counts from the first submission (not the restarts above)
-                while futures:
-                    refresh_allowed()
-                    ready = finished.next_batch(block=False)
-                    if not ready:
-                        give_up_late_runs()
-                        if cluster_stalled():
-                            break
-                        time.sleep(POLL_S)
-                        continue
-                    for future in ready:
-                        key = futures.get(future)
-                        if key is None:  # a run given up at its limit, or moved to another worker, cancelled since
-                            continue
+                def submit(key: str, run: RunSpec) -> None:
+                    tries[key] += 1
+                    name = f"hmodquad-run-{key}-{token}" + (f"-{tries[key]}" if tries[key] > 1 else "")
+                    ours.add(name)
+                    only = {"workers": allowed, "allow_other_workers": False} if allowed is not None else {}
+                    future = client.submit(announced, fly, run, name, key=name, pure=False, **only)
+                    futures[future] = key
+                    where[future] = allowed
+                    finished.add(future)
+
+                def move(future: Any) -> None:
+                    """Submit a run in flight again, restricted to the workers allowed now (its old future cancelled)."""
+                    key = futures.pop(future)
+                    where.pop(future, None)
+                    started.pop(future.key, None)
+                    future.cancel()
+                    submit(key, todo[key])
+
+                def move_waiting(present: set[str]) -> None:
+                    """Runs that may be waiting where they will never start: not started (as far as this client heard) and
+                    restricted to other workers than those allowed now (or to none), or heard starting on a worker that has
+                    left since (Dask flies them again, anywhere)."""
+                    for future in list(futures):
+                        heard = started.get(future.key)
+                        if future.done():
+                            continue  # its result (or error) is in: read it
+                        if (heard is None and where.get(future) != allowed) or (heard is not None and heard[1] not in present):
+                            move(future)
+
+                def submit_next() -> None:
+                    for key, run in pending:
+                        submit(key, run)
+                        return
+
+                def record(key: str, result: dict[str, Any], more: bool = True) -> None:
+                    nonlocal executed, lost, timed_out, last_news
+                    last_news = time.monotonic()
+                    if result["status"] in ("lost", "timeout"):
+                        lost += result["status"] == "lost"
+                        timed_out += result["status"] == "timeout"
+                    else:
                         try:
-                            result = future.result(timeout=RESULT_WAIT_S)
-                        except TimeoutError as e:
-                            fetch_waits[future.key] += 1
-                            if future.status == "error":  # the run's own TimeoutError
-                                result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
-                            elif fetch_waits[future.key] * RESULT_WAIT_S <= wait_s:  # its result died with its worker
-                                finished.add(future)  # before it reached here: Dask flies it again; it stays in flight
-                                continue  # (moved if its restriction is stale, given up at its limit, as any run)
-                            else:  # a result the scheduler holds finished that no fetch reaches: as the stall bound
-                                result = {"status": "lost", "metrics": {}, "modes": [],
-                                          "error": f"lost: its result could not be read from its worker for "
-                                                   f"{fetch_waits[future.key] * RESULT_WAIT_S:g} s (the stall bound: "
-                                                   f"{wait_s:g} s)"}  # fmt: skip
-                        except Exception as e:  # noqa: BLE001 - a worker that died, a cancelled task
-                            result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
+                            cache.put(key, result)
+                        except OSError as e:  # a full disk: stop, keeping what is written
+                            for f in futures:
+                                f.cancel()
+                            raise SweepError(f"cannot write to the cache {cache_dir}: {e.strerror or e}") from None
+                        executed += 1
+                    results[key] = {**result, "from_cache": False}
+                    state.done += weight[key]
+                    state.failed += weight[key] if result["status"] != "ok" else 0
+                    if progress is not None:
+                        progress(state)
+                    if more:
+                        submit_next()
+
+                def abandon(reason: str) -> None:
+                    """The cluster cannot fly what is left: every run not finished is a lost row, and the campaign ends."""
+                    for future in futures:
+                        future.cancel()
+                    left = [*futures.values(), *(key for key, _ in pending)]
+                    futures.clear()
+                    where.clear()
+                    for key in left:
+                        record(key, {"status": "lost", "error": f"lost: {reason}", "metrics": {}, "modes": []}, more=False)
+
+                def cluster_workers() -> set[str]:
+                    """The scheduler's workers now (none if it cannot be asked: it has none for this campaign)."""
+                    try:
+                        return set(client.scheduler_info(n_workers=-1)["workers"])
+                    except Exception:  # noqa: BLE001 - a scheduler that does not answer
+                        return set()
+
+                def keep_out(worker: str, why: str) -> str:
+                    """A worker that could not be restarted still runs the stuck run: no more runs go to it.
+
+                    The scheduler retires it (the runs queued on it go to the other workers); if it keeps it, the runs
+                    not started are submitted again, restricted to the other workers. With no other worker, every run
+                    not finished is lost and the campaign ends. Returns what the timed-out run's row says."""
+                    nonlocal allowed
+                    retired[worker] = why
+                    try:
+                        out = client.retire_workers([worker], close_workers=True, callback_timeout=RETIRE_WAIT_S)
+                        refused = None if worker in out else "the scheduler kept it"
+                    except Exception as e:  # noqa: BLE001 - the scheduler refuses this too, or does not answer
+                        refused = f"{type(e).__name__}: {e}"
+                    present = cluster_workers()
+                    fate = f"worker {worker} could not be restarted ({why})"
+                    if refused is None:
+                        fate += " and was retired from the cluster"
+                    elif worker not in present:
+                        fate += " and has left the cluster"
+                    else:
+                        fate += f" nor retired ({refused}): this campaign gives it no more runs"
+                    others = sorted(present - set(retired))
+                    if not others:
+                        abandon(f"no worker left to fly it: {fate}")
+                    elif allowed is not None or (refused is not None and worker in present):
+                        allowed = others  # followed as workers leave and join (refresh_allowed)
+                        move_waiting(present)
+                    return f"its {fate}"
+
+                def refresh_allowed() -> None:
+                    """Once a worker is kept out, the runs go to the others by address; a worker restarted by its nanny (its
+                    run given up, a crash) comes back at a new address, one may leave, one may join: follow them."""
+                    nonlocal allowed, next_refresh
+                    if allowed is None or time.monotonic() < next_refresh:
+                        return
+                    next_refresh = time.monotonic() + REFRESH_S
+                    present = cluster_workers()
+                    others = sorted(present - set(retired))
+                    if others:  # else nobody to move them to: they wait (for a worker to come back, or the stall bound)
+                        allowed = others
+                        move_waiting(present)
+
+                def stop(worker: str) -> str:
+                    """Restart a worker whose thread is in a run nobody wants (the only way to stop it), else keep it out."""
+                    try:
+                        status = client.restart_workers([worker], timeout=RESTART_WAIT_S, raise_for_error=False).get(worker)
+                    except Exception as e:  # noqa: BLE001 - a scheduler that refuses, no nanny, a connection lost
+                        return keep_out(worker, f"{type(e).__name__}: {e}")
+                    return RESTARTED[status] if status in RESTARTED else keep_out(worker, f"restarting it answered {status!r}")
+
+                def finished_there(candidates: list[Any]) -> bool:
+                    """Has the cluster finished any of these runs, their results not yet heard here? (This client's view may
+                    be stale: its process stopped (Ctrl-Z) or starved while its clock ran on.) Asked of the scheduler."""
+                    if any(f.done() for f in candidates):
+                        return True
+                    try:
+                        return any(client.who_has(candidates).values())
+                    except Exception:  # noqa: BLE001 - a scheduler that does not answer: nothing known to be finished
+                        return False
+
+                def whereabouts(future: Any, worker: str) -> str:
+                    """A run past its limit as this client heard it: "flying" on `worker` still (the scheduler says so),
+                    "finished" (its result on its way here), or "again" (its worker died or left and Dask flies it again:
+                    the start heard says nothing about the new try, which starts anew or waits)."""
+                    try:
+                        if future.key in client.processing().get(worker, ()):
+                            return "flying"
+                    except Exception:  # noqa: BLE001 - a scheduler that does not answer: as if it were still there
+                        return "flying"
+                    return "finished" if finished_there([future]) else "again"
+
+                def give_up_late_runs() -> None:
+                    """A run past its limit: a timeout row, and its worker restarted (the only way to stop it)."""
+                    now = time.monotonic()
+                    for future, key in list(futures.items()):
+                        heard = started.get(future.key)
+                        if future not in futures or heard is None or now - heard[0] <= limit[key]:
+                            continue
+                        fate = "finished" if future.done() else whereabouts(future, heard[1])
+                        if fate == "finished":
+                            continue  # read with the next results
+                        if fate == "again":
+                            if allowed is not None:
+                                move(future)  # it may be waiting on the worker kept out
+                            else:
+                                del started[future.key]
+                            continue
                         del futures[future]
                         where.pop(future, None)
-                        future.release()
-                        if result.get("status") != "lost" and result.get("code") != code:
-                            result = {**result, "status": "lost",
-                                      "error": f"worker {result.get('worker')} ran code {result.get('code')}, not {code}"}  # fmt: skip
-                        record(key, result)
-                    give_up_late_runs()
-            except KeyboardInterrupt:
-                for future in futures:
-                    future.cancel()
-                raise SweepInterrupted(state.finished, state.total, cache_dir) from None
-            finally:
-                client.unsubscribe_topic(RUN_STARTED_TOPIC)
-            run_wall_s = time.perf_counter() - t0
+                        future.cancel()
+                        worker = heard[1]
+                        how = stop(worker)
+                        record(key, {"status": "timeout", "metrics": {}, "modes": [], "worker": worker, "run_wall_s": now - heard[0],
+                                     "error": f"timeout: no result within the run's limit of {limit[key]:g} s of wall clock; {how}"})  # fmt: skip
+
+                def cluster_stalled() -> bool:
+                    """Runs wait and none has started or finished for wait_s: the cluster flies none of them."""
+                    nonlocal last_news
+                    if not futures or time.monotonic() - last_news <= wait_s:
+                        return False
+                    if finished_there(list(futures)):  # results this client has not heard yet: news after all
+                        last_news = time.monotonic()
+                        return False
+                    abandon(f"no run started or finished for {wait_s:g} s (the longest run limit + {WAIT_SLACK_S:g} s): "
+                            "the cluster is flying none of the runs left")  # fmt: skip
+                    return True
+
+                def stop_stuck_workers() -> None:
+                    """A worker still flying a run given up earlier (by a campaign that could not restart it), for longer than
+                    any run of this campaign may take, is stuck: it would take runs and never start them. Restart it, else
+                    keep it out, as a worker whose run passed its limit."""
+                    try:
+                        abandoned = client.run(abandoned_runs)
+                    except Exception:  # noqa: BLE001 - a worker that cannot say (other hmodquad code): left to the stall bound
+                        return
+                    for worker, runs in sorted(abandoned.items()):
+                        if isinstance(runs, dict) and runs and max(runs.values()) > max(limit.values()):
+                            stop(worker)
+
+                next_refresh = 0.0
+                try:
+                    stop_stuck_workers()
+                    for _ in range(max(IN_FLIGHT_MIN, IN_FLIGHT_PER_WORKER * n_workers)):
+                        submit_next()
+                    last_news = time.monotonic()  # the stall bound counts from the first submission (not the restarts above)
+                    while futures:
+                        refresh_allowed()
+                        ready = finished.next_batch(block=False)
+                        if not ready:
+                            give_up_late_runs()
+                            if cluster_stalled():
+                                break
+                            time.sleep(POLL_S)
+                            continue
+                        for future in ready:
+                            key = futures.get(future)
+                            if key is None:  # a run given up at its limit, or moved to another worker, cancelled since
+                                continue
+                            try:
+                                result = future.result(timeout=RESULT_WAIT_S)
+                            except TimeoutError as e:
+                                fetch_waits[future.key] += 1
+                                if future.status == "error":  # the run's own TimeoutError
+                                    result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
+                                elif fetch_waits[future.key] * RESULT_WAIT_S <= wait_s:  # its result died with its worker
+                                    finished.add(future)  # before it reached here: Dask flies it again; it stays in flight
+                                    continue  # (moved if its restriction is stale, given up at its limit, as any run)
+                                else:  # a result the scheduler holds finished that no fetch reaches: as the stall bound
+                                    result = {"status": "lost", "metrics": {}, "modes": [],
+                                              "error": f"lost: its result could not be read from its worker for "
+                                                       f"{fetch_waits[future.key] * RESULT_WAIT_S:g} s (the stall bound: "
+                                                       f"{wait_s:g} s)"}  # fmt: skip
+                            except Exception as e:  # noqa: BLE001 - a worker that died, a cancelled task
+                                result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
+                            del futures[future]
+                            where.pop(future, None)
+                            future.release()
+                            if result.get("status") != "lost" and result.get("code") != code:
+                                result = {**result, "status": "lost",
+                                          "error": f"worker {result.get('worker')} ran code {result.get('code')}, not {code}"}  # fmt: skip
+                            record(key, result)
+                        give_up_late_runs()
+                except KeyboardInterrupt:
+                    for future in futures:
+                        future.cancel()
+                    raise SweepInterrupted(state.finished, state.total, cache_dir) from None
+                finally:
+                    client.unsubscribe_topic(RUN_STARTED_TOPIC)
+                run_wall_s = time.perf_counter() - t0
+        except KeyboardInterrupt:  # outside the loop (the cluster closing): the same as inside it
+            raise SweepInterrupted(state.finished, state.total, cache_dir) from None
     table = build_table(campaign, plan, keys, results)
     failed = int((table["status"] != "ok").sum())
     return SweepResult(table, executed, state.cached, failed, lost, timed_out, n_workers, time.perf_counter() - wall0, run_wall_s, code,

@@ -329,7 +329,8 @@ def test_an_interrupted_campaign_resumes_without_flying_again_what_it_has(tmp_pa
     """Interrupted (Ctrl-C: SIGINT to its process group) after its first result, a campaign keeps what it flew, leaves no worker behind,
     and the same command flies only the rest; a third time flies nothing. A run that raised is a row
     with its error; the worst run's replay command gives its metrics exactly."""
-    path = write(tmp_path, SMALL.format(runs=6))
+    runs = 24  # about 1.5 s of runs after the first: under load the interrupt once came after all 6 had finished
+    path = write(tmp_path, SMALL.format(runs=runs))
     out, cache_dir = tmp_path / "out", tmp_path / "out" / "cache"
     cmd = [str(VENV_BIN / "hmodquad"), "sweep", str(path), "--out", str(out), "--workers", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -352,21 +353,21 @@ def test_an_interrupted_campaign_resumes_without_flying_again_what_it_has(tmp_pa
         time.sleep(0.1)
     assert not [c for c in children if _alive(c)], "worker processes outlived the interrupted campaign"
     kept = cache_entries(cache_dir)
-    assert 1 <= len(kept) < 6
+    assert 1 <= len(kept) < runs
 
     code, summary, _ = sweep(capsys, str(path), "--out", str(out), "--workers", "1")
     assert code == 0
-    assert (summary["cached"], summary["executed"], summary["runs"]) == (len(kept), 6 - len(kept), 6)
+    assert (summary["cached"], summary["executed"], summary["runs"]) == (len(kept), runs - len(kept), runs)
     after = cache_entries(cache_dir)
-    assert len(after) == 6 and all(after[name] == kept[name] for name in kept)  # nothing it had was rewritten
+    assert len(after) == runs and all(after[name] == kept[name] for name in kept)  # nothing it had was rewritten
 
     code, again, _ = sweep(capsys, str(path), "--out", str(out))
-    assert code == 0 and (again["cached"], again["executed"]) == (6, 0)
+    assert code == 0 and (again["cached"], again["executed"]) == (runs, 0)
     assert cache_entries(cache_dir) == after
 
     table = pd.read_parquet(out / "runs.parquet")
     csv = pd.read_csv(out / "runs.csv")
-    assert list(csv["run"]) == list(table["run"]) == list(range(6))
+    assert list(csv["run"]) == list(table["run"]) == list(range(runs))
     for column in ("seed", "rotor_thrust_error", "mass_error", "ki", "radio_loss", *DETERMINISTIC):
         pd.testing.assert_series_equal(csv[column], table[column], check_dtype=False)  # the CSV holds every digit
     failed = table[table["status"] != "ok"]
@@ -391,7 +392,7 @@ def test_an_interrupted_campaign_resumes_without_flying_again_what_it_has(tmp_pa
     assert failed.iloc[0]["error"].split(": ", 1)[1] in capsys.readouterr().err
     # --retry-errors flies the failed runs again, and only those
     code, retried, _ = sweep(capsys, str(path), "--out", str(out), "--workers", "1", "--retry-errors")
-    assert code == 0 and (retried["executed"], retried["cached"], retried["failed"]) == (len(failed), 6 - len(failed), len(failed))
+    assert code == 0 and (retried["executed"], retried["cached"], retried["failed"]) == (len(failed), runs - len(failed), len(failed))
 
 
 def test_a_campaign_runs_on_a_separately_started_scheduler(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -532,3 +533,21 @@ def test_progress_is_a_bar_on_a_terminal_and_plain_lines_otherwise() -> None:
     assert 10 <= len(lines) <= 12  # one a tenth (and the first), not one a run
     assert lines[-1].startswith("sweep t: 100/100 runs (10 cached, 3 failed)")
     assert tty.getvalue().count("\r") == 91 and "[" + "#" * 30 + "]" in tty.getvalue()
+
+
+def test_ctrl_c_while_the_table_is_written_says_the_same_command_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                                        monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """A Ctrl-C after the last run (the cluster closing, the table and plots being written) left the bare
+    "interrupted (Ctrl-C)" of any command; every run is in the cache, and the message says so."""
+    from hmodquad.sim import sweep_report
+
+    def interrupted(*_a, **_k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_report, "write_outputs", interrupted)
+    path = write(tmp_path, SMALL.format(runs=2))
+    code = main(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "1"])
+    err = capsys.readouterr().err
+    assert code == 130, err
+    assert (f"hmodquad: sweep small: interrupted: 2 of 2 runs are in the cache {tmp_path / 'out' / 'cache'}; the same "
+            "command resumes (the table and plots were being written)") in err, err  # fmt: skip
