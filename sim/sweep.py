@@ -318,6 +318,11 @@ def run_campaign(
     n_workers = 0
     retired: dict[str, str] = {}  # workers that could not be restarted, given no more runs by this campaign: why
     run_wall_s = 0.0
+
+    def in_cache() -> int:
+        """Rows whose result is in the cache (a lost or timed-out row is not: state.finished counts those too)."""
+        return sum(1 for k in keys if results.get(k, {}).get("status") not in (None, "lost", "timeout"))
+
     if todo:
         try:
             with _sigterm_interrupts(), dask_client(workers, scheduler) as client:
@@ -591,12 +596,12 @@ def run_campaign(
                 except KeyboardInterrupt:
                     for future in futures:
                         future.cancel()
-                    raise SweepInterrupted(state.finished, state.total, cache_dir) from None
+                    raise SweepInterrupted(in_cache(), state.total, cache_dir) from None
                 finally:
                     client.unsubscribe_topic(RUN_STARTED_TOPIC)
                 run_wall_s = time.perf_counter() - t0
         except KeyboardInterrupt:  # outside the loop (the cluster closing): the same as inside it
-            raise SweepInterrupted(state.finished, state.total, cache_dir) from None
+            raise SweepInterrupted(in_cache(), state.total, cache_dir) from None
     table = build_table(campaign, plan, keys, results)
     failed = int((table["status"] != "ok").sum())
     return SweepResult(table, executed, state.cached, failed, lost, timed_out, n_workers, time.perf_counter() - wall0, run_wall_s, code,

@@ -498,3 +498,46 @@ def test_a_result_that_no_read_reaches_is_a_lost_row_at_the_stall_bound(tmp_path
     assert len(lost) == 1 and list(table["status"]).count("ok") == 2, table[["status", "error"]]
     assert lost["error"].iloc[0] == "lost: its result could not be read from its worker for 1.6 s (the stall bound: 1.5 s)"
     print(f"a result no read reaches: a lost row, the campaign over in {wall:.1f} s")
+
+
+def test_ctrl_c_while_the_cluster_closes_counts_only_what_is_in_the_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Review of the Ctrl-C outside the run loop: a campaign that ended with a lost row (not cached) and was
+    interrupted while its cluster closed (a slow close is when Ctrl-C is pressed: a stuck worker) said every
+    row was in the cache; the message counts the rows the cache holds."""
+    from contextlib import contextmanager as _cm
+
+    import distributed
+
+    from hmodquad.sim import sweep
+
+    result = distributed.Future.result
+    unreadable: list[str] = []
+
+    def unreachable(self, *a, **k):
+        if not unreadable:
+            unreadable.append(self.key)
+        if self.key == unreadable[0]:
+            raise TimeoutError("no answer from the worker holding it")
+        return result(self, *a, **k)
+
+    client_of = sweep.dask_client
+
+    @_cm
+    def closing_interrupted(*a, **k):
+        with client_of(*a, **k) as client:
+            yield client
+        raise KeyboardInterrupt  # as a Ctrl-C while the cluster closes, after the last row
+
+    monkeypatch.setattr(distributed.Future, "result", unreachable)
+    monkeypatch.setattr(sweep, "RESULT_WAIT_S", 0.2)
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 0.5)
+    monkeypatch.setattr(sweep, "dask_client", closing_interrupted)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    cache = tmp_path / "cache"
+    with dask_cluster(tmp_path, 1) as address:
+        with pytest.raises(sweep.SweepInterrupted) as stopped:
+            sweep.run_campaign(_campaign(3), cache, scheduler=address, run_timeout_s=1.0, fly=_fly(marks, set(), 0.1))
+    in_cache = len(list(cache.glob("*/*.json")))
+    assert in_cache == 2, in_cache  # the lost row is not cached
+    assert (stopped.value.finished, stopped.value.total) == (2, 3), str(stopped.value)
