@@ -143,16 +143,18 @@ def run_prop_test(
             raise PropTestError(f"{who}: {RATIO} is 0, so a brushless board's motors do not spin in the test (the "
                                 "firmware's default); give the ratio to spin them at (of 65535, e.g. 20000)")  # fmt: skip
         changed = ratio is not None and found != ratio
-        used = found
+        used, wrote = found, False
         try:
-            if changed:  # inside: a write that landed but whose read-back was lost is put back too
-                used = int(link.set_param(i, RATIO, ratio))
             now = link.read_log(i, [COUNT, PASS])
             before, bits = int(now[COUNT]), int(now[PASS])
             if not bits & FINISHED_BIT and (before > 0 or bits):  # motorPass is zeroed as a test starts
                 raise PropTestError(f"{who}: a propeller test is running on it ({COUNT} {before}, {PASS} 0x{bits:02x}): "
                                     "wait for its end (4.1 s on a brushed board, 12.1 s on a brushless one) and try "
                                     "again; one started over it runs past the firmware's sample buffers")  # fmt: skip
+            # after the check: a running test reads the ratio as each of its motors starts
+            if changed:  # inside: a write that landed but whose read-back was lost is put back too
+                wrote = True
+                used = int(link.set_param(i, RATIO, ratio))
             say(f"propeller test: {who}, each motor alone (keep clear of the propellers)")
             link.write_param(i, START, 1)
             deadline = clock() + timeout_s
@@ -171,7 +173,7 @@ def run_prop_test(
                 link.end_log_reads(i)
             except Exception:  # noqa: BLE001 - a dead link: its log blocks went with it
                 pass
-            if changed:  # the board as it was found; a restore that fails too does not hide why the test stopped
+            if wrote:  # the board as it was found; a restore that fails too does not hide why the test stopped
                 try:
                     link.set_param(i, RATIO, found)
                 except Exception as e:  # noqa: BLE001 - a dead link, a refusal: the first failure is the one to report

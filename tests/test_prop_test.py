@@ -38,6 +38,7 @@ class Board:
     motor_pass: int = 0
     started_at: float | None = None
     ratio_during: list[int] = field(default_factory=list)
+    ratio_writes: list[int] = field(default_factory=list)  # every write of health.propTestPWMRatio
 
 
 class Firmware:
@@ -77,6 +78,7 @@ class Firmware:
     def set_param(self, i: int, name: str, value: float) -> float:
         assert name == "health.propTestPWMRatio"
         self.boards[i].ratio = int(value)
+        self.boards[i].ratio_writes.append(int(value))
         return value
 
     def write_param(self, i: int, name: str, value: float) -> None:
@@ -182,6 +184,9 @@ def test_a_test_running_already_is_not_started_over(count: int, bits: int) -> No
     with pytest.raises(PropTestError, match=r"module 1 \(m1\): a propeller test is running on it"):
         run(fw)
     assert fw.boards[0].ratio_during == [] and fw.boards[0].ratio == 0 and fw.ended == [0]
+    # review: the running test reads health.propTestPWMRatio as each motor starts (health.c, tick 1): a ratio
+    # written before the check would spin that test's next motor at it for its whole on-period
+    assert fw.boards[0].ratio_writes == []
 
 
 def test_thresholds_that_judge_nothing_and_a_bad_ratio_are_refused() -> None:
