@@ -327,7 +327,7 @@ class CflibTransport:
         return toc is not None and short in toc.toc.get(group, {})
 
     def read_log(self, module: int, names: Sequence[str], timeout_s: float = 2.0) -> dict[str, float]:
-        """A sample of these log variables (at most 26 bytes of them: one log packet) sampled after this call; raises
+        """A sample of these log variables (at most 26 bytes of them: one log packet) that arrived after this call; raises
         ParamError. The log block is made once per module and set of names and streams on (every 50 ms) until
         end_log_reads: one made and deleted per read ran cflib's block ids round (they wrap at 255) onto blocks in
         use (the battery's)."""

@@ -210,7 +210,6 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from .commander import Commander
     from .fly import FlyOptions, fly, write_outputs
     from .mocap import MocapError, open_source
-    from .prop_test import TEST_TIMEOUT_S as PROP_TEST_TIMEOUT_S
     from .prop_test_command import check_motors, check_options, failures, print_results
     from .streams import StreamRates
 
@@ -234,14 +233,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise CliError(f"--mocap-latency-ms must be >= 0, got {args.mocap_latency_ms:g}")
     if not 1.0 <= args.pose_hz <= 500.0:
         raise CliError(f"--pose-hz must be within 1..500 Hz, got {args.pose_hz:g}")
+    prop_test_timeout_s = 0.0
     if args.prop_test:
-        check_options(args.prop_test_ratio, args.prop_test_timeout, "prop-test-")
+        prop_test_timeout_s = check_options(args.prop_test_ratio, args.prop_test_timeout, "prop-test-")
         if can_uri is not None:
             raise CliError("--prop-test: the propeller test is the firmware's parameters and logs, which only cflib's links "
                            "carry; not over can://")  # fmt: skip
     elif args.prop_test_ratio is not None:
         raise CliError("--prop-test-ratio is given without --prop-test")
-    elif args.prop_test_timeout != PROP_TEST_TIMEOUT_S:
+    elif args.prop_test_timeout is not None:
         raise CliError("--prop-test-timeout is given without --prop-test")
     try:
         mocap = open_source(args.mocap, latency_us=int(args.mocap_latency_ms * 1000))
@@ -262,7 +262,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
                 status(warning)
             prop_test: list[dict[str, object]] = []
             if args.prop_test:  # on the floor, before anything is configured or armed
-                results = check_motors(transport, spec, args.prop_test_ratio, args.prop_test_timeout, status)
+                results = check_motors(transport, spec, args.prop_test_ratio, prop_test_timeout_s, status)
                 status.done()
                 print_results(results)
                 prop_test = [r.to_json() for r in results]

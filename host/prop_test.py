@@ -143,7 +143,7 @@ def run_prop_test(
             raise PropTestError(f"{who}: {RATIO} is 0, so a brushless board's motors do not spin in the test (the "
                                 "firmware's default); give the ratio to spin them at (of 65535, e.g. 20000)")  # fmt: skip
         changed = ratio is not None and found != ratio
-        used, wrote = found, False
+        used, wrote, started = found, False, False
         try:
             now = link.read_log(i, [COUNT, PASS])
             before, bits = int(now[COUNT]), int(now[PASS])
@@ -156,6 +156,7 @@ def run_prop_test(
                 wrote = True
                 used = int(link.set_param(i, RATIO, ratio))
             say(f"propeller test: {who}, each motor alone (keep clear of the propellers)")
+            started = True  # from here the firmware runs its test to its end whatever happens here
             link.write_param(i, START, 1)
             deadline = clock() + timeout_s
             while True:
@@ -178,6 +179,9 @@ def run_prop_test(
                     link.set_param(i, RATIO, found)
                 except Exception as e:  # noqa: BLE001 - a dead link, a refusal: the first failure is the one to report
                     say(f"{who}: {RATIO} could not be put back to {found} ({e})")
+            if started:  # the first test since boot, still running, reads as none: a retry now would start over it
+                say(f"{who}: its propeller test may run on to its end (4.1 s on a brushed board, 12.1 s on a brushless "
+                    "one): wait that long before testing it again")  # fmt: skip
             raise
         if changed:
             link.set_param(i, RATIO, found)  # the board as it was found

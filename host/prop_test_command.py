@@ -20,7 +20,7 @@ def add_prop_test_options(p: argparse.ArgumentParser, flag: str) -> None:
     p.add_argument(f"--{flag}ratio", type=int, metavar="N",
                    help="PWM ratio (of 65535) to spin each motor at, written to health.propTestPWMRatio for the test and "
                         "restored after (default: the board's; a brushless board's default, 0, spins nothing)")  # fmt: skip
-    p.add_argument(f"--{flag}timeout", type=float, default=TEST_TIMEOUT_S, metavar="S",
+    p.add_argument(f"--{flag}timeout", type=float, metavar="S",
                    help=f"s for each module's test to finish (default {TEST_TIMEOUT_S:g}: it takes 4.1 s on a brushed "
                         "board, 12.1 s on a brushless one)")  # fmt: skip
 
@@ -44,13 +44,17 @@ def add_prop_test_parser(sub: Any) -> None:
     t.set_defaults(func=cmd_prop_test)
 
 
-def check_options(ratio: int | None, timeout_s: float, flag: str) -> None:
+def check_options(ratio: int | None, timeout_s: float | None, flag: str) -> float:
+    """The options checked (one line naming the bad one); returns the timeout to use."""
     from .cli import CliError
 
     if ratio is not None and not 0 < ratio <= 0xFFFF:
         raise CliError(f"--{flag}ratio must be within 1..65535, got {ratio}")
-    if not 0.0 < timeout_s <= 600.0:
+    if timeout_s is None:
+        return TEST_TIMEOUT_S
+    if not 0.0 < timeout_s <= 600.0:  # NaN too
         raise CliError(f"--{flag}timeout must be within (0, 600] s, got {timeout_s:g}")
+    return timeout_s
 
 
 def check_motors(link: PropTestLink, spec: StructureSpec, ratio: int | None, timeout_s: float, say: Any) -> list[ModuleResult]:
@@ -81,7 +85,7 @@ def cmd_prop_test(args: argparse.Namespace) -> int:
     from .cli import CliError, _StatusLine, resolve_structure
 
     spec, _source = resolve_structure(args.structure)
-    check_options(args.ratio, args.timeout, "")
+    timeout_s = check_options(args.ratio, args.timeout, "")
     uris = [u.strip() for u in args.uris.split(",") if u.strip()]
     if len(uris) != len(spec.modules):
         raise CliError(f"--uris gives {len(uris)} URIs; the structure has {len(spec.modules)} modules (in module order)")
@@ -95,7 +99,7 @@ def cmd_prop_test(args: argparse.Namespace) -> int:
         except ConnectError as e:
             raise CliError(str(e)) from e
         try:
-            results = check_motors(transport, spec, args.ratio, args.timeout, status)
+            results = check_motors(transport, spec, args.ratio, timeout_s, status)
         finally:
             transport.close()
     finally:

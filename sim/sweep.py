@@ -336,7 +336,8 @@ def run_campaign(
                 finished = as_completed()
                 started: dict[str, tuple[float, str]] = {}  # Dask key: (when the client heard it start, monotonic s; worker)
                 tries: Counter[str] = Counter()  # submissions of each run (a run moved off a worker is submitted again)
-                fetch_waits: Counter[str] = Counter()  # Dask key: reads of its result that timed out
+                unread_since: dict[str, float] = {}  # Dask key: since when its result's reads time out (monotonic s);
+                # one clock per result: several unreadable at once are each lost after the bound, not after all their reads
                 # this invocation's Dask keys: the run's key, a token of this invocation (a run given up by an earlier one may
                 # still be running under its own Dask key on a stuck worker, which would take a new one of that key for it),
                 # and the submission; the run-started topic is the scheduler's, shared with every other client
@@ -572,17 +573,16 @@ def run_campaign(
                             try:
                                 result = future.result(timeout=RESULT_WAIT_S)
                             except TimeoutError as e:
-                                fetch_waits[future.key] += 1
+                                first_fail = unread_since.setdefault(future.key, time.monotonic() - RESULT_WAIT_S)
                                 if future.status == "error":  # the run's own TimeoutError
                                     result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
-                                elif fetch_waits[future.key] * RESULT_WAIT_S <= wait_s:  # its result died with its worker
-                                    finished.add(future)  # before it reached here: Dask flies it again; it stays in flight
-                                    continue  # (moved if its restriction is stale, given up at its limit, as any run)
-                                else:  # a result the scheduler holds finished that no fetch reaches: as the stall bound
+                                elif time.monotonic() - first_fail <= wait_s:  # its result died with its worker before it
+                                    finished.add(future)  # reached here: Dask flies it again; it stays in flight (moved if
+                                    continue  # its restriction is stale, given up at its limit, as any run)
+                                else:  # a result the scheduler holds finished that no read reaches, for the stall bound
                                     result = {"status": "lost", "metrics": {}, "modes": [],
                                               "error": f"lost: its result could not be read from its worker for "
-                                                       f"{fetch_waits[future.key] * RESULT_WAIT_S:g} s (the stall bound: "
-                                                       f"{wait_s:g} s)"}  # fmt: skip
+                                                       f"{time.monotonic() - first_fail:.0f} s (the stall bound: {wait_s:g} s)"}  # fmt: skip
                             except Exception as e:  # noqa: BLE001 - a worker that died, a cancelled task
                                 result = {"status": "lost", "error": f"{type(e).__name__}: {e}", "metrics": {}, "modes": []}
                             del futures[future]

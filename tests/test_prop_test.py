@@ -10,6 +10,7 @@ every path, one module at a time) and the command line against the Python bridge
 from __future__ import annotations
 
 import subprocess
+import time
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -233,6 +234,8 @@ def test_prop_test_against_the_bridge_says_it_has_no_test(tmp_path) -> None:
     (["--prop-test", "--prop-test-ratio", "70000"], "--prop-test-ratio must be within 1..65535, got 70000"),
     (["--prop-test", "--prop-test-timeout", "0"], "--prop-test-timeout must be within (0, 600] s, got 0"),
     (["--prop-test-timeout", "60"], "--prop-test-timeout is given without --prop-test"),
+    (["--prop-test-timeout", "30"], "--prop-test-timeout is given without --prop-test"),  # the default, given
+    (["--prop-test", "--prop-test-timeout", "nan"], "--prop-test-timeout must be within (0, 600] s, got nan"),
 ])  # fmt: skip
 def test_fly_refuses_bad_prop_test_options(extra: list[str], message: str) -> None:
     proc = subprocess.run([sys.executable, "-m", "hmodquad.cli", "fly", "helix4", "--uris", "udp://127.0.0.1:9",
@@ -293,3 +296,47 @@ def test_a_restore_that_fails_does_not_hide_why_the_test_stopped() -> None:
     with pytest.raises(PropTestError, match="did not finish within 30 s"):
         run(fw, say=said.append)
     assert any("could not be put back to 0" in s for s in said), said
+
+
+def test_the_transports_log_reads_make_one_block_each_and_delete_them(tmp_path) -> None:
+    """CflibTransport.read_log through stock cflib against the bridge's endpoint (its log service is the
+    firmware's protocol): one block per set of names however many reads (one per read ran cflib's ids round
+    at 255 onto the battery's block), each read a sample that arrived after it was asked for, and
+    end_log_reads leaves the module with no block of them streaming."""
+    import threading
+
+    from hmodquad.cflib_transport import CflibTransport
+    from hmodquad.presets import preset_structure
+    from hmodquad.sim.bridge import Bridge
+    from hmodquad.sim.bridge_session import free_port_base
+
+    b = Bridge(preset_structure("helix4"), port=free_port_base(2))
+    stop = threading.Event()
+    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
+    thread.start()
+    try:
+        transport = CflibTransport(b.uris, cache_dir=tmp_path / "cache")
+        try:
+            endpoint = b.endpoints[0]
+            deadline = time.monotonic() + 5.0
+            while not endpoint._blocks and time.monotonic() < deadline:  # the transport's battery watch (pm.vbat, 1 Hz)
+                time.sleep(0.02)
+            blocks_before = set(endpoint._blocks)
+            assert len(blocks_before) == 1, endpoint._blocks
+            for _ in range(260):  # more than cflib's 255 block ids
+                got = transport.read_log(0, ["hmq.mode", "pm.vbat"])
+                assert set(got) == {"hmq.mode", "pm.vbat"} and got["pm.vbat"] > 3.0, got
+            assert len(transport._log_reads) == 1 and len(set(endpoint._blocks) - blocks_before) == 1
+            transport.end_log_reads(0)
+            deadline = time.monotonic() + 2.0
+            while set(endpoint._blocks) != blocks_before and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert set(endpoint._blocks) == blocks_before and transport._log_reads == {}
+            assert transport.read_log(0, ["hmq.mode"])["hmq.mode"] >= 0  # a new block after the end: reads go on
+            transport.end_log_reads(0)
+        finally:
+            transport.close()
+    finally:
+        stop.set()
+        thread.join(5)
+        b.close()

@@ -469,8 +469,8 @@ def test_a_result_that_dies_with_its_worker_before_the_client_reads_it_does_not_
 def test_a_result_that_no_read_reaches_is_a_lost_row_at_the_stall_bound(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Review of the fix above: a run the scheduler holds finished whose every read times out (a worker that
     answers the scheduler but not this client) came straight back from as_completed at every pass, so the loop
-    never looked at the stall bound: the campaign never ended. Now after the bound's worth of reads it is a
-    lost row and the others are flown."""
+    never looked at the stall bound: the campaign never ended. Now a result unread for the bound is a lost row
+    and the others are flown, each on its own clock (counting reads, k such results took k times the bound)."""
     import distributed
 
     from hmodquad.sim import sweep
@@ -479,25 +479,30 @@ def test_a_result_that_no_read_reaches_is_a_lost_row_at_the_stall_bound(tmp_path
     unreadable: list[str] = []
 
     def unreachable(self, *a, **k):
-        if not unreadable:
+        if len(unreadable) < 6 and self.key not in unreadable:  # six runs' results, every read of them timing out
             unreadable.append(self.key)
-        if self.key == unreadable[0]:
+        if self.key in unreadable:
+            time.sleep(sweep.RESULT_WAIT_S)
             raise TimeoutError("no answer from the worker holding it")
         return result(self, *a, **k)
 
     monkeypatch.setattr(distributed.Future, "result", unreachable)
-    monkeypatch.setattr(sweep, "RESULT_WAIT_S", 0.2)  # each read "waits" that long here (it raises at once)
-    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 0.5)  # the bound: 1 s + 0.5 s, 8 reads
+    monkeypatch.setattr(sweep, "RESULT_WAIT_S", 0.2)
+    monkeypatch.setattr(sweep, "WAIT_SLACK_S", 0.5)  # the bound: 1 s + 0.5 s
     marks = tmp_path / "marks"
     marks.mkdir()
     with dask_cluster(tmp_path, 1) as address:
-        r, wall = _ends(lambda: sweep.run_campaign(_campaign(3), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
+        r, wall = _ends(lambda: sweep.run_campaign(_campaign(8), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
                                                    fly=_fly(marks, set(), 0.1)), 30.0)  # fmt: skip
     table = r.table
     lost = table[table["status"] == "lost"]
-    assert len(lost) == 1 and list(table["status"]).count("ok") == 2, table[["status", "error"]]
-    assert lost["error"].iloc[0] == "lost: its result could not be read from its worker for 1.6 s (the stall bound: 1.5 s)"
-    print(f"a result no read reaches: a lost row, the campaign over in {wall:.1f} s")
+    assert len(lost) == 6 and list(table["status"]).count("ok") == 2, table[["status", "error"]]
+    assert lost["error"].str.fullmatch(r"lost: its result could not be read from its worker for [\d.]+ s \(the stall bound: "
+                                       r"1.5 s\)").all(), list(lost["error"])  # fmt: skip
+    # each on its own clock: lost after about the bound and a round of reads (6 x 0.2 s), not after 8 rounds
+    # (counting 8 reads of each: 9.6 s)
+    assert wall < 8.0, wall
+    print(f"six results no read reaches: six lost rows, the campaign over in {wall:.1f} s")
 
 
 def test_ctrl_c_while_the_cluster_closes_counts_only_what_is_in_the_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
