@@ -225,8 +225,9 @@ def test_prop_test_against_the_bridge_says_it_has_no_test(tmp_path) -> None:
         b.close()
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.splitlines()[-1] == ("hmodquad: error: propeller test: module 1 (m1) has no health.propTestPWMRatio: "
-                                            "its firmware has no propeller test (the bridge without --firmware emulates "
-                                            "none; fly through the firmware in the loop to rehearse it)"), proc.stderr  # fmt: skip
+                                            "its firmware has no propeller test, or one older than the one read here "
+                                            "(crazyflie-firmware 2a18fc29's health.c); the bridge without --firmware "
+                                            "emulates none: fly through the firmware in the loop to rehearse it"), proc.stderr  # fmt: skip
 
 
 @pytest.mark.parametrize("extra, message", [
