@@ -242,33 +242,10 @@ class CflibTransport:
         (the app's callback refused the write)."""
         import struct
 
-        cf = self.cfs[module]
-        who = f"{self.names[module]} ({self.uris[module]})"
-        if not self.has_param(module, name):
-            raise ParamError(f"{who}: no parameter {name}")
-        element = cf.param.toc.get_element_by_complete_name(name)
-        group, _, short = name.partition(".")
-        seen: list[str] = []
-        got = threading.Condition()
-
-        def on_update(_name: str, v: str) -> None:
-            with got:
-                seen.append(v)
-                got.notify_all()
-
-        cf.param.add_update_callback(group=group, name=short, cb=on_update)
-        try:
-            cf.param.set_value(name, value)  # answered by the echo of the written value
-            with got:
-                if not got.wait_for(lambda: len(seen) >= 1, timeout_s):
-                    raise ParamError(f"{who}: no answer to the write of {name}")
-            cf.param.request_param_update(name)  # the read that tells what is in effect
-            with got:
-                if not got.wait_for(lambda: len(seen) >= 2, timeout_s):
-                    raise ParamError(f"{who}: no answer to the read-back of {name}")
-        finally:
-            cf.param.remove_update_callback(group=group, name=short, cb=on_update)
-        kept = float(seen[-1])
+        who = self._require_param(module, name)
+        element = self.cfs[module].param.toc.get_element_by_complete_name(name)
+        self._param_exchange(module, name, value, timeout_s)  # answered by the echo of the written value
+        kept = float(self._param_exchange(module, name, None, timeout_s, "read-back"))  # what is in effect
         if element.ctype == "float":
             wanted = struct.unpack("<f", struct.pack("<f", float(value)))[0]  # as the board stores it
         else:
@@ -279,22 +256,29 @@ class CflibTransport:
 
     def get_param(self, module: int, name: str, timeout_s: float = 2.0) -> float:
         """Read a parameter from the module (not cflib's cached value); raises ParamError."""
-        who = f"{self.names[module]} ({self.uris[module]})"
-        if not self.has_param(module, name):
-            raise ParamError(f"{who}: no parameter {name}")
-        seen = self._param_exchange(module, name, None, timeout_s)
-        return float(seen)
+        self._require_param(module, name)
+        return float(self._param_exchange(module, name, None, timeout_s))
 
     def write_param(self, module: int, name: str, value: float, timeout_s: float = 2.0) -> None:
         """Write a parameter and wait for the module's echo, without a read-back: for a command the firmware
         takes and clears at once (health.startPropTest); raises ParamError."""
-        who = f"{self.names[module]} ({self.uris[module]})"
-        if not self.has_param(module, name):
-            raise ParamError(f"{who}: no parameter {name}")
+        self._require_param(module, name)
         self._param_exchange(module, name, value, timeout_s)
 
-    def _param_exchange(self, module: int, name: str, value: float | None, timeout_s: float) -> str:
-        """Write value (None: request a read) and return what the module answers."""
+    def _who(self, module: int) -> str:
+        """The module as messages name it."""
+        return f"{self.names[module]} ({self.uris[module]})"
+
+    def _require_param(self, module: int, name: str) -> str:
+        """The module's name for messages; ParamError if it has no such parameter."""
+        who = self._who(module)
+        if not self.has_param(module, name):
+            raise ParamError(f"{who}: no parameter {name}")
+        return who
+
+    def _param_exchange(self, module: int, name: str, value: float | None, timeout_s: float, what: str = "") -> str:
+        """Write value (None: request a read) and return what the module answers (what: the request, as the
+        ParamError names it when none comes)."""
         cf = self.cfs[module]
         group, _, short = name.partition(".")
         seen: list[str] = []
@@ -313,8 +297,8 @@ class CflibTransport:
                 cf.param.set_value(name, value)
             with got:
                 if not got.wait_for(lambda: len(seen) >= 1, timeout_s):
-                    what = "read" if value is None else "write"
-                    raise ParamError(f"{self.names[module]} ({self.uris[module]}): no answer to the {what} of {name}")
+                    what = what or ("read" if value is None else "write")
+                    raise ParamError(f"{self._who(module)}: no answer to the {what} of {name}")
         finally:
             cf.param.remove_update_callback(group=group, name=short, cb=on_update)
         return seen[0]
@@ -333,7 +317,7 @@ class CflibTransport:
         use (the battery's)."""
         from cflib.crazyflie.log import LogConfig
 
-        who = f"{self.names[module]} ({self.uris[module]})"
+        who = self._who(module)
         key = (module, tuple(names))
         entry = self._log_reads.get(key)
         if entry is None:
