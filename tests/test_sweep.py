@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from processes import descendants
 
 from hmodquad.cli import main, parser
 from hmodquad.control import Gains
@@ -304,20 +305,6 @@ def test_a_damaged_cache_entry_is_flown_again(tmp_path: Path) -> None:
 # ---- campaigns on Dask ----
 
 
-def _descendants(pid: int) -> set[int]:
-    found, todo = set(), [pid]
-    while todo:
-        p = todo.pop()
-        for task in Path(f"/proc/{p}/task").glob("*"):
-            try:
-                children = {int(c) for c in (task / "children").read_text().split()}
-            except OSError:
-                continue
-            found |= children
-            todo += children
-    return found
-
-
 def _alive(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
@@ -338,7 +325,7 @@ def test_an_interrupted_campaign_resumes_without_flying_again_what_it_has(tmp_pa
         deadline = time.monotonic() + 120
         while not list(cache_dir.glob("*/*.json")) and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)
-        children = _descendants(proc.pid)
+        children = descendants(proc.pid)
         assert proc.poll() is None, "the campaign finished before it could be interrupted"
         os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group, workers too
         _, err = proc.communicate(timeout=60)
@@ -421,7 +408,7 @@ def test_a_campaign_runs_on_a_separately_started_scheduler(tmp_path: Path, capsy
         assert (summary["executed"], summary["cached"], summary["workers"]) == (3, 0, 1)
         table = pd.read_parquet(tmp_path / "out" / "runs.parquet")
         worker_pids = {int(w.rsplit(":", 1)[1]) for w in table["worker"]}
-        assert len(worker_pids) == 1 and worker_pids.pop() in _descendants(procs[1].pid)  # flown by that worker
+        assert len(worker_pids) == 1 and worker_pids.pop() in descendants(procs[1].pid)  # flown by that worker
         assert (table["status"] == "ok").sum() + (table["status"] == "error").sum() == 3
     finally:
         for p in reversed(procs):

@@ -23,25 +23,13 @@ from typing import Any
 
 import pandas as pd
 import pytest
+from processes import descendants
 
 from hmodquad.sim.campaign import parse_campaign
 
 VENV_BIN = Path(sys.executable).parent
 LIMIT_S = 2.0  # each run's limit here
 BOUND_S = 45.0  # a campaign here must end within this (a 2 s limit, a refused restart, a retirement: about 3 s)
-
-
-def _descendants(pid: int) -> set[int]:
-    found, todo = set(), [pid]
-    while todo:
-        for task in Path(f"/proc/{todo.pop()}/task").glob("*"):
-            try:
-                children = {int(c) for c in (task / "children").read_text().split()}
-            except OSError:
-                continue
-            found |= children
-            todo += children
-    return found
 
 
 def _alive(pids: set[int]) -> set[int]:
@@ -80,7 +68,7 @@ def dask_cluster(tmp_path: Path, workers: int, nanny: bool = True) -> Iterator[s
         yield address
     finally:
         for p in procs:
-            seen |= {p.pid} | _descendants(p.pid)
+            seen |= {p.pid} | descendants(p.pid)
         for p in reversed(procs):  # the worker commands first (their nannies would start new processes), then the rest
             p.kill()
             p.wait()
@@ -95,9 +83,11 @@ def dask_cluster(tmp_path: Path, workers: int, nanny: bool = True) -> Iterator[s
     assert not _alive(seen), f"processes of the test's cluster still running: {sorted(_alive(seen))}"
 
 
-def _fly(marks: Path, stuck: set[int], others_s: float = 0.0):
+def _fly(marks: Path, stuck: set[int], others_s: float = 0.0, crash_if=None):
     """What each worker calls: run i in `stuck` sleeps for an hour, outside Python's reach as a run stuck in C would
-    be; the others take others_s. Each run leaves marks/INDEX.PID as it starts."""
+    be; the others take others_s. Each run leaves marks/INDEX.PID as it starts. With crash_if, the first run for
+    which crash_if(run) holds kills its worker process (as a segfault in C would; once: marks/crashed names it):
+    the worker's nanny starts a new process, at a new address, and Dask flies that run again."""
 
     def fly(run):  # a local function: pickled by value to the workers
         import os as _os
@@ -106,6 +96,9 @@ def _fly(marks: Path, stuck: set[int], others_s: float = 0.0):
         from hmodquad.sim.campaign_run import code_version as _code
 
         (marks / f"{run.index}.{_os.getpid()}").touch()
+        if crash_if is not None and not (marks / "crashed").exists() and crash_if(run):
+            (marks / "crashed").write_text(str(run.index))
+            _os._exit(1)
         _time.sleep(3600 if run.index in stuck else others_s)
         return {"code": _code(), "worker": f"w:{_os.getpid()}", "status": "ok", "error": "", "modes": [],
                 "metrics": {"pos_rmse_m": 0.01 * (run.index + 1)}, "run_wall_s": 0.0}  # fmt: skip
@@ -306,26 +299,16 @@ def test_a_cluster_that_flies_nothing_ends_the_campaign(tmp_path: Path, monkeypa
 # ---- review (reviewsweep): holes in the keep-out and the stall bound ----
 
 
-def _fly_crash_once(marks: Path, stuck: set[int], crash_after_s: float, others_s: float):
-    """As _fly, and the first run that starts crash_after_s or more after run 0 kills its worker process (as a
-    segfault in C would): the worker's nanny starts a new process, at a new address; Dask flies that run again."""
+def _after_run_0(marks: Path, seconds: float):
+    """crash_if for _fly: a run that starts `seconds` or more after run 0 started."""
 
-    def fly(run):
-        import os as _os
+    def due(run) -> bool:
         import time as _time
 
-        from hmodquad.sim.campaign_run import code_version as _code
-
-        (marks / f"{run.index}.{_os.getpid()}").touch()
         zero = [p.stat().st_mtime for p in marks.glob("0.*")]
-        if zero and _time.time() - min(zero) >= crash_after_s and not (marks / "crashed").exists():
-            (marks / "crashed").write_text(str(run.index))
-            _os._exit(1)
-        _time.sleep(3600 if run.index in stuck else others_s)
-        return {"code": _code(), "worker": f"w:{_os.getpid()}", "status": "ok", "error": "", "modes": [],
-                "metrics": {"pos_rmse_m": 0.01 * (run.index + 1)}, "run_wall_s": 0.0}  # fmt: skip
+        return bool(zero) and _time.time() - min(zero) >= seconds
 
-    return fly
+    return due
 
 
 def test_runs_kept_off_a_stuck_worker_are_not_stranded_when_another_worker_comes_back_at_a_new_address(
@@ -342,7 +325,7 @@ def test_runs_kept_off_a_stuck_worker_are_not_stranded_when_another_worker_comes
     marks.mkdir()
     with dask_cluster(tmp_path, 2) as address:  # run 0 given up at 1 s, the crash 0.5 s later, runs of 0.2 s
         r, wall = _ends(lambda: sweep.run_campaign(_campaign(14), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
-                                                   fly=_fly_crash_once(marks, {0}, 1.5, 0.2)))  # fmt: skip
+                                                   fly=_fly(marks, {0}, 0.2, crash_if=_after_run_0(marks, 1.5))))  # fmt: skip
         starts = _started(marks)
         crashed = int((marks / "crashed").read_text())
     table = r.table
@@ -394,24 +377,9 @@ def test_a_client_that_was_not_listening_reads_the_results_before_giving_anythin
     print(f"a client deaf for 2.5 s (held {deaf} the first start) while the cluster flew: the campaign ended in {wall:.1f} s")
 
 
-def _fly_crash_on_signal(marks: Path, stuck: set[int], others_s: float):
-    """As _fly, and the first run that starts once marks/crash-now exists kills its worker process (once)."""
-
-    def fly(run):
-        import os as _os
-        import time as _time
-
-        from hmodquad.sim.campaign_run import code_version as _code
-
-        (marks / f"{run.index}.{_os.getpid()}").touch()
-        if (marks / "crash-now").exists() and not (marks / "crashed").exists():
-            (marks / "crashed").write_text(str(run.index))
-            _os._exit(1)
-        _time.sleep(3600 if run.index in stuck else others_s)
-        return {"code": _code(), "worker": f"w:{_os.getpid()}", "status": "ok", "error": "", "modes": [],
-                "metrics": {"pos_rmse_m": 0.01 * (run.index + 1)}, "run_wall_s": 0.0}  # fmt: skip
-
-    return fly
+def _on_crash_now(marks: Path):
+    """crash_if for _fly: a run that starts once marks/crash-now exists."""
+    return lambda run: (marks / "crash-now").exists()
 
 
 def test_a_result_that_dies_with_its_worker_before_the_client_reads_it_does_not_hold_the_campaign(
@@ -455,7 +423,7 @@ def test_a_result_that_dies_with_its_worker_before_the_client_reads_it_does_not_
     monkeypatch.setattr(sweep, "WAIT_SLACK_S", 15.0)
     with dask_cluster(tmp_path, 2) as address:
         r, wall = _ends(lambda: sweep.run_campaign(_campaign(16), tmp_path / "cache", scheduler=address, run_timeout_s=1.0,
-                                                   fly=_fly_crash_on_signal(marks, {0}, 0.2)))  # fmt: skip
+                                                   fly=_fly(marks, {0}, 0.2, crash_if=_on_crash_now(marks))))  # fmt: skip
         starts = _started(marks)
     assert held, "no result read after the keep-out: the scenario did not happen"
     assert (marks / "crashed").exists(), "no worker crashed: the scenario did not happen"
