@@ -638,3 +638,27 @@ def test_fly_with_the_propeller_test_passed_then_flies_and_lands(firmware: Path,
     line = next(ln for ln in proc.stderr.splitlines() if ln.startswith("  module 1 (m1):"))
     assert line.endswith("pass") and "ratio 30000" in line, line
     assert code == 2 and "health.propTestPWMRatio is 0" in after["stderr"], after
+
+
+def test_sigterm_during_the_propeller_test_puts_the_ratio_back_and_says_to_wait(firmware: Path, tmp_path: Path) -> None:
+    """A process manager's SIGTERM (as Ctrl-C) part way: exit 143, the board's ratio put back (a second run is
+    refused for a ratio of 0), and a line saying the firmware's test may run on."""
+    with bridged_firmware(firmware, "helix4") as (uris, _mav):
+        cmd = [sys.executable, "-m", "hmodquad.cli", "prop-test", "helix4", "--uris", ",".join(uris), "--ratio", "30000",
+               "--cache", str(tmp_path / "cache")]  # fmt: skip
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert proc.stderr is not None
+        seen = []
+        for line in proc.stderr:
+            seen.append(line)
+            if "each motor alone" in line:
+                break
+        time.sleep(3.0)
+        proc.send_signal(signal.SIGTERM)
+        _out, err = proc.communicate(timeout=60)
+        err = "".join(seen) + err
+        time.sleep(12.5)  # the firmware's test runs to its end
+        code, after = _prop_test(uris, tmp_path)
+    assert proc.returncode == 143, err
+    assert "its propeller test may run on to its end" in err and "Traceback" not in err, err
+    assert code == 2 and "health.propTestPWMRatio is 0" in after["stderr"], after
