@@ -54,6 +54,7 @@ import pandas as pd
 
 from .campaign import Campaign
 from .campaign_run import RunSpec, code_version, execute
+from .sweep_worker import ctrl_c_reaches_only_the_client
 
 CONNECT_TIMEOUT_S = 10.0  # to reach a scheduler given with --scheduler
 # Runs submitted ahead of the results: enough to keep every worker busy, few enough that a campaign of
@@ -231,19 +232,27 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
             client.close()
         return
     n = workers or os.cpu_count() or 1
-    try:
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, preload=["hmodquad.sim.sweep_worker"], **quiet)  # fmt: skip
-    except (OSError, RuntimeError, TimeoutError) as e:
-        raise SweepError(f"cannot start a local Dask cluster of {n} workers: {e}") from None
-    try:
-        client = Client(cluster)
+    with ctrl_c_reaches_only_the_client():  # the workers: sweep_worker.py
+        # A cluster interrupted inside its own start cannot be closed (Dask's exit hook then asserts with a
+        # traceback), so that start holds a Ctrl-C (SIGINT blocked in this thread; its threads inherit it)
+        # and it is raised here once the cluster is up, to close it as at any other moment.
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if hasattr(signal, "pthread_sigmask") else None
         try:
-            yield client
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, preload=["hmodquad.sim.sweep_worker"], **quiet)  # fmt: skip
+        except (OSError, RuntimeError, TimeoutError) as e:
+            raise SweepError(f"cannot start a local Dask cluster of {n} workers: {e}") from None
         finally:
-            client.close()
-    finally:
-        cluster.close()
+            if held is not None and signal.SIGINT not in held:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        try:
+            client = Client(cluster)
+            try:
+                yield client
+            finally:
+                client.close()
+        finally:
+            cluster.close()
 
 
 def _check_workers(client: Any, code: str) -> int:

@@ -382,6 +382,38 @@ def test_an_interrupted_campaign_resumes_without_flying_again_what_it_has(tmp_pa
     assert code == 0 and (retried["executed"], retried["cached"], retried["failed"]) == (len(failed), runs - len(failed), len(failed))
 
 
+@pytest.mark.parametrize("after_s", [0.0, 0.4])
+def test_ctrl_c_while_the_local_cluster_starts_is_one_line(tmp_path: Path, after_s: float) -> None:
+    """Ctrl-C (SIGINT to the process group) while the workers are still starting (importing): the client
+    says the campaign stopped and that the same command resumes; no worker and no Dask exit hook prints a
+    traceback (each did: a worker interrupted in its imports, a cluster closed from inside its start),
+    and no process is left."""
+    path = write(tmp_path, SMALL.format(runs=4))
+    cmd = [str(VENV_BIN / "hmodquad"), "sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not descendants(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(after_s)
+        children = descendants(proc.pid)
+        assert children and proc.poll() is None and not list((tmp_path / "out" / "cache").glob("*/*.json"))
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert "Traceback" not in err and "Error" not in err, err
+    assert lines and lines[-1].startswith("hmodquad: ") and "resumes" in lines[-1], err
+    deadline = time.monotonic() + 20
+    while any(_alive(c) for c in children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [c for c in children if _alive(c)], "worker processes outlived the interrupted campaign"
+
+
 def test_a_campaign_runs_on_a_separately_started_scheduler(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A Dask scheduler and a worker, each its own process on 127.0.0.1, as a lab's cluster would be."""
     scheduler_file = tmp_path / "scheduler.json"
