@@ -37,6 +37,9 @@ def ctrl_c_reaches_only_the_client() -> Iterator[None]:
         wrapper = Path(folder) / "python"
         wrapper.write_text(f"#!/bin/sh\ntrap '' INT\nexec {shlex.quote(sys.executable)} \"$@\"\n")
         wrapper.chmod(0o700)
+        if not os.access(wrapper, os.X_OK):  # a temporary folder mounted noexec: the preload alone, as before
+            yield
+            return
         multiprocessing.spawn.set_executable(os.fsdecode(wrapper))
         try:
             yield

@@ -570,3 +570,37 @@ def test_ctrl_c_while_the_table_is_written_says_the_same_command_resumes(tmp_pat
     assert code == 130, err
     assert (f"hmodquad: sweep small: interrupted: 2 of 2 runs are in the cache {tmp_path / 'out' / 'cache'}; the same "
             "command resumes (the table and plots were being written)") in err, err  # fmt: skip
+
+
+def _sigint_disposition(queue: object) -> None:  # in a spawned process
+    queue.put(str(signal.getsignal(signal.SIGINT)))  # type: ignore[attr-defined]
+
+
+def test_processes_spawned_for_the_local_cluster_start_with_ctrl_c_ignored(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Inside ctrl_c_reaches_only_the_client a spawned process starts with SIGINT ignored; multiprocessing's
+    executable is put back after; where the wrapper cannot be executed (a noexec temporary folder) nothing
+    is changed."""
+    import multiprocessing
+    import multiprocessing.spawn
+
+    from hmodquad.sim import sweep_worker
+
+    def disposition() -> str:
+        ctx = multiprocessing.get_context("spawn")
+        queue = ctx.Queue()
+        p = ctx.Process(target=_sigint_disposition, args=(queue,))
+        p.start()
+        try:
+            return queue.get(timeout=60)
+        finally:
+            p.join(timeout=60)
+
+    before = multiprocessing.spawn.get_executable()
+    assert disposition() == str(signal.default_int_handler)
+    with sweep_worker.ctrl_c_reaches_only_the_client():
+        assert multiprocessing.spawn.get_executable() != before
+        assert disposition() == str(signal.SIG_IGN)
+    assert multiprocessing.spawn.get_executable() == before
+    monkeypatch.setattr(sweep_worker.os, "access", lambda *_: False)
+    with sweep_worker.ctrl_c_reaches_only_the_client():
+        assert multiprocessing.spawn.get_executable() == before
