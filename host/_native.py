@@ -196,7 +196,7 @@ class Balance(C.Structure):
 
 
 class Gains(C.Structure):
-    _fields_ = [("kp", Vec), ("kv", Vec), ("kR", Vec), ("kw", Vec), ("ki", Vec), ("max_tilt", C.c_float)]
+    _fields_ = [("kp", Vec), ("kv", Vec), ("kR", Vec), ("kw", Vec), ("ki", Vec), ("kiR", Vec), ("max_tilt", C.c_float)]
 
 
 class State(C.Structure):
@@ -212,6 +212,7 @@ class Reference(C.Structure):
         ("yaw_rate", C.c_float),
         ("pitch", C.c_float),
         ("roll", C.c_float),
+        ("alpha", Vec),
     ]
 
 
@@ -318,6 +319,8 @@ class ModuleStatus(C.Structure):
         ("clock_drift_ppm", C.c_float),
         ("poses_rx", C.c_uint32),
         ("pose_age_max_us", C.c_uint32),
+        ("integral_acc", Vec),
+        ("integral_alpha", Vec),
     ]
 
 

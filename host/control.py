@@ -19,11 +19,11 @@ Vec3 = tuple[float, float, float]
 class Gains:
     """Diagonal gains: kp (1/s^2) and kv (1/s) per world axis, kR (1/s^2) and kw (1/s) per F axis.
 
-    ki (1/s^3, per world axis) is a position integral the module runtime applies (0: the paper's
-    PD law); this stateless Controller does not integrate. max_tilt (rad) bounds how far the
-    commanded acceleration a_r may lean from vertical (the controller's envelope, hmq_control.h).
-    Ranges are the C core's (hmq_gains_validate): kp (0, 400], kv (0, 100], kR (0, 4000],
-    kw (0, 250], ki [0, 100], max_tilt [5, 80] deg.
+    ki (1/s^3, per world axis) is a position integral and kiR (1/s^3, per F axis) an attitude
+    integral the module runtime applies (0: the paper's PD law); this stateless Controller does not
+    integrate. max_tilt (rad) bounds how far the commanded acceleration a_r may lean from vertical
+    (the controller's envelope, hmq_control.h). Ranges are the C core's (hmq_gains_validate):
+    kp (0, 400], kv (0, 100], kR (0, 4000], kw (0, 250], ki [0, 100], kiR [0, 2000], max_tilt [5, 80] deg.
     """
 
     kp: Vec3
@@ -32,6 +32,7 @@ class Gains:
     kw: Vec3
     ki: Vec3 = (0.0, 0.0, 0.0)
     max_tilt: float = math.radians(35.0)
+    kiR: Vec3 = (0.0, 0.0, 0.0)  # after max_tilt: Gains(kp, kv, kR, kw, ki, max_tilt) keeps its meaning
 
     @classmethod
     def default(cls) -> Gains:
@@ -44,10 +45,11 @@ class Gains:
         def t(v: N.Vec) -> Vec3:
             return (float(v.x), float(v.y), float(v.z))
 
-        return cls(t(g.kp), t(g.kv), t(g.kR), t(g.kw), t(g.ki), float(g.max_tilt))
+        return cls(t(g.kp), t(g.kv), t(g.kR), t(g.kw), t(g.ki), float(g.max_tilt), t(g.kiR))
 
     def to_c(self) -> N.Gains:
-        g = N.Gains(N.Vec(*self.kp), N.Vec(*self.kv), N.Vec(*self.kR), N.Vec(*self.kw), N.Vec(*self.ki), self.max_tilt)
+        g = N.Gains(kp=N.Vec(*self.kp), kv=N.Vec(*self.kv), kR=N.Vec(*self.kR), kw=N.Vec(*self.kw), ki=N.Vec(*self.ki),
+                    kiR=N.Vec(*self.kiR), max_tilt=self.max_tilt)  # fmt: skip
         N.check(N.lib().hmq_gains_validate(C.byref(g)))
         return g
 

@@ -94,6 +94,8 @@ class RuntimeStatus:
     rotor_effectiveness: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     poses_rx: int = 0  # motion-capture poses received (and read) since boot
     pose_age_max_us: int = 0  # the oldest on arrival since the last STATUS (structure time minus its stamp)
+    integral_acc: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s^2, world: what the position integral adds now
+    integral_alpha: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad/s^2, F axes: what the attitude integral adds
 
 
 class ModuleRuntime:
@@ -203,4 +205,6 @@ class ModuleRuntime:
             rotor_effectiveness=tuple(float(v) for v in s.rotor_effectiveness),  # type: ignore[arg-type]
             poses_rx=int(s.poses_rx),
             pose_age_max_us=int(s.pose_age_max_us),
+            integral_acc=(float(s.integral_acc.x), float(s.integral_acc.y), float(s.integral_acc.z)),
+            integral_alpha=(float(s.integral_alpha.x), float(s.integral_alpha.y), float(s.integral_alpha.z)),
         )

@@ -6,7 +6,7 @@ SI units, angles in radians. Attitude references are for the F-frame.
 from __future__ import annotations
 
 import ctypes as C
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -35,6 +35,9 @@ class Reference:
     yaw_rate: float = 0.0  # rad/s
     pitch: float = 0.0  # rad
     roll: float = 0.0  # rad
+    # rad/s^2, F axes: added to the attitude law's angular acceleration (a trajectory's is 0; the module
+    # runtime puts its attitude integral there, hmq_traj.h)
+    alpha: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
     def hover(cls, pos: np.ndarray | tuple[float, float, float], yaw: float = 0.0) -> Reference:
@@ -43,7 +46,8 @@ class Reference:
 
     def to_c(self) -> N.Reference:
         return N.Reference(
-            N.Vec(*self.pos), N.Vec(*self.vel), N.Vec(*self.acc), self.yaw, self.yaw_rate, self.pitch, self.roll
+            N.Vec(*self.pos), N.Vec(*self.vel), N.Vec(*self.acc), self.yaw, self.yaw_rate, self.pitch, self.roll,
+            N.Vec(*self.alpha),
         )
 
     @classmethod
@@ -51,7 +55,7 @@ class Reference:
         def v(x: N.Vec) -> np.ndarray:
             return np.array([x.x, x.y, x.z], dtype=np.float64)
 
-        return cls(v(r.pos), v(r.vel), v(r.acc), float(r.yaw), float(r.yaw_rate), float(r.pitch), float(r.roll))
+        return cls(v(r.pos), v(r.vel), v(r.acc), float(r.yaw), float(r.yaw_rate), float(r.pitch), float(r.roll), v(r.alpha))
 
 
 @dataclass(frozen=True)

@@ -85,7 +85,7 @@ def _max_tilt() -> ParamVar:
 
 
 PARAMS: tuple[ParamVar, ...] = (
-    *(_gain(f, a) for f in ("kp", "kv", "kR", "kw", "ki") for a in range(3)),
+    *(_gain(f, a) for f in ("kp", "kv", "kR", "kw", "ki", "kiR") for a in range(3)),
     _max_tilt(),
     _limit("mocap_to_us", "mocap_timeout_us", "uint32_t"),
     _limit("arm_age_us", "arm_mocap_age_us", "uint32_t"),
@@ -125,6 +125,9 @@ LOGS: tuple[LogVar, ...] = (
     *(LogVar("hmqEst", k, "float", (lambda s, i=i: float(s.quat[i]))) for i, k in enumerate(("qw", "qx", "qy", "qz"))),
     *(LogVar("hmqRef", k, "float", (lambda s, i=i: float(s.ref_pos[i]))) for i, k in enumerate(("x", "y", "z"))),
     *(LogVar("hmqMot", f"f{j + 1}", "float", (lambda s, j=j: float(s.forces[j]))) for j in range(4)),
+    # what the integrals add now: the position's acceleration (m/s^2, world), the attitude's (rad/s^2, F axes)
+    *(LogVar("hmqInt", f"a{k}", "float", (lambda s, i=i: float(s.integral_acc[i]))) for i, k in enumerate("xyz")),
+    *(LogVar("hmqInt", f"alpha{k}", "float", (lambda s, i=i: float(s.integral_alpha[i]))) for i, k in enumerate("xyz")),
     LogVar("hmqCnt", "rx_ok", "uint32_t", lambda s: s.rx_ok),
     LogVar("hmqCnt", "rx_err", "uint32_t", lambda s: s.rx_errors),
     LogVar("hmqCnt", "sat", "uint32_t", lambda s: s.saturated_steps),

@@ -93,7 +93,7 @@ IMPERFECTION_DOMAINS: dict[str, Domain] = {
     "com_offset_m": _nonneg(1.0, "m"),
 }
 
-GAIN_VECTORS = ("kp", "kv", "kR", "kw", "ki")
+GAIN_VECTORS = ("kp", "kv", "kR", "kw", "ki", "kiR")
 AXES = ("x", "y", "z")
 GAIN_NAMES = GAIN_VECTORS + tuple(f"{g}_{a}" for g in GAIN_VECTORS for a in AXES)
 SEED_DOMAIN = Domain(0, 2**63 - 1, integer=True)
@@ -101,7 +101,7 @@ SEED_DOMAIN = Domain(0, 2**63 - 1, integer=True)
 
 def _gain_domain(name: str) -> Domain:
     vector = name.split("_")[0]
-    if vector == "ki":
+    if vector in ("ki", "kiR"):  # 0: no integral
         return Domain(0.0, 1e6, unit="1/s^3")
     unit = {"kp": "1/s^2", "kv": "1/s", "kR": "1/s^2", "kw": "1/s"}[vector]
     return Domain(0.0, 1e6, low_open=True, unit=unit)
@@ -188,11 +188,26 @@ def apply_gains(base: Gains, values: Mapping[str, float | int]) -> Gains:
         else:
             vectors[vector] = [value] * 3
     gains = Gains(**{g: tuple(v) for g, v in vectors.items()})  # type: ignore[arg-type]
+    unstable = integral_bound_violation(gains)
+    if unstable:
+        raise OverrideError(f"gains refused: {unstable}")
     try:
         gains.to_c()  # the core's own check (finite, kp..kw > 0, ki >= 0)
     except Exception as e:  # noqa: BLE001 - the core's error, named
         raise OverrideError(f"gains refused by the module runtime: {e}") from None
     return gains
+
+
+def integral_bound_violation(gains: Gains) -> str | None:
+    """The first axis whose integral is at or past its loop's stability bound (hmq_gains_validate's rule:
+    ki < kp kv and kiR < kR kw on each axis), said in one phrase; None when every axis is within."""
+    for integral, p, d, loop in (("ki", "kp", "kv", "position"), ("kiR", "kR", "kw", "attitude")):
+        for k, axis in enumerate(AXES):
+            i, kp, kd = getattr(gains, integral)[k], getattr(gains, p)[k], getattr(gains, d)[k]
+            if i > 0 and not i < kp * kd:
+                return (f"{integral}_{axis} = {i:g} must be below {p}_{axis} x {d}_{axis} = {kp * kd:g} "
+                        f"(the {loop} loop's stability bound)")  # fmt: skip
+    return None
 
 
 def format_value(value: float | int) -> str:

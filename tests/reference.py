@@ -258,7 +258,7 @@ def control(
     Rd = desired_attitude(dof, a_r, ref["yaw"], ref["pitch"], ref["roll"])  # type: ignore[arg-type]
     e_R = 0.5 * vee(Rd.T @ R - R.T @ Rd)
     e_w = R_SF.T @ omega - R.T @ np.array([0.0, 0.0, ref["yaw_rate"]])
-    a_R = -np.diag(gains["kR"]) @ e_R - np.diag(gains["kw"]) @ e_w
+    a_R = np.asarray(ref.get("alpha", np.zeros(3))) - np.diag(gains["kR"]) @ e_R - np.diag(gains["kw"]) @ e_w
     tau = s.inertia @ (R_SF @ a_R) + np.cross(omega, s.inertia @ omega)
     F = s.mass * a_r
     if dof == 4:

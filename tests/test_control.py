@@ -45,6 +45,7 @@ def situations(draw: st.DrawFn, dof: int) -> tuple[State, Reference]:
         yaw_rate=draw(unit),
         pitch=draw(st.floats(-0.4, 0.4)) if dof >= 5 else 0.0,
         roll=draw(st.floats(-0.4, 0.4)) if dof == 6 else 0.0,
+        alpha=draw(st.sampled_from([np.zeros(3), 30 * draw(vec3)])),  # none, or an attitude integral's
     )
     return state, reference
 
@@ -158,7 +159,7 @@ def test_thrusts_match_reference_for_every_dof() -> None:
         u_ref, w_ref = ref.control(
             rs, s.R_SF, s.dof, gains_dict(controller.gains), state.pos, state.vel, state.quat, state.omega,
             {"pos": reference.pos, "vel": reference.vel, "acc": reference.acc, "yaw": reference.yaw,
-             "yaw_rate": reference.yaw_rate, "pitch": reference.pitch, "roll": reference.roll},
+             "yaw_rate": reference.yaw_rate, "pitch": reference.pitch, "roll": reference.roll, "alpha": reference.alpha},
         )
         scale = max(1.0, float(np.abs(w_ref).max()))
         np.testing.assert_allclose(out.wrench, w_ref, atol=2e-4 * scale)

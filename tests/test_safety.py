@@ -121,7 +121,8 @@ def test_a_correction_too_large_to_slew_is_a_clock_fault_and_a_failsafe() -> Non
 
 def _raw_gains(**changes: float) -> N.Gains:
     g = Gains.default()
-    c = N.Gains(N.Vec(*g.kp), N.Vec(*g.kv), N.Vec(*g.kR), N.Vec(*g.kw), N.Vec(*g.ki), g.max_tilt)
+    c = N.Gains(kp=N.Vec(*g.kp), kv=N.Vec(*g.kv), kR=N.Vec(*g.kR), kw=N.Vec(*g.kw), ki=N.Vec(*g.ki), kiR=N.Vec(*g.kiR),
+                max_tilt=g.max_tilt)  # fmt: skip
     for name, value in changes.items():
         if name[-2:] in ("_x", "_y", "_z"):
             setattr(getattr(c, name[:-2]), name[-1], value)
@@ -134,6 +135,7 @@ def _raw_gains(**changes: float) -> N.Gains:
     ("change", "code"),
     [({"kp_x": 3e38}, HMQ_ERR_GAIN), ({"kp_x": 401.0}, HMQ_ERR_GAIN), ({"kv_z": -1.0}, HMQ_ERR_GAIN),
      ({"kR_y": 4001.0}, HMQ_ERR_GAIN), ({"kw_x": 0.0}, HMQ_ERR_GAIN), ({"ki_z": 101.0}, HMQ_ERR_GAIN),
+     ({"kiR_x": 2001.0}, HMQ_ERR_GAIN), ({"kiR_y": -1e-3}, HMQ_ERR_GAIN), ({"kiR_z": float("nan")}, HMQ_ERR_NONFINITE),
      ({"max_tilt": math.radians(85)}, HMQ_ERR_GAIN), ({"max_tilt": math.radians(4)}, HMQ_ERR_GAIN),
      ({"kp_x": float("nan")}, HMQ_ERR_NONFINITE), ({"max_tilt": float("inf")}, HMQ_ERR_NONFINITE)],
 )  # fmt: skip
@@ -146,7 +148,7 @@ def test_gains_beyond_their_range_are_refused_and_the_old_ones_stay(change: dict
 
 def test_at_the_largest_gains_and_the_farthest_pose_the_outputs_stay_finite_and_bounded() -> None:
     d = Driven()
-    top = Gains((400.0,) * 3, (100.0,) * 3, (4000.0,) * 3, (250.0,) * 3, (100.0,) * 3, math.radians(80))
+    top = Gains((400.0,) * 3, (100.0,) * 3, (4000.0,) * 3, (250.0,) * 3, (100.0,) * 3, math.radians(80), (2000.0,) * 3)
     d.rt.set_gains(top)
     d.take_off()
     far = (32.0, -32.0, 32.0)  # the farthest a pose packet carries, 55 m from the reference
@@ -359,7 +361,8 @@ def test_limits_beyond_their_range_are_refused(change: dict[str, float]) -> None
 
 @pytest.mark.parametrize(("name", "bad"), [("hmqLimit.land_z", -0.5), ("hmqLimit.fs_hold_us", 0),
                                            ("hmqLimit.blind_us", 0), ("hmqLimit.mocap_to_us", 2**32 - 1),
-                                           ("hmqGain.kp_x", 3e38), ("hmqGain.max_tilt", 3.0)])  # fmt: skip
+                                           ("hmqGain.kp_x", 3e38), ("hmqGain.max_tilt", 3.0),
+                                           ("hmqGain.kiR_z", 400.0), ("hmqGain.ki_x", 24.0)])  # at the loops' bounds; fmt: skip
 def test_bad_limits_over_the_cflib_parameters_are_refused(name: str, bad: float) -> None:
     m = ModuleRuntime()
     e = CrazyflieEndpoint(m, lambda _d: None)

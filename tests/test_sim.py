@@ -137,6 +137,8 @@ def test_cli_human_summary_and_ideal(capsys: pytest.CaptureFixture[str]) -> None
         (["sim", "rect6", "--structure", "rect5"], "not both"),
         (["sim", "rect6", "--duration", "0.5"], "more than 1 s"),
         (["sim", "--structure", "nope.yaml", "--trajectory", "hover:z=1"], "no such file"),
+        (["sim", "helix4", "--gain", "kiR=600"], "kiR_z = 600 must be below kR_z x kw_z = 400"),
+        (["sim", "helix4", "--gain", "kiR_y=-1"], "kiR_y: must be"),
     ],
 )
 def test_cli_refusals_exit_2_with_a_clear_message(argv: list[str], words: str, capsys: pytest.CaptureFixture[str]) -> None:

@@ -61,7 +61,7 @@ static double time_control(const struct hmq_config *c, int per_module, int iters
     for (int k = 0; k < iters; k++) {
       float s = 1e-4f * (float)(k % 100);
       struct hmq_state x = {{s, -s, 1.0f}, {0.1f, s, 0.0f}, {1.0f, s, -s, 0.5f * s}, {s, 0.2f, -s}};
-      struct hmq_reference r = {{0.0f, 0.0f, 1.0f}, {0.2f, 0.0f, 0.0f}, {0.0f, 0.1f, 0.0f}, s, 0.1f, 0.0f, 0.0f};
+      struct hmq_reference r = {{0.0f, 0.0f, 1.0f}, {0.2f, 0.0f, 0.0f}, {0.0f, 0.1f, 0.0f}, s, 0.1f, 0.0f, 0.0f, {0.0f, 0.0f, 0.0f}};
       if (per_module) {
         uint8_t sat;
         hmq_control_module(c, &g, &x, &r, 0, &work, NULL, u, &sat);

@@ -16,6 +16,7 @@ void hmq_gains_default(struct hmq_gains *g) {
   g->kR = hmq_mkvec(120.0f, 120.0f, 40.0f);
   g->kw = hmq_mkvec(17.5f, 17.5f, 10.0f);
   g->ki = hmq_vzero();
+  g->kiR = hmq_vzero();
   g->max_tilt = 35.0f * HMQ_PI / 180.0f;
 }
 
@@ -31,14 +32,19 @@ static bool vec_within(struct hmq_vec v, float lo, float hi, bool lo_included) {
 
 int hmq_gains_validate(const struct hmq_gains *g) {
   if (!g) return HMQ_ERR_NULL;
-  const struct hmq_vec v[5] = {g->kp, g->kv, g->kR, g->kw, g->ki};
-  for (int i = 0; i < 5; i++)
+  const struct hmq_vec v[6] = {g->kp, g->kv, g->kR, g->kw, g->ki, g->kiR};
+  for (int i = 0; i < 6; i++)
     if (!hmq_visfinite(v[i])) return HMQ_ERR_NONFINITE;
   if (!isfinite(g->max_tilt)) return HMQ_ERR_NONFINITE;
   const float deg = HMQ_PI / 180.0f;
   bool ok = vec_within(g->kp, 0.0f, 400.0f, false) && vec_within(g->kv, 0.0f, 100.0f, false) &&
             vec_within(g->kR, 0.0f, 4000.0f, false) && vec_within(g->kw, 0.0f, 250.0f, false) &&
-            vec_within(g->ki, 0.0f, 100.0f, true) && g->max_tilt >= 5.0f * deg && g->max_tilt <= 80.0f * deg;
+            vec_within(g->ki, 0.0f, 100.0f, true) && vec_within(g->kiR, 0.0f, 2000.0f, true) && g->max_tilt >= 5.0f * deg && g->max_tilt <= 80.0f * deg;
+  /* each integral loop (a double integrator under PD plus integral: s^3 + kv s^2 + kp s + ki) is stable
+   * only while kp kv > ki, the attitude's while kR kw > kiR, per axis: at or past that bound it diverges
+   * even without the rotors' lag */
+  ok = ok && g->ki.x < g->kp.x * g->kv.x && g->ki.y < g->kp.y * g->kv.y && g->ki.z < g->kp.z * g->kv.z;
+  ok = ok && g->kiR.x < g->kR.x * g->kw.x && g->kiR.y < g->kR.y * g->kw.y && g->kiR.z < g->kR.z * g->kw.z;
   return ok ? HMQ_OK : HMQ_ERR_GAIN;
 }
 
@@ -106,7 +112,8 @@ HMQ_OWN_FRAME static void attitude_control(const struct hmq_config *c, const str
   struct hmq_vec w_F = hmq_mtvmul(R_SF, x->omega);
   struct hmq_vec w_d = hmq_mkvec(0.0f, 0.0f, ref->yaw_rate);
   o->e_w = hmq_vsub(w_F, hmq_mtvmul(*R, w_d));
-  struct hmq_vec a_R = hmq_vneg(hmq_vadd(hmq_veltmul(g->kR, o->e_R), hmq_veltmul(g->kw, o->e_w)));
+  /* plus the reference's angular acceleration: 0 from a trajectory, the runtime's attitude integral */
+  struct hmq_vec a_R = hmq_vsub(ref->alpha, hmq_vadd(hmq_veltmul(g->kR, o->e_R), hmq_veltmul(g->kw, o->e_w)));
   const struct hmq_mat33 *I = &c->s.inertia;
   o->torque = hmq_vadd(hmq_mvmul(*I, hmq_mvmul(R_SF, a_R)), hmq_vcross(x->omega, hmq_mvmul(*I, x->omega)));
 

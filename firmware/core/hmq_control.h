@@ -65,6 +65,12 @@ struct hmq_gains {
    * controller here is stateless; the module runtime keeps the integral and feeds ki * integral
    * in as reference acceleration, so this law and hmq_control_*() are unchanged by it. */
   struct hmq_vec ki;
+  /* 1/s^3, attitude integral, F axes: not in the paper either, 0 by default. The runtime integrates
+   * e_R and feeds -kiR * integral in as the reference's angular acceleration (hmq_reference.alpha),
+   * as the Crazyflie firmware's controller_lee.c adds -KI * integral(e_R) to its moment. It takes up
+   * a steady torque the PD law otherwise answers with a steady attitude error: a centre of mass off
+   * the configured one, a rotor's thrust or tilt error. */
+  struct hmq_vec kiR;
   float max_tilt;        /* rad: the most a_r may lean from vertical (the envelope, above) */
 };
 
@@ -73,8 +79,8 @@ struct hmq_gains {
 
 /*
  * Gain ranges (hmq_gains_validate): kp (0, 400] 1/s^2, kv (0, 100] 1/s,
- * kR (0, 4000] 1/s^2, kw (0, 250] 1/s, ki [0, 100] 1/s^3, max_tilt
- * [5, 80] deg. Beyond them a loop outruns the 500 Hz step and the rotors' lag,
+ * kR (0, 4000] 1/s^2, kw (0, 250] 1/s, ki [0, 100] 1/s^3, kiR [0, 2000] 1/s^3, max_tilt
+ * [5, 80] deg, and on each axis ki < kp kv and kiR < kR kw (each integral loop's stability bound). Beyond them a loop outruns the 500 Hz step and the rotors' lag,
  * and products with the largest errors the estimate can hold (poses within
  * +-32.7 m) could overflow float32.
  */

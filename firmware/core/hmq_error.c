@@ -19,7 +19,7 @@ const char *hmq_strerror(int err) {
     case HMQ_ERR_RANK: return "rank(A) < 4: the structure cannot control position and yaw";
     case HMQ_ERR_ALLOCATION: return "the allocation matrix for this DOF is not full row rank";
     case HMQ_ERR_MODULE_INDEX: return "module index outside the structure";
-    case HMQ_ERR_GAIN: return "a controller gain is outside its range (see hmq_gains_validate)";
+    case HMQ_ERR_GAIN: return "a controller gain is outside its range, or an integral at its loop's stability bound (ki < kp kv, kiR < kR kw; see hmq_gains_validate)";
     case HMQ_ERR_TRAJ_KIND: return "unknown trajectory type";
     case HMQ_ERR_TRAJ_PARAM: return "a trajectory parameter is out of range";
     case HMQ_ERR_ATTITUDE_DOF: return "the attitude reference needs more controllable DOF than the structure has";

@@ -102,6 +102,7 @@ static void enter(struct hmq_module *m, uint8_t to) {
     case HMQ_MODE_FLYING:
       m->mode = to;
       m->pos_integral = hmq_vzero(); /* each flight integrates its own errors */
+      m->att_integral = hmq_vzero();
       m->last_control_us = 0;
       break;
     case HMQ_MODE_LANDING:

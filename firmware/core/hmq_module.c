@@ -187,18 +187,41 @@ static struct hmq_vec integral_accel(const struct hmq_module *m) {
   return hmq_mkvec(hmq_clampf(a.x, -lim, lim), hmq_clampf(a.y, -lim, lim), hmq_clampf(a.z, -lim, lim));
 }
 
-HMQ_OWN_FRAME static void integrate(struct hmq_module *m, const struct hmq_reference *ref, bool saturated) {
+/* the attitude integral's angular acceleration, -kiR * integral, each axis within +-HMQ_ATT_INTEGRAL_MAX_ALPHA */
+static struct hmq_vec att_integral_alpha(const struct hmq_module *m) {
+  struct hmq_vec a = hmq_vneg(hmq_veltmul(m->gains.kiR, m->att_integral));
+  const float lim = HMQ_ATT_INTEGRAL_MAX_ALPHA;
+  return hmq_mkvec(hmq_clampf(a.x, -lim, lim), hmq_clampf(a.y, -lim, lim), hmq_clampf(a.z, -lim, lim));
+}
+
+/* one axis: i + dt e with k (i + dt e) kept within +-lim, so that it can unwind at once; while the rotors
+ * cannot give the wrench it may only shrink (no wind-up, and an integral that is itself what they cannot
+ * give still unwinds: frozen outright it held them saturated for as long as the error kept its sign) */
+static float integral_axis(float i, float e, float dt, float k, float lim, bool saturated) {
+  float next = i + dt * e;
+  if (k > 0.0f) next = hmq_clampf(next, -lim / k, lim / k);
+  if (saturated && fabsf(next) > fabsf(i)) return next * i < 0.0f ? 0.0f : i; /* through 0: to 0 */
+  return next;
+}
+
+static struct hmq_vec integral_step(struct hmq_vec i, struct hmq_vec e, float dt, struct hmq_vec k, float lim, bool saturated) {
+  return hmq_mkvec(integral_axis(i.x, e.x, dt, k.x, lim, saturated), integral_axis(i.y, e.y, dt, k.y, lim, saturated),
+                   integral_axis(i.z, e.z, dt, k.z, lim, saturated));
+}
+
+/* the integrals' step after a controlled one: the position's (a flying or landing reference), the attitude's
+ * (airborne, not in a failsafe); while saturated each may only shrink */
+HMQ_OWN_FRAME static void integrate(struct hmq_module *m, const struct hmq_reference *ref, struct hmq_vec e_R,
+                                    bool use_integral, bool saturated) {
   uint64_t now = m->est.t_us;
-  if (!saturated && m->last_control_us != 0 && now > m->last_control_us) { /* frozen while saturated: no wind-up */
+  if (m->last_control_us != 0 && now > m->last_control_us) {
     float dt = hmq_clampf((float)(now - m->last_control_us) * 1e-6f, 0.0f, 0.02f);
-    struct hmq_vec next = hmq_vadd(m->pos_integral, hmq_vscl(dt, hmq_vsub(ref->pos, m->est.pos)));
-    struct hmq_vec ki = m->gains.ki;
-    const float lim = HMQ_INTEGRAL_MAX_ACCEL;
-    /* keep ki * integral within the clamp, so that it can unwind at once */
-    if (ki.x > 0.0f) next.x = hmq_clampf(next.x, -lim / ki.x, lim / ki.x);
-    if (ki.y > 0.0f) next.y = hmq_clampf(next.y, -lim / ki.y, lim / ki.y);
-    if (ki.z > 0.0f) next.z = hmq_clampf(next.z, -lim / ki.z, lim / ki.z);
-    m->pos_integral = next;
+    if (use_integral)
+      m->pos_integral = integral_step(m->pos_integral, hmq_vsub(ref->pos, m->est.pos), dt, m->gains.ki,
+                                      HMQ_INTEGRAL_MAX_ACCEL, saturated);
+    bool airborne = m->est.pos.z > m->limits.land_z + HMQ_DETECT_MIN_HEIGHT;
+    if (use_integral && airborne && hmq_visfinite(e_R))
+      m->att_integral = integral_step(m->att_integral, e_R, dt, m->gains.kiR, HMQ_ATT_INTEGRAL_MAX_ALPHA, saturated);
   }
   m->last_control_us = now;
 }
@@ -292,6 +315,7 @@ HMQ_OWN_FRAME static void control(struct hmq_module *m, bool use_integral, float
   struct hmq_state x = {m->est.pos, m->est.vel, m->est.q, m->est.omega};
   struct hmq_reference ref = m->ref;
   if (use_integral) ref.acc = hmq_vadd(ref.acc, integral_accel(m));
+  ref.alpha = att_integral_alpha(m); /* in a failsafe too, frozen: the torque it took up is still there */
   uint8_t sat = 0;
   struct hmq_control_out out;
   m->alloc_work.failed = m->failed_rotors;
@@ -302,12 +326,12 @@ HMQ_OWN_FRAME static void control(struct hmq_module *m, bool use_integral, float
     return;
   }
   if (sat) m->saturated_steps++;
-  /* the rotors could not give the wrench: the integral freezes (no wind-up), on every module alike */
+  /* the rotors could not give the wrench: the integrals may only shrink (no wind-up), on every module alike */
   bool short_of_wrench = m->alloc_work.bounded && m->alloc_work.shortfall > HMQ_ALLOC_SHORT;
   if (m->alloc_work.bounded) m->bounded_steps++;
   if (short_of_wrench) m->short_steps++;
   m->att_ref = hmq_rotmat2quat(out.R_des);
-  if (use_integral) integrate(m, &m->ref, short_of_wrench);
+  integrate(m, &m->ref, out.e_R, use_integral, short_of_wrench);
   watch_rotors(m);
   judge(m, &out);
 }
@@ -363,6 +387,8 @@ void hmq_module_get_status(const struct hmq_module *m, struct hmq_module_status 
   s->mocap_dropped = m->mocap_dropped;
   s->poses_rx = m->delivery.poses;
   s->pose_age_max_us = m->delivery.age_max_us;
+  s->integral_acc = integral_accel(m);
+  s->integral_alpha = att_integral_alpha(m);
   s->mocap_gated = m->est.mocap_gated;
   s->mocap_reacquired = m->est.mocap_reacquired;
   s->clock_outliers = m->clock.outliers;

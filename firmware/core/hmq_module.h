@@ -11,9 +11,17 @@
  *   hmq_module_pop_tx()   to collect the packets to send back.
  *
  * With gains.ki > 0 the runtime integrates the position error while flying
- * or landing (reset at the start, frozen while the allocation cannot give the
- * wrench or the motors are stopped, clamped to HMQ_INTEGRAL_MAX_ACCEL) and adds
+ * or landing (reset at the start; while the allocation cannot give the wrench
+ * each axis may only shrink, so it winds no further and still unwinds; standing
+ * still while the motors are stopped; clamped to HMQ_INTEGRAL_MAX_ACCEL) and adds
  * ki * integral to the reference acceleration.
+ *
+ * With gains.kiR > 0 it integrates the attitude error e_R (F axes) the same way,
+ * but only airborne (HMQ_DETECT_MIN_HEIGHT above land_z: on the floor the floor
+ * holds the attitude, and an integral wound up there would kick at lift-off),
+ * clamped to HMQ_ATT_INTEGRAL_MAX_ALPHA, and feeds -kiR * integral in as the
+ * reference's angular acceleration; in a failsafe it is applied frozen (the
+ * torque it learnt, a centre of mass off its configured place, is still there).
  *
  * The modes and every transition between them, with the safety rule behind
  * each, are one table in hmq_modes.c (see hmq_modes.h). The runtime keeps
@@ -110,6 +118,8 @@ struct hmq_limits {
 #define HMQ_TX_QUEUE 8
 #define HMQ_ROTOR_REPORT_US 200000 /* a detected rotor not yet announced is reported again this often */
 #define HMQ_INTEGRAL_MAX_ACCEL 2.0f /* m/s^2 per axis: the most the position integral may add */
+#define HMQ_ATT_INTEGRAL_MAX_ALPHA 100.0f /* rad/s^2 per F axis: the most the attitude integral may add (helix4's
+                                          * centre of mass 1 cm off asks 65, rect6's 19) */
 
 struct hmq_upload_state {
   bool active;
@@ -178,6 +188,7 @@ struct hmq_module {
   struct hmq_reference ref;
   struct hmq_quat att_ref;         /* ^W q_F desired at the last controlled step */
   struct hmq_vec pos_integral;     /* m s, of the position error while flying (gains.ki) */
+  struct hmq_vec att_integral;     /* rad s, of the attitude error e_R (F axes) while airborne (gains.kiR) */
   uint64_t last_control_us;        /* structure time of the last controlled step */
   /* outgoing packets */
   uint8_t tx[HMQ_TX_QUEUE][HMQ_PROTO_MTU];
@@ -216,6 +227,8 @@ struct hmq_module_status {
   float clock_drift_ppm;           /* the local crystal against the host's */
   uint32_t poses_rx;               /* poses received (and read) since boot */
   uint32_t pose_age_max_us;        /* the oldest on arrival since the last STATUS */
+  struct hmq_vec integral_acc;     /* m/s^2, world: what the position integral adds now (ki * integral, clamped) */
+  struct hmq_vec integral_alpha;   /* rad/s^2, F axes: what the attitude integral adds now (-kiR * integral, clamped) */
 };
 
 void hmq_limits_default(struct hmq_limits *l);

@@ -67,6 +67,8 @@ struct hmq_reference {
   struct hmq_vec pos, vel, acc; /* m, m/s, m/s^2, world */
   float yaw, yaw_rate;          /* rad, rad/s */
   float pitch, roll;            /* rad */
+  struct hmq_vec alpha;         /* rad/s^2, F axes: added to the attitude law's angular acceleration;
+                                 * 0 from a trajectory, the attitude integral's -kiR * integral in flight */
 };
 
 /* a trajectory with every field set to its default (hover at the origin, ramp 2 s, corner 0.5) */

@@ -48,7 +48,7 @@ def beacons(n: int, skew_us: int = 0, flags: int = P.BEACON_BROADCAST) -> bytes:
 
 
 def gains(g: Gains) -> bytes:
-    return bytes([GAINS]) + struct.pack("<16f", *g.kp, *g.kv, *g.kR, *g.kw, *g.ki, g.max_tilt)
+    return bytes([GAINS]) + struct.pack("<19f", *g.kp, *g.kv, *g.kR, *g.kw, *g.ki, *g.kiR, g.max_tilt)
 
 
 def limits(lim: Limits) -> bytes:
