@@ -237,15 +237,22 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
         # traceback), so that start holds a Ctrl-C (SIGINT blocked in this thread; its threads inherit it)
         # and it is raised here once the cluster is up, to close it as at any other moment.
         held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if hasattr(signal, "pthread_sigmask") else None
+
+        def release() -> None:  # a Ctrl-C held meanwhile is raised by this very call (pthread_sigmask checks)
+            if held is not None and signal.SIGINT not in held:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
         try:
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                    dashboard_address=None, preload=["hmodquad.sim.sweep_worker"], **quiet)  # fmt: skip
         except (OSError, RuntimeError, TimeoutError) as e:
+            release()
             raise SweepError(f"cannot start a local Dask cluster of {n} workers: {e}") from None
-        finally:
-            if held is not None and signal.SIGINT not in held:
-                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        except BaseException:
+            release()
+            raise
         try:
+            release()  # inside the try: the held Ctrl-C closes the cluster it interrupted
             client = Client(cluster)
             try:
                 yield client

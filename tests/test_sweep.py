@@ -604,3 +604,30 @@ def test_processes_spawned_for_the_local_cluster_start_with_ctrl_c_ignored(monke
     monkeypatch.setattr(sweep_worker.os, "access", lambda *_: False)
     with sweep_worker.ctrl_c_reaches_only_the_client():
         assert multiprocessing.spawn.get_executable() == before
+
+
+def test_a_ctrl_c_held_through_the_local_clusters_start_closes_that_cluster(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The Ctrl-C the cluster's start held is raised where the hold ends (pthread_sigmask runs the handler
+    before it returns): there, the cluster it interrupted is closed, not left to Dask's exit hook."""
+    import threading
+
+    import distributed
+
+    from hmodquad.sim import sweep
+
+    made: list[distributed.LocalCluster] = []
+
+    class InterruptedInItsStart(distributed.LocalCluster):  # type: ignore[misc]
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            super().__init__(*args, **kwargs)
+            made.append(self)
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(distributed, "LocalCluster", InterruptedInItsStart)
+    try:
+        with pytest.raises(KeyboardInterrupt), sweep.dask_client(1, None):
+            pytest.fail("the held Ctrl-C is raised before the client is handed out")
+        assert made and made[0].status.name == "closed"
+    finally:
+        for cluster in made:
+            cluster.close()
