@@ -84,7 +84,7 @@ def test_on_the_floor_it_stands_still() -> None:
     assert alpha(d)[0] < -1.0
 
 
-def test_while_the_rotors_cannot_give_the_wrench_it_winds_no_further_but_unwinds() -> None:
+def test_while_the_rotors_cannot_give_the_wrench_it_winds_no_further_and_is_kept_through_a_disturbance() -> None:
     d = flying(KIR)
     d.run(0.3, lambda t: ((0.0, 0.0, 1.0), rolled(5.0)))
     d.run(0.1, lambda t: ((0.0, 0.0, 1.0), rolled(20.0)))
@@ -96,10 +96,34 @@ def test_while_the_rotors_cannot_give_the_wrench_it_winds_no_further_but_unwinds
     short0 = d.status().short_steps
     d.run(0.1, lambda t: ((0.0, 0.0, 1.0), rolled(-20.0)))
     assert d.status().short_steps - short0 == 50  # still short of the wrench at every step, the other way
-    # and it unwinds, at kiR_x sin 20 deg (0.27 rad/s^2 a step), through to the step that reaches 0; there
-    # it stops: what it would add past 0 (of the other sign) is more than it held
-    step = KIR[0] * math.sin(math.radians(20.0)) * 0.002
-    assert abs(alpha(d)[0]) <= step and -before[0] / step < 50
+    # the demand is the PD law's answer to -20 deg: unwinding the integral would only ask more of the rotors
+    # (and lose the torque it learnt); it is kept
+    assert np.array_equal(alpha(d), before)
+
+
+def test_a_saturating_disturbance_of_either_sign_does_not_ratchet_the_integral_to_zero() -> None:
+    """Saturated, an error that swings both ways about 0: an integral that could only shrink (never grow)
+    would lose what it learnt to the half-waves against it; it is what it was before, but for the steps
+    between the half-waves the rotors could follow (those integrate as unsaturated steps do)."""
+    d = flying(KIR)
+    d.run(0.5, lambda t: ((0.0, 0.0, 1.0), rolled(5.0)))
+    before, short0 = alpha(d)[0], d.status().short_steps
+    assert before < -10.0
+    d.run(0.4, lambda t: ((0.0, 0.0, 1.0), rolled(20.0 if int(t / 0.05) % 2 == 0 else -20.0)))
+    assert d.status().short_steps - short0 > 150 and d.mode == "flying"
+    assert alpha(d)[0] <= before  # not drained toward 0 (c62cb98's rule left 0 here)
+
+
+def test_an_integral_that_is_itself_what_the_rotors_cannot_give_still_unwinds() -> None:
+    """rect6 with kiR_x at 1900 winds to what the rotors can give; held then at -1 deg (the error against
+    the integral, the demand still the integral's) every step is short and it unwinds, as unsaturated."""
+    d = flying((1900.0, 400.0, 100.0))
+    d.run(2.0, lambda t: ((0.0, 0.0, 1.0), rolled(2.0)))
+    wound, short0 = alpha(d)[0], d.status().short_steps
+    assert wound < -50.0
+    d.run(0.2, lambda t: ((0.0, 0.0, 1.0), rolled(-1.0)))
+    assert d.status().short_steps - short0 == 100
+    assert wound + 0.5 < alpha(d)[0] < wound + 0.2 * 1900 * math.sin(math.radians(1.0)) + 1e-3
 
 
 def test_in_a_failsafe_it_is_applied_frozen() -> None:

@@ -194,34 +194,45 @@ static struct hmq_vec att_integral_alpha(const struct hmq_module *m) {
   return hmq_mkvec(hmq_clampf(a.x, -lim, lim), hmq_clampf(a.y, -lim, lim), hmq_clampf(a.z, -lim, lim));
 }
 
-/* one axis: i + dt e with k (i + dt e) kept within +-lim, so that it can unwind at once; while the rotors
- * cannot give the wrench it may only shrink (no wind-up, and an integral that is itself what they cannot
- * give still unwinds: frozen outright it held them saturated for as long as the error kept its sign) */
-static float integral_axis(float i, float e, float dt, float k, float lim, bool saturated) {
+/* one axis: i + dt e with k (i + dt e) kept within +-lim, so that it can unwind at once. While the rotors
+ * cannot give the wrench it moves only where that eases the axis's demand (conditional integration):
+ * sign * e, the way the step moves what the integral adds (+1: ki i, -1: -kiR i), against the demand's sign.
+ * So it winds no further, an integral that is itself what they cannot give still unwinds, and one that a
+ * disturbance the other way saturates is kept (shrinking it then only asks more, and an error of either
+ * sign would ratchet it to 0: only shrinking, never growing) */
+static float integral_axis(float i, float e, float dt, float k, float lim, float sign, float demand, bool saturated) {
+  if (saturated && !(sign * e * demand < 0.0f)) return i;
   float next = i + dt * e;
   if (k > 0.0f) next = hmq_clampf(next, -lim / k, lim / k);
-  if (saturated && fabsf(next) > fabsf(i)) return next * i < 0.0f ? 0.0f : i; /* through 0: to 0 */
   return next;
 }
 
-static struct hmq_vec integral_step(struct hmq_vec i, struct hmq_vec e, float dt, struct hmq_vec k, float lim, bool saturated) {
-  return hmq_mkvec(integral_axis(i.x, e.x, dt, k.x, lim, saturated), integral_axis(i.y, e.y, dt, k.y, lim, saturated),
-                   integral_axis(i.z, e.z, dt, k.z, lim, saturated));
+static struct hmq_vec integral_step(struct hmq_vec i, struct hmq_vec e, float dt, struct hmq_vec k, float lim, float sign,
+                                    struct hmq_vec demand, bool saturated) {
+  return hmq_mkvec(integral_axis(i.x, e.x, dt, k.x, lim, sign, demand.x, saturated),
+                   integral_axis(i.y, e.y, dt, k.y, lim, sign, demand.y, saturated),
+                   integral_axis(i.z, e.z, dt, k.z, lim, sign, demand.z, saturated));
 }
 
 /* the integrals' step after a controlled one: the position's (a flying or landing reference), the attitude's
- * (airborne, not in a failsafe); while saturated each may only shrink */
-HMQ_OWN_FRAME static void integrate(struct hmq_module *m, const struct hmq_reference *ref, struct hmq_vec e_R,
-                                    bool use_integral, bool saturated) {
+ * (airborne, not in a failsafe); while saturated each moves only where it eases the demand: the commanded
+ * acceleration less gravity, the attitude law's angular acceleration a_R */
+HMQ_OWN_FRAME static void integrate(struct hmq_module *m, const struct hmq_reference *ref, const struct hmq_control_out *out,
+                                    struct hmq_vec alpha, bool use_integral, bool saturated) {
   uint64_t now = m->est.t_us;
   if (m->last_control_us != 0 && now > m->last_control_us) {
     float dt = hmq_clampf((float)(now - m->last_control_us) * 1e-6f, 0.0f, 0.02f);
-    if (use_integral)
+    if (use_integral) {
+      struct hmq_vec demand = hmq_vsub(out->a_r, hmq_mkvec(0.0f, 0.0f, HMQ_GRAVITY));
       m->pos_integral = integral_step(m->pos_integral, hmq_vsub(ref->pos, m->est.pos), dt, m->gains.ki,
-                                      HMQ_INTEGRAL_MAX_ACCEL, saturated);
+                                      HMQ_INTEGRAL_MAX_ACCEL, 1.0f, demand, saturated);
+    }
     bool airborne = m->est.pos.z > m->limits.land_z + HMQ_DETECT_MIN_HEIGHT;
-    if (use_integral && airborne && hmq_visfinite(e_R))
-      m->att_integral = integral_step(m->att_integral, e_R, dt, m->gains.kiR, HMQ_ATT_INTEGRAL_MAX_ALPHA, saturated);
+    if (use_integral && airborne && hmq_visfinite(out->e_R)) {
+      struct hmq_vec a_R = hmq_vsub(alpha, hmq_vadd(hmq_veltmul(m->gains.kR, out->e_R), hmq_veltmul(m->gains.kw, out->e_w)));
+      m->att_integral = integral_step(m->att_integral, out->e_R, dt, m->gains.kiR, HMQ_ATT_INTEGRAL_MAX_ALPHA, -1.0f,
+                                      a_R, saturated);
+    }
   }
   m->last_control_us = now;
 }
@@ -331,7 +342,7 @@ HMQ_OWN_FRAME static void control(struct hmq_module *m, bool use_integral, float
   if (m->alloc_work.bounded) m->bounded_steps++;
   if (short_of_wrench) m->short_steps++;
   m->att_ref = hmq_rotmat2quat(out.R_des);
-  integrate(m, &m->ref, out.e_R, use_integral, short_of_wrench);
+  integrate(m, &m->ref, &out, ref.alpha, use_integral, short_of_wrench);
   watch_rotors(m);
   judge(m, &out);
 }

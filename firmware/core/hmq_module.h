@@ -12,8 +12,10 @@
  *
  * With gains.ki > 0 the runtime integrates the position error while flying
  * or landing (reset at the start; while the allocation cannot give the wrench
- * each axis may only shrink, so it winds no further and still unwinds; standing
- * still while the motors are stopped; clamped to HMQ_INTEGRAL_MAX_ACCEL) and adds
+ * each axis moves only where that eases its demand, so it winds no further, still
+ * unwinds when it is itself what the rotors cannot give, and is kept through a
+ * disturbance the other way; standing still while the motors are stopped;
+ * clamped to HMQ_INTEGRAL_MAX_ACCEL) and adds
  * ki * integral to the reference acceleration.
  *
  * With gains.kiR > 0 it integrates the attitude error e_R (F axes) the same way,
