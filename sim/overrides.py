@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields, replace
 
@@ -198,13 +199,18 @@ def apply_gains(base: Gains, values: Mapping[str, float | int]) -> Gains:
     return gains
 
 
+def _f32(v: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", v))[0]
+
+
 def integral_bound_violation(gains: Gains) -> str | None:
     """The first axis whose integral is at or past its loop's stability bound (hmq_gains_validate's rule:
     ki < kp kv and kiR < kR kw on each axis), said in one phrase; None when every axis is within."""
     for integral, p, d, loop in (("ki", "kp", "kv", "position"), ("kiR", "kR", "kw", "attitude")):
         for k, axis in enumerate(AXES):
-            i, kp, kd = getattr(gains, integral)[k], getattr(gains, p)[k], getattr(gains, d)[k]
-            if i > 0 and not i < kp * kd:
+            # in float32, as the core compares (23.9999999 is 24 there: named here, not refused there unnamed)
+            i, kp, kd = (_f32(getattr(gains, g)[k]) for g in (integral, p, d))
+            if i > 0 and not i < _f32(kp * kd):
                 return (f"{integral}_{axis} = {i:g} must be below {p}_{axis} x {d}_{axis} = {kp * kd:g} "
                         f"(the {loop} loop's stability bound)")  # fmt: skip
     return None

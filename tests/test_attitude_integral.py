@@ -177,3 +177,10 @@ def test_it_takes_up_an_offset_centre_of_mass() -> None:
     pid = run(spec, traj, 10.0, imperfections=offset, seed=84, gains=replace(Gains.default(), kiR=KIR))
     assert pd.metrics["pos_rmse_m"] > 0.3 and pd.metrics["att_rmse_deg"] > 10.0
     assert pid.metrics["pos_rmse_m"] < 0.1 * pd.metrics["pos_rmse_m"] and pid.metrics["att_rmse_deg"] < 3.0
+
+
+def test_the_bound_is_checked_in_float32_as_the_core_does() -> None:
+    """23.9999999 is 24 in float32, at the bound kp_x kv_x = 24: named by the Python check, not refused
+    by the core with its generic line."""
+    with pytest.raises(OverrideError, match=r"ki_x = 24 must be below kp_x x kv_x = 24"):
+        apply_gains(Gains.default(), {"ki_x": 23.9999999})
