@@ -17,6 +17,7 @@ from hmodquad.sim.overrides import OverrideError, apply_gains
 from hmodquad.sim.runner import run
 from hmodquad.sim.world import Imperfections
 from hmodquad.trajectory import Trajectory
+from hmodquad.trajectory_spec import parse_trajectory_spec
 
 KIR = (400.0, 400.0, 100.0)  # what docs/runtime.md measures with: a fifth of roll and pitch's bound, a quarter of yaw's
 MAX_ALPHA = 100.0  # HMQ_ATT_INTEGRAL_MAX_ALPHA, rad/s^2
@@ -184,3 +185,18 @@ def test_the_bound_is_checked_in_float32_as_the_core_does() -> None:
     by the core with its generic line."""
     with pytest.raises(OverrideError, match=r"ki_x = 24 must be below kp_x x kv_x = 24"):
         apply_gains(Gains.default(), {"ki_x": 23.9999999})
+
+
+def test_the_modules_integrals_stay_together() -> None:
+    """Each module integrates its own estimate: a lasting difference between the estimates would make their
+    integrals drift apart (a random walk or a ramp) and the modules fight. With a common motion capture
+    they do not: the spread between rect6's four modules settles in the first seconds and is no larger
+    after two minutes (0.9 / 1.0 rad/s^2 at 30 / 120 s, seed 0: 1 % of the clamp)."""
+    g = replace(Gains.default(), kiR=KIR, ki=(3.0, 3.0, 3.0))
+    spread = {}
+    for seconds in (30.0, 120.0):
+        r = run(preset_structure("rect6"), parse_trajectory_spec("hover:z=1"), seconds, seed=0, gains=g)
+        a = np.array([m.integral_alpha for m in r.modules])
+        assert all(m.mode == "flying" for m in r.modules)
+        spread[seconds] = float((a.max(axis=0) - a.min(axis=0)).max())
+    assert spread[120.0] < 1.5 * spread[30.0] and spread[120.0] < 0.05 * MAX_ALPHA, spread
