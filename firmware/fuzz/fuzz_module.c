@@ -93,6 +93,16 @@ static void check_state(struct harness *h, bool after_step) {
   CHECK(hmq_limits_validate(&m->limits) == HMQ_OK); /* the limits in force are within range */
   CHECK(m->mono_us >= h->last_mono);
   h->last_mono = m->mono_us;
+  /* the integrals: finite, and what each adds within its clamp (whatever the gains, inputs and clocks did) */
+  CHECK(hmq_visfinite(m->pos_integral) && hmq_visfinite(m->att_integral));
+  struct hmq_module_status st;
+  hmq_module_get_status(m, &st);
+  const float acc[3] = {st.integral_acc.x, st.integral_acc.y, st.integral_acc.z};
+  const float alpha[3] = {st.integral_alpha.x, st.integral_alpha.y, st.integral_alpha.z};
+  for (int k = 0; k < 3; k++) {
+    CHECK(fabsf(acc[k]) <= HMQ_INTEGRAL_MAX_ACCEL);
+    CHECK(fabsf(alpha[k]) <= HMQ_ATT_INTEGRAL_MAX_ALPHA);
+  }
   if (!after_step) return; /* modes and times are judged where the board reads them: at each step */
   uint64_t now = hmq_structure_now(m);
   if (m->mode == HMQ_MODE_FLYING || m->mode == HMQ_MODE_LANDING) {
