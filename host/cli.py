@@ -205,8 +205,24 @@ class _StatusLine:
             sys.stderr.write("\n")
 
 
+def _fly_gains(texts: list[str], can_uri: str | None) -> dict[str, float | int]:
+    """fly's --gain options, each name and value checked now (exit 2 before anything connects)."""
+    from .sim.overrides import OverrideError, parse_assignments
+
+    if not texts:
+        return {}
+    if can_uri is not None:
+        raise CliError("--gain: the gains are the app's hmqGain parameters, which only cflib's links carry; not over can://")
+    try:
+        return parse_assignments(texts, gains=True)
+    except OverrideError as e:
+        raise CliError(f"--gain: {e}") from None
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
+    from .board_gains import BoardGainsError, not_default, set_board_gains
     from .cflib_transport import DEFAULT_CACHE, CflibTransport, ConnectError
+    from .sim.overrides import OverrideError, apply_gains
     from .commander import Commander
     from .fly import FlyOptions, fly, write_outputs
     from .mocap import MocapError, open_source
@@ -243,6 +259,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise CliError("--prop-test-ratio is given without --prop-test")
     elif args.prop_test_timeout is not None:
         raise CliError("--prop-test-timeout is given without --prop-test")
+    gain_overrides = _fly_gains(args.gain, can_uri)
+    gains = None  # the gains every module flies, read from their parameters (cflib's links only)
     try:
         mocap = open_source(args.mocap, latency_us=int(args.mocap_latency_ms * 1000))
     except MocapError as e:
@@ -272,6 +290,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
                         json.dump({"outcome": f"not flown: propeller test failed: {failed}", "prop_test": prop_test}, sys.stdout)
                         sys.stdout.write("\n")
                     return 1
+            if hasattr(transport, "get_param"):  # cflib's links carry the parameters: the gains every module flies
+                try:
+                    gains = set_board_gains(transport, len(spec.modules), gain_overrides, apply_gains, status)  # type: ignore[arg-type]
+                except (BoardGainsError, OverrideError) as e:
+                    raise CliError(f"--gain: {e}" if isinstance(e, OverrideError) else str(e)) from None
             commander = Commander(transport, spec, mocap=mocap.stream, rates=StreamRates(pose_hz=args.pose_hz))
             commander.plan_streams(probes=True)  # refuses, exit 2, a flight whose traffic cannot fit
             options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff, check=not args.force)
@@ -287,6 +310,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         status.done()
         mocap.close()
     out = report.to_json()
+    if gains is not None:
+        out["gains_not_default"] = not_default(gains)
     if can_uri is not None:
         out["can_errors"] = can_errors
     if args.prop_test:
@@ -304,6 +329,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"  clock skew between modules {report.clock_skew_ms:.3f} ms (the host's estimate, from {report.clock_skew_method})")
         if can_uri is not None:
             print(f"  CAN bus errors: {', '.join(f'{k} x{v}' for k, v in can_errors.items()) or 'none'}")
+        if gains is not None:
+            changed = not_default(gains)
+            print("  gains: " + (", ".join(f"{k}={v:g}" for k, v in changed.items()) + " (the rest the defaults)"
+                                 if changed else "the defaults"))  # fmt: skip
         if report.tumble_check:
             print(f"  {report.tumble_check}")
         if report.link_lost:
@@ -753,6 +782,9 @@ def parser() -> argparse.ArgumentParser:
                    help="the most motion-capture poses per second relayed to the modules (default 120)")
     f.add_argument("--out", help="folder for flight.json, flight.csv and position_error.png")
     f.add_argument("--json", action="store_true", help="print the flight report as one JSON object")
+    f.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a controller gain on every module before arming, as hmodquad sim --gain (e.g. kiR_x=400; "
+                        "written to the hmqGain parameters, checked whole first; they stay until the boards reboot)")  # fmt: skip
     f.add_argument("--prop-test", action="store_true",
                    help="first run the firmware's propeller test on every module (as hmodquad prop-test); a motor that "
                         "fails it: not flown, exit 1")  # fmt: skip

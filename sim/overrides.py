@@ -188,7 +188,7 @@ def apply_gains(base: Gains, values: Mapping[str, float | int]) -> Gains:
             vectors[vector][AXES.index(axis)] = value
         else:
             vectors[vector] = [value] * 3
-    gains = Gains(**{g: tuple(v) for g, v in vectors.items()})  # type: ignore[arg-type]
+    gains = replace(base, **{g: tuple(v) for g, v in vectors.items()})  # base's max_tilt kept
     unstable = integral_bound_violation(gains)
     if unstable:
         raise OverrideError(f"gains refused: {unstable}")

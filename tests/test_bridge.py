@@ -283,11 +283,29 @@ def test_the_bridge_stopped_by_ctrl_c_or_sigterm_writes_its_log_and_metrics(tmp_
         (["--uris", ",".join(["udp://127.0.0.1:9"] * 4), "--mocap", "optitrack:1.2.3.4"], "unknown mocap source"),
         (["--uris", ",".join(["udp://127.0.0.1:9"] * 4), "--mocap", "mavlink:udpin:127.0.0.1:9",
           "--trajectory", "hover:z=1,speed=3"], "speed"),
+        (["--uris", ",".join(["udp://127.0.0.1:9"] * 4), "--mocap", "mavlink:udpin:127.0.0.1:9", "--gain", "kq=3"],
+         "--gain: unknown setting 'kq'"),
+        (["--uris", "can://virtual/hmq", "--mocap", "mavlink:udpin:127.0.0.1:9", "--gain", "kiR_x=400"],
+         "--gain: the gains are the app's hmqGain parameters, which only cflib's links carry"),
     ],
 )
 def test_fly_refuses_bad_arguments_with_exit_2(extra: list[str], message: str) -> None:
     proc = subprocess.run([sys.executable, "-m", "hmodquad.cli", "fly", "rect6", *extra], capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.startswith("hmodquad: error:") and message in proc.stderr, proc.stderr
+
+
+def test_fly_sets_the_gains_on_the_modules_and_says_which_are_not_the_defaults(tmp_path: Path) -> None:
+    """--gain through stock cflib to the bridge's modules, read back; the report names them. A set the core
+    would refuse (an integral at its loop's bound) is one line, exit 2, before anything is armed."""
+    env = {**os.environ, "HOME": str(tmp_path)}
+    kir = ("--gain", "kiR_x=400", "--gain", "kiR_y=400", "--gain", "kiR_z=100")
+    session = run_session("helix4", 1, 5.0, env=env, fly_args=kir)
+    assert session.fly_returncode == 0, session.fly_stderr
+    assert session.flight["outcome"] == "landed"
+    assert session.flight["gains_not_default"] == {"kiR_x": 400.0, "kiR_y": 400.0, "kiR_z": 100.0}
+    refused = run_session("helix4", 1, 5.0, env=env, fly_args=("--gain", "kiR=400"))
+    assert refused.fly_returncode == 2, refused.fly_stderr
+    assert "kiR_z = 400 must be below kR_z x kw_z = 400" in refused.fly_stderr and "Traceback" not in refused.fly_stderr
 
 
 def test_fly_names_the_module_that_does_not_answer(tmp_path: Path) -> None:

@@ -1,0 +1,112 @@
+"""fly's gains on the boards (host/board_gains.py): read, checked alike, written in an order the app takes,
+against the compiled runtime's own refusals (the bridge's parameter plumbing, sim/module_vars.py)."""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import replace
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hmodquad.board_gains import PARAMS, BoardGainsError, not_default, set_board_gains, write_plan
+from hmodquad.control import Gains
+from hmodquad.runtime import ModuleRuntime
+from hmodquad.sim.module_vars import PARAMS as BRIDGE_PARAMS
+from hmodquad.sim.overrides import OverrideError, apply_gains
+
+
+class Boards:
+    """Compiled runtimes behind the bridge's hmqGain parameters: a write the core refuses keeps the old value."""
+
+    def __init__(self, n: int) -> None:
+        self.rt = [ModuleRuntime() for _ in range(n)]
+        self.vars = {p.full_name: p for p in BRIDGE_PARAMS}
+        self.writes: list[tuple[int, str, float]] = []
+
+    def has_param(self, module: int, name: str) -> bool:
+        return name in self.vars
+
+    def get_param(self, module: int, name: str) -> float:
+        return float(struct.unpack("<f", struct.pack("<f", self.vars[name].read(self.rt[module])))[0])
+
+    def set_param(self, module: int, name: str, value: float) -> float:
+        self.writes.append((module, name, value))
+        write = self.vars[name].write
+        assert write is not None
+        try:
+            write(self.rt[module], value)
+        except Exception:  # noqa: BLE001 - refused by the core: the old value stays, as the app's callback does
+            pass
+        kept = self.get_param(module, name)
+        if kept != struct.unpack("<f", struct.pack("<f", value))[0]:
+            raise RuntimeError(f"module {module + 1} kept {name} = {kept:g}, not {value:g}")  # CflibTransport's ParamError
+        return kept
+
+
+def test_every_gain_is_a_parameter_of_the_app() -> None:
+    assert {name for name, _, _ in PARAMS} == {p.full_name for p in BRIDGE_PARAMS if p.group == "hmqGain"}
+
+
+def test_overrides_are_written_to_every_module_and_read_back() -> None:
+    b = Boards(3)
+    g = set_board_gains(b, 3, {"kiR_x": 400, "kiR_y": 400, "kiR_z": 100}, apply_gains)
+    assert g.kiR == (400.0, 400.0, 100.0)
+    assert all(rt.gains() == g for rt in b.rt)
+    assert not_default(g) == {"kiR_x": 400.0, "kiR_y": 400.0, "kiR_z": 100.0}
+    assert len(b.writes) == 3 * 3  # only what changes
+    b.writes.clear()
+    assert set_board_gains(b, 3, {}, apply_gains) == g and b.writes == []  # nothing asked: read, nothing written
+
+
+def test_modules_flying_different_gains_are_refused_naming_the_module_and_the_parameter() -> None:
+    b = Boards(2)
+    b.rt[1].set_gains(replace(Gains.default(), kiR=(0.0, 50.0, 0.0)))  # set on one module alone (cfclient)
+    with pytest.raises(BoardGainsError, match=r"module 2 flies hmqGain.kiR_y = 50, module 1 0"):
+        set_board_gains(b, 2, {}, apply_gains)
+    assert b.writes == []
+    g = set_board_gains(b, 2, {"kiR_y": 0}, apply_gains)  # said for the whole structure: alike again
+    assert b.rt[0].gains() == b.rt[1].gains() == g == Gains.default()
+
+
+def test_a_set_the_core_would_refuse_is_refused_whole_before_any_write() -> None:
+    b = Boards(2)
+    with pytest.raises(OverrideError, match="kiR_z = 400 must be below"):
+        set_board_gains(b, 2, {"kiR_x": 300, "kiR_z": 400}, apply_gains)
+    assert b.writes == [] and all(rt.gains() == Gains.default() for rt in b.rt)
+
+
+def test_a_board_without_the_parameters_is_named() -> None:
+    b = Boards(1)
+    b.vars.pop("hmqGain.kiR_x")
+    with pytest.raises(BoardGainsError, match="module 1 has no parameter hmqGain.kiR_x"):
+        set_board_gains(b, 1, {}, apply_gains)
+
+
+# every integral below its bound: kp kv > ki and kR kw > kiR on each axis (the gains' generator keeps it so)
+pd = st.floats(0.5, 50.0)
+axis_gains = st.tuples(pd, pd, pd, pd, st.floats(0.0, 0.95), st.floats(0.0, 0.95))
+
+
+@st.composite
+def valid_gains(draw: st.DrawFn) -> Gains:
+    axes = [draw(axis_gains) for _ in range(3)]
+    kp, kv, kR, kw = ([a[k] for a in axes] for k in range(4))
+    ki = [min(draw(st.sampled_from([0.0, a[4]])) * a[0] * a[1], 100.0) for a in axes]  # ki's range [0, 100]
+    kiR = [min(draw(st.sampled_from([0.0, a[5]])) * a[2] * a[3], 2000.0) for a in axes]  # kiR's [0, 2000]
+    tilt = math.radians(draw(st.floats(5.0, 80.0)))
+    return Gains(tuple(kp), tuple(kv), tuple(kR), tuple(kw), tuple(ki), tilt, tuple(kiR))  # type: ignore[arg-type]
+
+
+@settings(max_examples=200)
+@given(valid_gains(), valid_gains())
+def test_the_write_order_keeps_every_intermediate_set_within_the_apps_rules(a: Gains, b: Gains) -> None:
+    """From any valid set to any other, one parameter at a time, the core refuses none of the writes."""
+    boards = Boards(1)
+    boards.rt[0].set_gains(a)
+    start = Gains.from_c(a.to_c())  # as the core holds it (float32)
+    for name, value in write_plan(start, b):
+        boards.set_param(0, name, value)  # raises where the core kept the old value
+    assert boards.rt[0].gains() == Gains.from_c(b.to_c())
