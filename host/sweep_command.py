@@ -61,6 +61,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise CliError(f"--run-timeout must be in (0, {MAX_TIMEOUT_S:g}] s, got {args.run_timeout:g}")
     try:
         campaign = load_campaign(args.campaign)
+        campaign.plan()  # every run's settings, checked whole before any cluster starts
     except CampaignFileError as e:
         raise CliError(str(e)) from None
     out = Path(args.out) if args.out else DEFAULT_OUT / campaign.name

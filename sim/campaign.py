@@ -213,7 +213,11 @@ class Campaign:
             seed = int(values.get("seed", index))
             imperfections = O.apply_imperfections(base, values)
             gain_values = {k: v for k, v in values.items() if O.is_gain(k)}
-            gains = O.apply_gains(Gains.default(), gain_values) if gain_values else None
+            try:
+                gains = O.apply_gains(Gains.default(), gain_values) if gain_values else None
+            except O.OverrideError as e:  # a set the core refuses (a bound across gains): the run, and why
+                field = "vary" if any(O.is_gain(k) for k in drawn) else "set"
+                raise CampaignFileError(self.source, field, f"run {index}: {e}") from None
             shown = {k: drawn[k] if k in drawn else self.baseline(k, base) for k in self.vary if k != "seed"}
             runs.append(RunSpec(index=index, flight=flight.label, spec=flight.spec, trajectory=flight.trajectory,
                                 duration_s=flight.duration_s, seed=seed, imperfections=imperfections, gains=gains,

@@ -631,3 +631,14 @@ def test_a_ctrl_c_held_through_the_local_clusters_start_closes_that_cluster(monk
     finally:
         for cluster in made:
             cluster.close()
+
+
+def test_a_drawn_gain_set_the_core_refuses_is_one_line_naming_the_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """kiR_z drawn at 500 (its loop's bound with the default gains is 400): refused with the campaign, exit 2,
+    before any cluster starts (it was a traceback from inside the plan)."""
+    path = write(tmp_path, "flights: [helix4]\nruns: 4\nduration: 2\nvary:\n  kiR_z: {choice: [0, 500]}\n")
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert "vary: run " in err and "kiR_z = 500 must be below kR_z x kw_z = 400" in err, err
+    assert not (tmp_path / "out" / "cache").exists()
