@@ -228,7 +228,8 @@ HMQ_OWN_FRAME static void integrate(struct hmq_module *m, const struct hmq_refer
                                       HMQ_INTEGRAL_MAX_ACCEL, 1.0f, demand, saturated);
     }
     bool airborne = m->est.pos.z > m->limits.land_z + HMQ_DETECT_MIN_HEIGHT;
-    if (use_integral && airborne && hmq_visfinite(out->e_R)) {
+    bool any_kiR = m->gains.kiR.x > 0.0f || m->gains.kiR.y > 0.0f || m->gains.kiR.z > 0.0f; /* else it adds 0 */
+    if (use_integral && airborne && any_kiR && hmq_visfinite(out->e_R)) {
       struct hmq_vec a_R = hmq_vsub(alpha, hmq_vadd(hmq_veltmul(m->gains.kR, out->e_R), hmq_veltmul(m->gains.kw, out->e_w)));
       m->att_integral = integral_step(m->att_integral, out->e_R, dt, m->gains.kiR, HMQ_ATT_INTEGRAL_MAX_ALPHA, -1.0f,
                                       a_R, saturated);
