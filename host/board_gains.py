@@ -6,8 +6,11 @@ gains are not the defaults. ``--gain NAME=VALUE`` (the names of ``hmodquad sim -
 top of what the modules hold, checked whole first (ranges, each integral below its loop's stability
 bound) so that nothing is half-applied by a refusal, then written one parameter at a time in an order
 whose every intermediate set the app accepts: the integrals that are not 0 go to 0 first when a PD gain
-changes, then the PD gains and max_tilt, then the integrals (each write is read back). What is written
-stays on the boards until they reboot, as any parameter write does.
+changes, then the PD gains and max_tilt, then the integrals (each write is read back). A write that fails
+all the same (a module armed or flying refuses every gain, a link goes) puts the modules already written
+back to the gains they held, so that they still fly alike; the error names the module, and any module
+that could not be put back with what it now holds. What is written stays on the boards until they
+reboot, as any parameter write does.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Protocol
 
+from .cflib_transport import ParamError
 from .control import Gains
 
 AXES = ("x", "y", "z")
@@ -65,7 +69,11 @@ def read_gains(params: GainParams, module: int) -> Gains:
         if not params.has_param(module, name):
             raise BoardGainsError(f"module {module + 1} has no parameter {name}: its app is older than this "
                                   "hmodquad (flash the app of this version)")  # fmt: skip
-        g = with_value(g, field, axis, params.get_param(module, name))
+        try:
+            value = params.get_param(module, name)
+        except ParamError as e:  # no answer: a link lost
+            raise BoardGainsError(f"module {module + 1}: reading the gains: {e}") from None
+        g = with_value(g, field, axis, value)
     return g
 
 
@@ -113,13 +121,64 @@ def set_board_gains(params: GainParams, n_modules: int, overrides: Mapping[str, 
                                   f"must fly the same gains (set it with --gain {name.split('.')[1]}=VALUE, or reboot "
                                   "the modules for the defaults)")  # fmt: skip
     target = targets[0]
+    held = list(current)  # what each module holds, as its read-backs said
     for i in range(n_modules):
         plan = write_plan(current[i], target)
         if plan:
             say(f"module {i + 1}: writing {len(plan)} gain parameters")
         for name, value in plan:
-            params.set_param(i, name, value)  # read back: raises ParamError where the app kept another value
+            try:
+                params.set_param(i, name, value)  # read back: raises ParamError where the app kept another value
+            except ParamError as e:
+                if refused(params, i, name, value):
+                    why, unsure = " (the set was checked whole: a module armed or flying refuses every gain)", None
+                else:  # no answer: the write may have landed
+                    why, unsure = "", name
+                    held[i] = with_value(held[i], *FIELDS[name], value)
+                after = put_back(params, held, current, say, (i, unsure))
+                raise BoardGainsError(f"module {i + 1}: {e}{why}; {after}") from None
+            held[i] = with_value(held[i], *FIELDS[name], value)
     return target
+
+
+FIELDS = {name: (field, axis) for name, field, axis in PARAMS}
+
+
+def refused(params: GainParams, module: int, name: str, value: float) -> bool:
+    """The module answers, with another value than the one written: its app refused the write."""
+    try:
+        return f32(params.get_param(module, name)) != f32(value)
+    except ParamError:
+        return False  # no answer: the link, not the app
+
+
+def put_back(params: GainParams, held: list[Gains], before: list[Gains], say: Callable[[str], None],
+             unsure: tuple[int, str | None] = (-1, None)) -> str:  # fmt: skip
+    """Every module that holds other gains than before written back to them (held[i] is updated as each
+    write is read back; unsure: a module and a parameter whose write went unanswered, in held as if it had
+    landed); what became of them, said in one phrase."""
+    restored: list[int] = []
+    left: list[str] = []
+    for i in range(len(held)):
+        plan = write_plan(held[i], before[i])
+        if not plan:
+            continue
+        say(f"module {i + 1}: putting back {len(plan)} gain parameters")
+        try:
+            for name, value in plan:
+                params.set_param(i, name, value)
+                held[i] = with_value(held[i], *FIELDS[name], value)
+            restored.append(i)
+        except ParamError as e:
+            now = ", ".join(f"{'perhaps ' if (i, name) == unsure else ''}{name.split('.')[1]}={b:g}"
+                            for name, _, b in differences(before[i], held[i]))  # fmt: skip
+            left.append(f"module {i + 1} now holds {now} ({e})")
+    if not left:
+        many = len(restored) > 1
+        back = f"module{'s' if many else ''} {', '.join(str(i + 1) for i in restored)}"
+        return (f"{back} put back to the gains {'they' if many else 'it'} held: " if restored else "") + "no module's gains changed"
+    return ("could not put back every module: " + "; ".join(left) + ": the modules do not fly the same gains; reboot those "
+            "for the defaults, or run fly again with the same --gain once every module answers, on the ground and disarmed")  # fmt: skip
 
 
 def not_default(g: Gains) -> dict[str, float]:

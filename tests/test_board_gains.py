@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hmodquad.cflib_transport import ParamError
 from hmodquad.board_gains import PARAMS, BoardGainsError, not_default, set_board_gains, write_plan
 from hmodquad.control import Gains
 from hmodquad.runtime import ModuleRuntime
@@ -42,7 +43,7 @@ class Boards:
             pass
         kept = self.get_param(module, name)
         if kept != struct.unpack("<f", struct.pack("<f", value))[0]:
-            raise RuntimeError(f"module {module + 1} kept {name} = {kept:g}, not {value:g}")  # CflibTransport's ParamError
+            raise ParamError(f"module {module + 1} kept {name} = {kept:g}, not {value:g}")  # as CflibTransport's
         return kept
 
 
@@ -110,3 +111,92 @@ def test_the_write_order_keeps_every_intermediate_set_within_the_apps_rules(a: G
     for name, value in write_plan(start, b):
         boards.set_param(0, name, value)  # raises where the core kept the old value
     assert boards.rt[0].gains() == Gains.from_c(b.to_c())
+
+
+class BusyBoards(Boards):
+    """Boards some of which are armed (the core refuses every gain write: HMQ_ERR_BUSY) or whose link is lost."""
+
+    def __init__(self, n: int, busy: tuple[int, ...] = (), silent_after: int | None = None) -> None:
+        super().__init__(n)
+        self.busy, self.silent_after = busy, silent_after
+
+    def get_param(self, module: int, name: str) -> float:
+        if self.silent_after is not None and len(self.writes) > self.silent_after:
+            raise ParamError(f"m{module + 1}: no answer to the read of {name}")
+        return super().get_param(module, name)
+
+    def set_param(self, module: int, name: str, value: float) -> float:
+        if self.silent_after is not None and len(self.writes) >= self.silent_after:
+            self.writes.append((module, name, value))
+            raise ParamError(f"m{module + 1}: no answer to the write of {name}")  # a lost link
+        if module in self.busy:
+            self.writes.append((module, name, value))
+            kept = self.get_param(module, name)
+            raise ParamError(f"m{module + 1}: {name} = {value:g} was refused; the module keeps {kept:g}")
+        return super().set_param(module, name, value)
+
+
+def test_a_module_that_refuses_a_write_half_way_leaves_every_module_as_it_was_and_is_named() -> None:
+    """Module 3 armed: modules 1 and 2 are already written when it refuses; they are put back, and the error
+    says which module refused, why it likely did, and that nothing is left changed."""
+    b = BusyBoards(4, busy=(2,))
+    with pytest.raises(BoardGainsError) as e:
+        set_board_gains(b, 4, {"kiR_x": 400, "kp": 3}, apply_gains)
+    assert all(rt.gains() == Gains.default() for rt in b.rt), [rt.gains() for rt in b.rt]
+    msg = str(e.value)
+    assert "module 3" in msg and "hmqGain.kp_x = 3 was refused" in msg and "armed or flying" in msg, msg
+    assert "modules 1, 2 put back" in msg and "\n" not in msg, msg
+
+
+def test_a_link_lost_half_way_names_the_modules_left_changed() -> None:
+    """The second module's link goes silent mid-plan: it and what could not be put back are named."""
+    b = BusyBoards(2, silent_after=4)  # module 1's 3 writes, then module 2's first (the link goes)
+    with pytest.raises(BoardGainsError) as e:
+        set_board_gains(b, 2, {"kiR_x": 400, "kiR_y": 400, "kiR_z": 100}, apply_gains)
+    msg = str(e.value)
+    assert "module 2" in msg and "no answer to the write of hmqGain.kiR_y" in msg, msg
+    assert "armed or flying" not in msg, msg  # not the app's refusal: the link's silence
+    assert "could not put back every module: module 1 now holds kiR_x=400, kiR_y=400, kiR_z=100 (m1: no answer" in msg, msg
+    assert "module 2 now holds kiR_x=400, perhaps kiR_y=400 (m2: no answer" in msg and "reboot those" in msg and "\n" not in msg, msg
+
+
+def test_a_lost_link_while_reading_is_a_board_gains_error() -> None:
+    class Silent(Boards):
+        def get_param(self, module: int, name: str) -> float:
+            if module == 1:
+                raise ParamError(f"m2: no answer to the read of {name}")
+            return super().get_param(module, name)
+
+    with pytest.raises(BoardGainsError, match=r"module 2: reading the gains: m2: no answer to the read of hmqGain.kp_x"):
+        set_board_gains(Silent(2), 2, {}, apply_gains)
+
+
+def test_fly_with_a_module_armed_is_one_line_exit_2_and_leaves_the_others_as_they_were(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """hmodquad fly --gain over cflib with module 3 of 4 armed: its writes are refused after modules 1 and 2
+    took theirs; one line (no traceback), exit 2, and modules 1 and 2 fly what they flew before."""
+    import hmodquad.cflib_transport as cflib_transport
+    from hmodquad import cli
+    from hmodquad.sim.bridge_session import free_port_base
+
+    boards = BusyBoards(4, busy=(2,))
+
+    class Transport:
+        def __init__(self, uris: list[str], **_: object) -> None:
+            self.warnings: list[str] = []
+
+        def __getattr__(self, name: str) -> object:
+            return getattr(boards, name)  # has_param, get_param, set_param
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(cflib_transport, "CflibTransport", Transport)
+    uris = ",".join(f"udp://127.0.0.1:{9000 + i}" for i in range(4))
+    rc = cli.main(["fly", "rect6", "--uris", uris, "--mocap", f"mavlink:udpin:127.0.0.1:{free_port_base(1)}",
+                   "--gain", "kiR_x=400", "--gain", "kp=3"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err, err
+    assert "hmodquad: error: module 3: m3: hmqGain.kp_x = 3 was refused" in err and "modules 1, 2 put back" in err, err
+    assert all(rt.gains() == Gains.default() for rt in boards.rt)
