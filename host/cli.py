@@ -331,7 +331,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             print(f"  CAN bus errors: {', '.join(f'{k} x{v}' for k, v in can_errors.items()) or 'none'}")
         if gains is not None:
             changed = not_default(gains)
-            print("  gains: " + (", ".join(f"{k}={v:g}" for k, v in changed.items()) + " (the rest the defaults)"
+            print("  gains: " + (", ".join(f"{k}={v:g}{' rad' if k == 'max_tilt' else ''}" for k, v in changed.items()) + " (the rest the defaults)"
                                  if changed else "the defaults"))  # fmt: skip
         if report.tumble_check:
             print(f"  {report.tumble_check}")

@@ -200,3 +200,19 @@ def test_fly_with_a_module_armed_is_one_line_exit_2_and_leaves_the_others_as_the
     assert rc == 2 and "Traceback" not in err, err
     assert "hmodquad: error: module 3: m3: hmqGain.kp_x = 3 was refused" in err and "modules 1, 2 put back" in err, err
     assert all(rt.gains() == Gains.default() for rt in boards.rt)
+
+
+def test_max_tilt_is_not_a_gain_option_and_a_boards_own_is_kept() -> None:
+    """docs/flying.md: neither sim nor fly takes --gain max_tilt (no unit to guess); a board's own (rad, set
+    with cfclient) is kept under --gain and reported in rad."""
+    from hmodquad.sim.overrides import parse_assignments
+
+    with pytest.raises(OverrideError, match="unknown setting 'max_tilt'"):
+        parse_assignments(["max_tilt=30"], gains=True)
+    b = Boards(2)
+    tilt = math.radians(40.0)
+    for rt in b.rt:
+        rt.set_gains(replace(Gains.default(), max_tilt=tilt))
+    g = set_board_gains(b, 2, {"kiR_x": 400}, apply_gains)
+    assert g.max_tilt == pytest.approx(tilt) and not_default(g) == {"kiR_x": 400.0, "max_tilt": pytest.approx(tilt)}
+    assert [w[1] for w in b.writes] == ["hmqGain.kiR_x"] * 2
