@@ -100,12 +100,16 @@ GAIN_NAMES = GAIN_VECTORS + tuple(f"{g}_{a}" for g in GAIN_VECTORS for a in AXES
 SEED_DOMAIN = Domain(0, 2**63 - 1, integer=True)
 
 
+# the core's ranges (hmq_gains_validate, hmq_control.h): a value outside is named here, with its range, before
+# anything runs or connects (the core's own refusal names neither the gain nor the range)
+GAIN_RANGES = {"kp": (400.0, "1/s^2"), "kv": (100.0, "1/s"), "kR": (4000.0, "1/s^2"), "kw": (250.0, "1/s"),
+               "ki": (100.0, "1/s^3"), "kiR": (2000.0, "1/s^3")}  # fmt: skip
+
+
 def _gain_domain(name: str) -> Domain:
     vector = name.split("_")[0]
-    if vector in ("ki", "kiR"):  # 0: no integral
-        return Domain(0.0, 1e6, unit="1/s^3")
-    unit = {"kp": "1/s^2", "kv": "1/s", "kR": "1/s^2", "kw": "1/s"}[vector]
-    return Domain(0.0, 1e6, low_open=True, unit=unit)
+    high, unit = GAIN_RANGES[vector]
+    return Domain(0.0, high, low_open=vector not in ("ki", "kiR"), unit=unit)  # an integral of 0: none
 
 
 @functools.cache

@@ -216,3 +216,24 @@ def test_max_tilt_is_not_a_gain_option_and_a_boards_own_is_kept() -> None:
     g = set_board_gains(b, 2, {"kiR_x": 400}, apply_gains)
     assert g.max_tilt == pytest.approx(tilt) and not_default(g) == {"kiR_x": 400.0, "max_tilt": pytest.approx(tilt)}
     assert [w[1] for w in b.writes] == ["hmqGain.kiR_x"] * 2
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("kp=500", "kp: must be in (0, 400] 1/s^2, got 500"),
+    ("kw_z=300", "kw_z: must be in (0, 250] 1/s, got 300"),
+    ("ki=101", "ki: must be in [0, 100] 1/s^3, got 101"),
+    ("kiR_y=2500", "kiR_y: must be in [0, 2000] 1/s^3, got 2500"),
+    ("kR=1e9", "kR: must be in (0, 4000] 1/s^2, got 1e+09"),
+])  # fmt: skip
+def test_a_gain_outside_the_cores_range_is_named_with_its_range_when_parsed(text: str, message: str) -> None:
+    """Before anything connects (fly) or runs (sim): the core's own refusal named neither gain nor range."""
+    from hmodquad.sim.overrides import GAIN_RANGES, parse_assignments
+
+    with pytest.raises(OverrideError) as e:
+        parse_assignments([text], gains=True)
+    assert str(e.value) == message
+    for vector, (high, _) in GAIN_RANGES.items():  # the ranges are the core's: its top is accepted, past it refused
+        at = {v: h / 2 for v, (h, _) in GAIN_RANGES.items() if v not in ("ki", "kiR")} | {vector: high}
+        if vector in ("ki", "kiR"):  # within the loop's bound: kp kv > ki, kR kw > kiR
+            at.update(kp=400.0, kv=100.0, kR=4000.0, kw=250.0)
+        apply_gains(Gains.default(), at)

@@ -285,6 +285,8 @@ def test_the_bridge_stopped_by_ctrl_c_or_sigterm_writes_its_log_and_metrics(tmp_
           "--trajectory", "hover:z=1,speed=3"], "speed"),
         (["--uris", ",".join(["udp://127.0.0.1:9"] * 4), "--mocap", "mavlink:udpin:127.0.0.1:9", "--gain", "kq=3"],
          "--gain: unknown setting 'kq'"),
+        (["--uris", ",".join(["udp://127.0.0.1:9"] * 4), "--mocap", "mavlink:udpin:127.0.0.1:9", "--gain", "kp=500"],
+         "--gain: kp: must be in (0, 400] 1/s^2, got 500"),
         (["--uris", "can://virtual/hmq", "--mocap", "mavlink:udpin:127.0.0.1:9", "--gain", "kiR_x=400"],
          "--gain: the gains are the app's hmqGain parameters, which only cflib's links carry"),
     ],
