@@ -111,6 +111,15 @@ def set_board_gains(params: GainParams, n_modules: int, overrides: Mapping[str, 
                     say: Callable[[str], None] = lambda _: None) -> Gains:  # fmt: skip
     """Every module's gains read, checked alike, overrides applied (apply: sim.overrides.apply_gains, which
     raises on a set the core would refuse) and written; returns the gains every module now flies."""
+    current, target = check_board_gains(params, n_modules, overrides, apply, say)
+    return write_board_gains(params, current, target, say)
+
+
+def check_board_gains(params: GainParams, n_modules: int, overrides: Mapping[str, float | int],
+                      apply: Callable[[Gains, Mapping[str, float | int]], Gains],
+                      say: Callable[[str], None] = lambda _: None) -> tuple[list[Gains], Gains]:  # fmt: skip
+    """set_board_gains' reading and checking, nothing written: what each module holds and the gains they
+    are all to fly (BoardGainsError, OverrideError)."""
     say(f"reading the gains of {n_modules} modules")
     current = [read_gains(params, i) for i in range(n_modules)]
     targets = [apply(c, overrides) if overrides else c for c in current]
@@ -120,7 +129,13 @@ def set_board_gains(params: GainParams, n_modules: int, overrides: Mapping[str, 
             raise BoardGainsError(f"module {i + 1} flies {name} = {b:g}, module 1 {a:g}: the modules of one structure "
                                   f"must fly the same gains (set it with --gain {name.split('.')[1]}=VALUE, or reboot "
                                   "the modules for the defaults)")  # fmt: skip
-    target = targets[0]
+    return current, targets[0]
+
+
+def write_board_gains(params: GainParams, current: list[Gains], target: Gains, say: Callable[[str], None] = lambda _: None) -> Gains:
+    """Every module from current[i] to target (check_board_gains'), each write read back; a failure puts the
+    modules written back (BoardGainsError)."""
+    n_modules = len(current)
     held = list(current)  # what each module holds, as its read-backs said
     for i in range(n_modules):
         plan = write_plan(current[i], target)

@@ -220,7 +220,7 @@ def _fly_gains(texts: list[str], can_uri: str | None) -> dict[str, float | int]:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from .board_gains import BoardGainsError, not_default, set_board_gains
+    from .board_gains import BoardGainsError, check_board_gains, not_default, write_board_gains
     from .cflib_transport import DEFAULT_CACHE, CflibTransport, ConnectError
     from .sim.overrides import OverrideError, apply_gains
     from .commander import Commander
@@ -278,6 +278,12 @@ def cmd_fly(args: argparse.Namespace) -> int:
         try:
             for warning in getattr(transport, "warnings", []):
                 status(warning)
+            planned = None  # (what each module holds, the gains they are to fly): read and checked before the prop test
+            if hasattr(transport, "get_param"):  # cflib's links carry the parameters: the gains every module flies
+                try:
+                    planned = check_board_gains(transport, len(spec.modules), gain_overrides, apply_gains, status)  # type: ignore[arg-type]
+                except (BoardGainsError, OverrideError) as e:
+                    raise CliError(f"--gain: {e}" if isinstance(e, OverrideError) else str(e)) from None
             prop_test: list[dict[str, object]] = []
             if args.prop_test:  # on the floor, before anything is configured or armed
                 results = check_motors(transport, spec, args.prop_test_ratio, prop_test_timeout_s, status)
@@ -290,11 +296,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
                         json.dump({"outcome": f"not flown: propeller test failed: {failed}", "prop_test": prop_test}, sys.stdout)
                         sys.stdout.write("\n")
                     return 1
-            if hasattr(transport, "get_param"):  # cflib's links carry the parameters: the gains every module flies
+            if planned is not None:  # written once the propellers passed (what is written stays until a reboot)
                 try:
-                    gains = set_board_gains(transport, len(spec.modules), gain_overrides, apply_gains, status)  # type: ignore[arg-type]
-                except (BoardGainsError, OverrideError) as e:
-                    raise CliError(f"--gain: {e}" if isinstance(e, OverrideError) else str(e)) from None
+                    gains = write_board_gains(transport, *planned, status)  # type: ignore[arg-type]
+                except BoardGainsError as e:
+                    raise CliError(str(e)) from None
             commander = Commander(transport, spec, mocap=mocap.stream, rates=StreamRates(pose_hz=args.pose_hz))
             commander.plan_streams(probes=True)  # refuses, exit 2, a flight whose traffic cannot fit
             options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff, check=not args.force)

@@ -171,31 +171,37 @@ def test_a_lost_link_while_reading_is_a_board_gains_error() -> None:
         set_board_gains(Silent(2), 2, {}, apply_gains)
 
 
-def test_fly_with_a_module_armed_is_one_line_exit_2_and_leaves_the_others_as_they_were(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    """hmodquad fly --gain over cflib with module 3 of 4 armed: its writes are refused after modules 1 and 2
-    took theirs; one line (no traceback), exit 2, and modules 1 and 2 fly what they flew before."""
+def fly_rect6(monkeypatch: pytest.MonkeyPatch, boards: Boards, *args: str) -> int:
+    """hmodquad fly rect6 (4 modules) with boards behind cflib's transport (they have the hmqGain parameters
+    and nothing else: no propeller test, nothing to fly with)."""
     import hmodquad.cflib_transport as cflib_transport
     from hmodquad import cli
     from hmodquad.sim.bridge_session import free_port_base
-
-    boards = BusyBoards(4, busy=(2,))
 
     class Transport:
         def __init__(self, uris: list[str], **_: object) -> None:
             self.warnings: list[str] = []
 
         def __getattr__(self, name: str) -> object:
-            return getattr(boards, name)  # has_param, get_param, set_param
+            if name not in ("has_param", "get_param", "set_param"):
+                raise AssertionError(f"fly used the transport's {name} before the gains were refused")
+            return getattr(boards, name)
 
         def close(self) -> None:
             pass
 
     monkeypatch.setattr(cflib_transport, "CflibTransport", Transport)
     uris = ",".join(f"udp://127.0.0.1:{9000 + i}" for i in range(4))
-    rc = cli.main(["fly", "rect6", "--uris", uris, "--mocap", f"mavlink:udpin:127.0.0.1:{free_port_base(1)}",
-                   "--gain", "kiR_x=400", "--gain", "kp=3"])  # fmt: skip
+    return cli.main(["fly", "rect6", "--uris", uris, "--mocap", f"mavlink:udpin:127.0.0.1:{free_port_base(1)}", *args])
+
+
+def test_fly_with_a_module_armed_is_one_line_exit_2_and_leaves_the_others_as_they_were(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """hmodquad fly --gain over cflib with module 3 of 4 armed: its writes are refused after modules 1 and 2
+    took theirs; one line (no traceback), exit 2, and modules 1 and 2 fly what they flew before."""
+    boards = BusyBoards(4, busy=(2,))
+    rc = fly_rect6(monkeypatch, boards, "--gain", "kiR_x=400", "--gain", "kp=3")
     err = capsys.readouterr().err
     assert rc == 2 and "Traceback" not in err, err
     assert "hmodquad: error: module 3: m3: hmqGain.kp_x = 3 was refused" in err and "modules 1, 2 put back" in err, err
@@ -237,3 +243,18 @@ def test_a_gain_outside_the_cores_range_is_named_with_its_range_when_parsed(text
         if vector in ("ki", "kiR"):  # within the loop's bound: kp kv > ki, kR kw > kiR
             at.update(kp=400.0, kv=100.0, kR=4000.0, kw=250.0)
         apply_gains(Gains.default(), at)
+
+
+def test_fly_refuses_modules_that_disagree_before_the_propeller_test_spins_a_motor(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The gains are read and checked before --prop-test (written after it passed): a refusal costs no motor run."""
+    boards = Boards(4)
+    boards.rt[3].set_gains(replace(Gains.default(), kiR=(0.0, 50.0, 0.0)))
+    touched: list[str] = []
+    has_param = boards.has_param
+    boards.has_param = lambda m, n: touched.append(n) or has_param(m, n)  # type: ignore[method-assign]
+    assert fly_rect6(monkeypatch, boards, "--prop-test") == 2
+    err = capsys.readouterr().err
+    assert "module 4 flies hmqGain.kiR_y = 50, module 1 0" in err and "propeller" not in err, err
+    assert all(n.startswith("hmqGain.") for n in touched), touched
