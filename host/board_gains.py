@@ -5,8 +5,8 @@ The modules of one structure must fly the same gains (each computes the whole st
 gains are not the defaults. ``--gain NAME=VALUE`` (the names of ``hmodquad sim --gain``) is applied on
 top of what the modules hold, checked whole first (ranges, each integral below its loop's stability
 bound) so that nothing is half-applied by a refusal, then written one parameter at a time in an order
-whose every intermediate set the app accepts: the integrals that are not 0 go to 0 first when a PD gain
-changes, then the PD gains and max_tilt, then the integrals (each write is read back). A write that fails
+whose every intermediate set the app accepts: an integral the PD writes would put at its loop's bound is
+lowered first, then the PD gains and max_tilt, then the integrals (each write is read back). A write that fails
 all the same (a module armed or flying refuses every gain, a link goes) puts the modules already written
 back to the gains they held, so that they still fly alike; the error names the module, and any module
 that could not be put back with what it now holds. What is written stays on the boards until they
@@ -83,10 +83,15 @@ def differences(a: Gains, b: Gains) -> list[tuple[str, float, float]]:
             if f32(value_of(a, f, k)) != f32(value_of(b, f, k))]  # fmt: skip
 
 
+LOOPS = {"ki": ("kp", "kv"), "kiR": ("kR", "kw")}  # each integral's loop: its bound is kp kv, kR kw per axis
+
+
 def write_plan(current: Gains, target: Gains) -> list[tuple[str, float]]:
     """The writes from current to target, each intermediate set within the app's rules (every integral
-    below its loop's bound): when a PD gain changes the integrals that are not 0 go to 0 first, then the
-    PD gains and max_tilt, then the integrals."""
+    below its loop's bound, in float32 as the core compares): the integrals that the PD writes would put at
+    their bound first lowered (to their target where that is below every bound on the way, else to 0), then
+    the PD gains and max_tilt, then the integrals. An integral whose loop's gains on its axis do not change,
+    or stay far enough above it, is not written twice (each write is two exchanges over the radio)."""
     now = {name: value_of(current, f, k) for name, f, k in PARAMS}
     want = {name: value_of(target, f, k) for name, f, k in PARAMS}
     integrals = [name for name, f, _ in PARAMS if f in INTEGRAL_VECTORS]
@@ -95,12 +100,21 @@ def write_plan(current: Gains, target: Gains) -> list[tuple[str, float]]:
     def differs(name: str) -> bool:
         return f32(now[name]) != f32(want[name])
 
+    def bounds(integral: str) -> list[float]:
+        """The integral's bound after each PD write of its axis (kp before kv, kR before kw: PARAMS' order)."""
+        vector, _, axis = integral.partition(".")[2].partition("_")
+        p, d = (f"hmqGain.{v}_{axis}" for v in LOOPS[vector])
+        states = [(now[p], now[d])] + ([(want[p], now[d])] if differs(p) else []) + ([(want[p], want[d])] if differs(d) else [])
+        return [f32(f32(a) * f32(b)) for a, b in states[1:]]
+
     plan: list[tuple[str, float]] = []
-    if any(differs(name) for name, f, _ in PARAMS if f in PD_VECTORS):
-        for name in integrals:
-            if now[name] != 0.0:
-                plan.append((name, 0.0))
-                now[name] = 0.0
+    for name in integrals:
+        on_the_way = bounds(name)
+        if all(f32(now[name]) < b for b in on_the_way):
+            continue  # safe as it is
+        lower = want[name] if f32(want[name]) < f32(now[name]) and all(f32(want[name]) < b for b in on_the_way) else 0.0
+        plan.append((name, lower))
+        now[name] = lower
     plan += [(name, want[name]) for name in others if differs(name)]
     plan += [(name, want[name]) for name in integrals if differs(name)]
     return plan

@@ -258,3 +258,20 @@ def test_fly_refuses_modules_that_disagree_before_the_propeller_test_spins_a_mot
     err = capsys.readouterr().err
     assert "module 4 flies hmqGain.kiR_y = 50, module 1 0" in err and "propeller" not in err, err
     assert all(n.startswith("hmqGain.") for n in touched), touched
+
+
+def test_an_integral_is_written_only_where_its_loops_gains_would_reach_it() -> None:
+    """kiR held at 400/400/100: a new kp leaves it alone (3 writes, not 3 + 6); a kR_x that brings roll's bound
+    below 400 lowers kiR_x first, to its target when that is below the bound on the way."""
+    held = replace(Gains.default(), kiR=(400.0, 400.0, 100.0))
+    assert write_plan(held, replace(held, kp=(3.0, 3.0, 3.0))) == [(f"hmqGain.kp_{a}", 3.0) for a in "xyz"]
+    lower = replace(held, kR=(10.0, *held.kR[1:]), kiR=(100.0, 400.0, 100.0))  # roll's bound 10 x 21 = 210
+    assert write_plan(held, lower) == [("hmqGain.kiR_x", 100.0), ("hmqGain.kR_x", 10.0)]
+    # kR_x down then kw_x up: roll's bound 5 x 21 = 105 on the way, below both kiR_x = 200 and its target 300
+    start = replace(held, kiR=(200.0, 400.0, 100.0))
+    up = replace(start, kR=(5.0, *held.kR[1:]), kw=(100.0, *held.kw[1:]), kiR=(300.0, 400.0, 100.0))
+    assert write_plan(start, up) == [("hmqGain.kiR_x", 0.0), ("hmqGain.kR_x", 5.0), ("hmqGain.kw_x", 100.0), ("hmqGain.kiR_x", 300.0)]
+    b = Boards(1)
+    b.rt[0].set_gains(held)
+    set_board_gains(b, 1, {"kR_x": 10, "kiR_x": 100}, apply_gains)
+    assert b.rt[0].gains() == Gains.from_c(lower.to_c())
