@@ -22,6 +22,7 @@ from typing import Protocol
 
 from .cflib_transport import ParamError
 from .control import Gains
+from .sim.overrides import OverrideError
 
 AXES = ("x", "y", "z")
 PD_VECTORS = ("kp", "kv", "kR", "kw")
@@ -136,7 +137,14 @@ def check_board_gains(params: GainParams, n_modules: int, overrides: Mapping[str
     are all to fly (BoardGainsError, OverrideError)."""
     say(f"reading the gains of {n_modules} modules")
     current = [read_gains(params, i) for i in range(n_modules)]
-    targets = [apply(c, overrides) if overrides else c for c in current]
+    targets = []
+    for i, c in enumerate(current):
+        try:
+            targets.append(apply(c, overrides) if overrides else c)
+        except OverrideError as e:  # past module 1: refused on this module's own gains, which differ from module 1's
+            if i == 0:
+                raise
+            raise BoardGainsError(f"module {i + 1} (its gains are not module 1's: {_first_difference(current[0], c)}): {e}") from None
     for i in range(1, n_modules):
         if diff := differences(targets[0], targets[i]):
             name, a, b = diff[0]
@@ -171,6 +179,11 @@ def write_board_gains(params: GainParams, current: list[Gains], target: Gains, s
 
 
 FIELDS = {name: (field, axis) for name, field, axis in PARAMS}
+
+
+def _first_difference(a: Gains, b: Gains) -> str:
+    name, x, y = differences(a, b)[0]
+    return f"{name} = {y:g}, module 1 {x:g}"
 
 
 def refused(params: GainParams, module: int, name: str, value: float) -> bool:

@@ -275,3 +275,14 @@ def test_an_integral_is_written_only_where_its_loops_gains_would_reach_it() -> N
     b.rt[0].set_gains(held)
     set_board_gains(b, 1, {"kR_x": 10, "kiR_x": 100}, apply_gains)
     assert b.rt[0].gains() == Gains.from_c(lower.to_c())
+
+
+def test_a_gain_refused_on_one_modules_own_gains_names_that_module() -> None:
+    """kiR_x = 1500 is within module 1's roll bound (2100) but not module 2's, whose kw_x was lowered to 10."""
+    b = Boards(2)
+    kw = Gains.default().kw
+    b.rt[1].set_gains(replace(Gains.default(), kw=(10.0, *kw[1:])))
+    with pytest.raises(BoardGainsError, match=r"module 2 \(its gains are not module 1's: hmqGain.kw_x = 10, module 1 .*\): "
+                                              r"gains refused: kiR_x = 1500 must be below kR_x x kw_x"):  # fmt: skip
+        set_board_gains(b, 2, {"kiR_x": 1500}, apply_gains)
+    assert b.writes == []
