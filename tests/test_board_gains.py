@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hmodquad.cflib_transport import ParamError
 from hmodquad.board_gains import PARAMS, BoardGainsError, not_default, set_board_gains, write_plan
 from hmodquad.control import Gains
 from hmodquad.runtime import ModuleRuntime
@@ -42,7 +43,7 @@ class Boards:
             pass
         kept = self.get_param(module, name)
         if kept != struct.unpack("<f", struct.pack("<f", value))[0]:
-            raise RuntimeError(f"module {module + 1} kept {name} = {kept:g}, not {value:g}")  # CflibTransport's ParamError
+            raise ParamError(f"module {module + 1} kept {name} = {kept:g}, not {value:g}")  # as CflibTransport's
         return kept
 
 
@@ -110,3 +111,178 @@ def test_the_write_order_keeps_every_intermediate_set_within_the_apps_rules(a: G
     for name, value in write_plan(start, b):
         boards.set_param(0, name, value)  # raises where the core kept the old value
     assert boards.rt[0].gains() == Gains.from_c(b.to_c())
+
+
+class BusyBoards(Boards):
+    """Boards some of which are armed (the core refuses every gain write: HMQ_ERR_BUSY) or whose link is lost."""
+
+    def __init__(self, n: int, busy: tuple[int, ...] = (), silent_after: int | None = None) -> None:
+        super().__init__(n)
+        self.busy, self.silent_after = busy, silent_after
+
+    def get_param(self, module: int, name: str) -> float:
+        if self.silent_after is not None and len(self.writes) > self.silent_after:
+            raise ParamError(f"m{module + 1}: no answer to the read of {name}")
+        return super().get_param(module, name)
+
+    def set_param(self, module: int, name: str, value: float) -> float:
+        if self.silent_after is not None and len(self.writes) >= self.silent_after:
+            self.writes.append((module, name, value))
+            raise ParamError(f"m{module + 1}: no answer to the write of {name}")  # a lost link
+        if module in self.busy:
+            self.writes.append((module, name, value))
+            kept = self.get_param(module, name)
+            raise ParamError(f"m{module + 1}: {name} = {value:g} was refused; the module keeps {kept:g}")
+        return super().set_param(module, name, value)
+
+
+def test_a_module_that_refuses_a_write_half_way_leaves_every_module_as_it_was_and_is_named() -> None:
+    """Module 3 armed: modules 1 and 2 are already written when it refuses; they are put back, and the error
+    says which module refused, why it likely did, and that nothing is left changed."""
+    b = BusyBoards(4, busy=(2,))
+    with pytest.raises(BoardGainsError) as e:
+        set_board_gains(b, 4, {"kiR_x": 400, "kp": 3}, apply_gains)
+    assert all(rt.gains() == Gains.default() for rt in b.rt), [rt.gains() for rt in b.rt]
+    msg = str(e.value)
+    assert "module 3" in msg and "hmqGain.kp_x = 3 was refused" in msg and "armed or flying" in msg, msg
+    assert "modules 1, 2 put back" in msg and "\n" not in msg, msg
+
+
+def test_a_link_lost_half_way_names_the_modules_left_changed() -> None:
+    """The second module's link goes silent mid-plan: it and what could not be put back are named."""
+    b = BusyBoards(2, silent_after=4)  # module 1's 3 writes, then module 2's first (the link goes)
+    with pytest.raises(BoardGainsError) as e:
+        set_board_gains(b, 2, {"kiR_x": 400, "kiR_y": 400, "kiR_z": 100}, apply_gains)
+    msg = str(e.value)
+    assert "module 2" in msg and "no answer to the write of hmqGain.kiR_y" in msg, msg
+    assert "armed or flying" not in msg, msg  # not the app's refusal: the link's silence
+    assert "could not put back every module: module 1 now holds kiR_x=400, kiR_y=400, kiR_z=100 (m1: no answer" in msg, msg
+    assert "module 2 now holds kiR_x=400, perhaps kiR_y=400 (m2: no answer" in msg and "reboot those" in msg and "\n" not in msg, msg
+
+
+def test_a_lost_link_while_reading_is_a_board_gains_error() -> None:
+    class Silent(Boards):
+        def get_param(self, module: int, name: str) -> float:
+            if module == 1:
+                raise ParamError(f"m2: no answer to the read of {name}")
+            return super().get_param(module, name)
+
+    with pytest.raises(BoardGainsError, match=r"module 2: reading the gains: m2: no answer to the read of hmqGain.kp_x"):
+        set_board_gains(Silent(2), 2, {}, apply_gains)
+
+
+def fly_rect6(monkeypatch: pytest.MonkeyPatch, boards: Boards, *args: str) -> int:
+    """hmodquad fly rect6 (4 modules) with boards behind cflib's transport (they have the hmqGain parameters
+    and nothing else: no propeller test, nothing to fly with)."""
+    import hmodquad.cflib_transport as cflib_transport
+    from hmodquad import cli
+    from hmodquad.sim.bridge_session import free_port_base
+
+    class Transport:
+        def __init__(self, uris: list[str], **_: object) -> None:
+            self.warnings: list[str] = []
+
+        def __getattr__(self, name: str) -> object:
+            if name not in ("has_param", "get_param", "set_param"):
+                raise AssertionError(f"fly used the transport's {name} before the gains were refused")
+            return getattr(boards, name)
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(cflib_transport, "CflibTransport", Transport)
+    uris = ",".join(f"udp://127.0.0.1:{9000 + i}" for i in range(4))
+    return cli.main(["fly", "rect6", "--uris", uris, "--mocap", f"mavlink:udpin:127.0.0.1:{free_port_base(1)}", *args])
+
+
+def test_fly_with_a_module_armed_is_one_line_exit_2_and_leaves_the_others_as_they_were(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """hmodquad fly --gain over cflib with module 3 of 4 armed: its writes are refused after modules 1 and 2
+    took theirs; one line (no traceback), exit 2, and modules 1 and 2 fly what they flew before."""
+    boards = BusyBoards(4, busy=(2,))
+    rc = fly_rect6(monkeypatch, boards, "--gain", "kiR_x=400", "--gain", "kp=3")
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err, err
+    assert "hmodquad: error: module 3: m3: hmqGain.kp_x = 3 was refused" in err and "modules 1, 2 put back" in err, err
+    assert all(rt.gains() == Gains.default() for rt in boards.rt)
+
+
+def test_max_tilt_is_not_a_gain_option_and_a_boards_own_is_kept() -> None:
+    """docs/flying.md: neither sim nor fly takes --gain max_tilt (no unit to guess); a board's own (rad, set
+    with cfclient) is kept under --gain and reported in rad."""
+    from hmodquad.sim.overrides import parse_assignments
+
+    with pytest.raises(OverrideError, match="unknown setting 'max_tilt'"):
+        parse_assignments(["max_tilt=30"], gains=True)
+    b = Boards(2)
+    tilt = math.radians(40.0)
+    for rt in b.rt:
+        rt.set_gains(replace(Gains.default(), max_tilt=tilt))
+    g = set_board_gains(b, 2, {"kiR_x": 400}, apply_gains)
+    assert g.max_tilt == pytest.approx(tilt) and not_default(g) == {"kiR_x": 400.0, "max_tilt": pytest.approx(tilt)}
+    assert [w[1] for w in b.writes] == ["hmqGain.kiR_x"] * 2
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("kp=500", "kp: must be in (0, 400] 1/s^2, got 500"),
+    ("kw_z=300", "kw_z: must be in (0, 250] 1/s, got 300"),
+    ("ki=101", "ki: must be in [0, 100] 1/s^3, got 101"),
+    ("kiR_y=2500", "kiR_y: must be in [0, 2000] 1/s^3, got 2500"),
+    ("kR=1e9", "kR: must be in (0, 4000] 1/s^2, got 1e+09"),
+])  # fmt: skip
+def test_a_gain_outside_the_cores_range_is_named_with_its_range_when_parsed(text: str, message: str) -> None:
+    """Before anything connects (fly) or runs (sim): the core's own refusal named neither gain nor range."""
+    from hmodquad.sim.overrides import GAIN_RANGES, parse_assignments
+
+    with pytest.raises(OverrideError) as e:
+        parse_assignments([text], gains=True)
+    assert str(e.value) == message
+    for vector, (high, _) in GAIN_RANGES.items():  # the ranges are the core's: its top is accepted, past it refused
+        at = {v: h / 2 for v, (h, _) in GAIN_RANGES.items() if v not in ("ki", "kiR")} | {vector: high}
+        if vector in ("ki", "kiR"):  # within the loop's bound: kp kv > ki, kR kw > kiR
+            at.update(kp=400.0, kv=100.0, kR=4000.0, kw=250.0)
+        apply_gains(Gains.default(), at)
+
+
+def test_fly_refuses_modules_that_disagree_before_the_propeller_test_spins_a_motor(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The gains are read and checked before --prop-test (written after it passed): a refusal costs no motor run."""
+    boards = Boards(4)
+    boards.rt[3].set_gains(replace(Gains.default(), kiR=(0.0, 50.0, 0.0)))
+    touched: list[str] = []
+    has_param = boards.has_param
+    boards.has_param = lambda m, n: touched.append(n) or has_param(m, n)  # type: ignore[method-assign]
+    assert fly_rect6(monkeypatch, boards, "--prop-test") == 2
+    err = capsys.readouterr().err
+    assert "module 4 flies hmqGain.kiR_y = 50, module 1 0" in err and "propeller" not in err, err
+    assert all(n.startswith("hmqGain.") for n in touched), touched
+
+
+def test_an_integral_is_written_only_where_its_loops_gains_would_reach_it() -> None:
+    """kiR held at 400/400/100: a new kp leaves it alone (3 writes, not 3 + 6); a kR_x that brings roll's bound
+    below 400 lowers kiR_x first, to its target when that is below the bound on the way."""
+    held = replace(Gains.default(), kiR=(400.0, 400.0, 100.0))
+    assert write_plan(held, replace(held, kp=(3.0, 3.0, 3.0))) == [(f"hmqGain.kp_{a}", 3.0) for a in "xyz"]
+    lower = replace(held, kR=(10.0, *held.kR[1:]), kiR=(100.0, 400.0, 100.0))  # roll's bound 10 x 21 = 210
+    assert write_plan(held, lower) == [("hmqGain.kiR_x", 100.0), ("hmqGain.kR_x", 10.0)]
+    # kR_x down then kw_x up: roll's bound 5 x 21 = 105 on the way, below both kiR_x = 200 and its target 300
+    start = replace(held, kiR=(200.0, 400.0, 100.0))
+    up = replace(start, kR=(5.0, *held.kR[1:]), kw=(100.0, *held.kw[1:]), kiR=(300.0, 400.0, 100.0))
+    assert write_plan(start, up) == [("hmqGain.kiR_x", 0.0), ("hmqGain.kR_x", 5.0), ("hmqGain.kw_x", 100.0), ("hmqGain.kiR_x", 300.0)]
+    b = Boards(1)
+    b.rt[0].set_gains(held)
+    set_board_gains(b, 1, {"kR_x": 10, "kiR_x": 100}, apply_gains)
+    assert b.rt[0].gains() == Gains.from_c(lower.to_c())
+
+
+def test_a_gain_refused_on_one_modules_own_gains_names_that_module() -> None:
+    """kiR_x = 1500 is within module 1's roll bound (2100) but not module 2's, whose kw_x was lowered to 10."""
+    b = Boards(2)
+    kw = Gains.default().kw
+    b.rt[1].set_gains(replace(Gains.default(), kw=(10.0, *kw[1:])))
+    with pytest.raises(BoardGainsError, match=r"module 2 \(its gains are not module 1's: hmqGain.kw_x = 10, module 1 .*\): "
+                                              r"gains refused: kiR_x = 1500 must be below kR_x x kw_x"):  # fmt: skip
+        set_board_gains(b, 2, {"kiR_x": 1500}, apply_gains)
+    assert b.writes == []
