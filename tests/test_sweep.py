@@ -382,6 +382,18 @@ def test_an_interrupted_campaign_resumes_without_flying_again_what_it_has(tmp_pa
     assert code == 0 and (retried["executed"], retried["cached"], retried["failed"]) == (len(failed), runs - len(failed), len(failed))
 
 
+def _workers(pid: int) -> set[int]:
+    """The descendants of pid that multiprocessing spawned (Dask's worker processes)."""
+    found = set()
+    for child in descendants(pid):
+        try:
+            if b"multiprocessing" in Path(f"/proc/{child}/cmdline").read_bytes():
+                found.add(child)
+        except OSError:
+            continue
+    return found
+
+
 @pytest.mark.parametrize("after_s", [0.0, 0.4])
 def test_ctrl_c_while_the_local_cluster_starts_is_one_line(tmp_path: Path, after_s: float) -> None:
     """Ctrl-C (SIGINT to the process group) while the workers are still starting (importing): the client
@@ -393,8 +405,8 @@ def test_ctrl_c_while_the_local_cluster_starts_is_one_line(tmp_path: Path, after
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 60
-        while not descendants(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.01)
+        while not _workers(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)  # a worker process spawned (not a passing child, e.g. an import's ldconfig)
         time.sleep(after_s)
         children = descendants(proc.pid)
         assert children and proc.poll() is None and not list((tmp_path / "out" / "cache").glob("*/*.json"))
