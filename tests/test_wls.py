@@ -151,3 +151,16 @@ def test_a_box_of_one_point_is_that_point() -> None:
     sol = wls_solve(B, 1e-4, np.array([5.0]), lo, hi)
     np.testing.assert_array_equal(sol.x, f32(lo))
     assert list(sol.sides) == [3, 3, 3]
+
+
+def test_a_multiplier_wrong_by_rounding_does_not_cycle() -> None:
+    """Found by hypothesis: gamma 1e-4, x1 held at its lower bound with a multiplier float32 makes wrong by
+    more than the tolerance; freed, the free subproblem put it below the bound at once, held again, freed
+    again, until the iteration limit (not converged, at the right x). A variable freed and blocked without a
+    step on the bound it left is not freed again until a step is taken: converged, the same x."""
+    B = f32(np.array([[0.0, 1.0082416534423828, 0.3374500572681427, -1.0], [0.0, 0.421875, 0.03125, 0.0],
+                      [0.0, -0.453125, 0.0, 0.0], [0.0, -0.9453125, 0.6015625, 0.0]]))  # fmt: skip
+    e = f32(np.array([0.0, -0.91796875, 1.0625, 1.5483155250549316]))
+    a, b = np.zeros(4), np.array([0.0, -0.9170617461204529, 1.0625, 1.0])
+    check_against_reference(B, 1e-4, e, f32(np.minimum(a, b)), f32(np.maximum(a, b)))
+    assert wls_solve(B, 1e-4, e, f32(np.minimum(a, b)), f32(np.maximum(a, b))).iterations < 10

@@ -89,6 +89,13 @@ int hmq_wls_solve(const float B[][HMQ_LA_MAX_COLS], int rows, int n, float gamma
       if (side[i] != HMQ_WLS_FREE) s += B[a][i] * x[i];
     w->r[a] = s;
   }
+  /* A variable freed for a wrong-signed multiplier and then blocked at once (no step) on the bound it
+   * left was freed for float32's rounding, not for the problem: in exact arithmetic a freed variable moves
+   * into the box. It is not freed again until a step is taken; without this the two alternated until
+   * max_iter (a 4 x 4 problem with gamma 1e-4 did, tests/test_wls.py). */
+  uint32_t stuck = 0;
+  int freed = -1;
+  uint8_t freed_from = HMQ_WLS_FREE;
   for (int it = 0; it < max_iter; it++) {
     res->iterations = (uint8_t)(it + 1);
     cholesky_solve(w, rows, gamma);
@@ -111,6 +118,9 @@ int hmq_wls_solve(const float B[][HMQ_LA_MAX_COLS], int rows, int n, float gamma
     }
     if (block >= 0) {
       alpha = alpha > 0.0f ? alpha : 0.0f;
+      if (alpha > 0.0f) stuck = 0;
+      else if (block == freed && block_side == freed_from) stuck |= 1u << block;
+      freed = -1;
       for (int i = 0; i < n; i++)
         if (side[i] == HMQ_WLS_FREE) x[i] += alpha * (w->xs[i] - x[i]);
       x[block] = block_side == HMQ_WLS_LOWER ? lo[block] : hi[block];
@@ -125,7 +135,7 @@ int hmq_wls_solve(const float B[][HMQ_LA_MAX_COLS], int rows, int n, float gamma
     int worst = -1;
     float worst_mu = mu_tol;
     for (int i = 0; i < n; i++) {
-      if (side[i] != HMQ_WLS_LOWER && side[i] != HMQ_WLS_UPPER) continue;
+      if ((side[i] != HMQ_WLS_LOWER && side[i] != HMQ_WLS_UPPER) || ((stuck >> i) & 1u)) continue;
       float mu = column_dot(B, rows, i, w->lambda) + x[i];
       float wrong = side[i] == HMQ_WLS_LOWER ? -mu : mu;
       if (wrong > worst_mu) worst_mu = wrong, worst = i;
@@ -134,6 +144,8 @@ int hmq_wls_solve(const float B[][HMQ_LA_MAX_COLS], int rows, int n, float gamma
       res->converged = true;
       break;
     }
+    freed = worst;
+    freed_from = side[worst];
     side[worst] = HMQ_WLS_FREE;
     rank_one(w->M, B, rows, worst, 1.0f);
     for (int a = 0; a < rows; a++) w->r[a] -= B[a][worst] * x[worst];
