@@ -129,6 +129,9 @@ int hmq_wls_solve(const float B[][HMQ_LA_MAX_COLS], int rows, int n, float gamma
       for (int a = 0; a < rows; a++) w->r[a] += B[a][block] * x[block];
       continue;
     }
+    /* a full step after freeing a variable is a step too (x moved); the re-solve after a block is not */
+    if (freed >= 0) stuck = 0;
+    freed = -1;
     for (int i = 0; i < n; i++)
       if (side[i] == HMQ_WLS_FREE) x[i] = w->xs[i] < lo[i] ? lo[i] : (w->xs[i] > hi[i] ? hi[i] : w->xs[i]);
     /* optimal for this active set: free the held variable whose multiplier is most wrong */
