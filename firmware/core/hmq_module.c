@@ -223,14 +223,17 @@ HMQ_OWN_FRAME static void integrate(struct hmq_module *m, const struct hmq_refer
   if (m->last_control_us != 0 && now > m->last_control_us) {
     float dt = hmq_clampf((float)(now - m->last_control_us) * 1e-6f, 0.0f, 0.02f);
     if (use_integral) {
-      struct hmq_vec demand = hmq_vsub(out->a_r, hmq_mkvec(0.0f, 0.0f, HMQ_GRAVITY));
+      struct hmq_vec demand = saturated ? hmq_vsub(out->a_r, hmq_mkvec(0.0f, 0.0f, HMQ_GRAVITY)) : hmq_vzero(); /* judged only then */
       m->pos_integral = integral_step(m->pos_integral, hmq_vsub(ref->pos, m->est.pos), dt, m->gains.ki,
                                       HMQ_INTEGRAL_MAX_ACCEL, 1.0f, demand, saturated);
     }
     bool airborne = m->est.pos.z > m->limits.land_z + HMQ_DETECT_MIN_HEIGHT;
     bool any_kiR = m->gains.kiR.x > 0.0f || m->gains.kiR.y > 0.0f || m->gains.kiR.z > 0.0f; /* else it adds 0 */
     if (use_integral && airborne && any_kiR && hmq_visfinite(out->e_R)) {
-      struct hmq_vec a_R = hmq_vsub(alpha, hmq_vadd(hmq_veltmul(m->gains.kR, out->e_R), hmq_veltmul(m->gains.kw, out->e_w)));
+      /* the attitude law's a_R (hmq_control.c's attitude_control; not kept in hmq_control_out, which lives on
+       * the stabilizer's stack), needed only to judge a saturated step */
+      struct hmq_vec a_R = saturated ? hmq_vsub(alpha, hmq_vadd(hmq_veltmul(m->gains.kR, out->e_R), hmq_veltmul(m->gains.kw, out->e_w)))
+                                     : hmq_vzero();
       m->att_integral = integral_step(m->att_integral, out->e_R, dt, m->gains.kiR, HMQ_ATT_INTEGRAL_MAX_ALPHA, -1.0f,
                                       a_R, saturated);
     }
