@@ -15,16 +15,13 @@ reboot, as any parameter write does.
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Protocol
 
 from .cflib_transport import ParamError
 from .control import Gains
-from .sim.overrides import OverrideError
-
-AXES = ("x", "y", "z")
+from .sim.overrides import AXES, OverrideError, f32
 PD_VECTORS = ("kp", "kv", "kR", "kw")
 INTEGRAL_VECTORS = ("ki", "kiR")
 # (parameter, Gains field, axis or None): the app's hmqGain group (firmware/crazyflie/src/hmq_app.c)
@@ -44,11 +41,6 @@ class GainParams(Protocol):
     def get_param(self, module: int, name: str) -> float: ...
 
     def set_param(self, module: int, name: str, value: float) -> float: ...
-
-
-def f32(x: float) -> float:
-    """x as the boards hold it (a float parameter)."""
-    return float(struct.unpack("<f", struct.pack("<f", x))[0])
 
 
 def value_of(g: Gains, field: str, axis: int | None) -> float:

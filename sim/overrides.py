@@ -203,8 +203,9 @@ def apply_gains(base: Gains, values: Mapping[str, float | int]) -> Gains:
     return gains
 
 
-def _f32(v: float) -> float:
-    return struct.unpack("<f", struct.pack("<f", v))[0]
+def f32(v: float) -> float:
+    """v as float32 holds it (the core's gains, a board's float parameter)."""
+    return float(struct.unpack("<f", struct.pack("<f", v))[0])
 
 
 def integral_bound_violation(gains: Gains) -> str | None:
@@ -213,8 +214,8 @@ def integral_bound_violation(gains: Gains) -> str | None:
     for integral, p, d, loop in (("ki", "kp", "kv", "position"), ("kiR", "kR", "kw", "attitude")):
         for k, axis in enumerate(AXES):
             # in float32, as the core compares (23.9999999 is 24 there: named here, not refused there unnamed)
-            i, kp, kd = (_f32(getattr(gains, g)[k]) for g in (integral, p, d))
-            if i > 0 and not i < _f32(kp * kd):
+            i, kp, kd = (f32(getattr(gains, g)[k]) for g in (integral, p, d))
+            if i > 0 and not i < f32(kp * kd):
                 return (f"{integral}_{axis} = {i:g} must be below {p}_{axis} x {d}_{axis} = {kp * kd:g} "
                         f"(the {loop} loop's stability bound)")  # fmt: skip
     return None
