@@ -312,6 +312,26 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _ctrl_c(proc: subprocess.Popen[str]) -> str:
+    """Ctrl-C as a terminal sends it (SIGINT to the whole process group, workers too) to a campaign still
+    running, then its stderr; one that does not stop within 60 s is killed (a test never leaves it behind)."""
+    try:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+        return proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def _assert_gone(children: set[int]) -> None:
+    deadline = time.monotonic() + 20
+    while any(_alive(c) for c in children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [c for c in children if _alive(c)], "worker processes outlived the interrupted campaign"
+
+
 def test_an_interrupted_campaign_resumes_without_flying_again_what_it_has(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Interrupted (Ctrl-C: SIGINT to its process group) after its first result, a campaign keeps what it flew, leaves no worker behind,
     and the same command flies only the rest; a third time flies nothing. A run that raised is a row
@@ -327,18 +347,11 @@ def test_an_interrupted_campaign_resumes_without_flying_again_what_it_has(tmp_pa
             time.sleep(0.05)
         children = descendants(proc.pid)
         assert proc.poll() is None, "the campaign finished before it could be interrupted"
-        os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group, workers too
-        _, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        err = _ctrl_c(proc)
     assert proc.returncode == 130, err
     assert "the same command resumes" in err and "Traceback" not in err, err
-    deadline = time.monotonic() + 20
-    while any(_alive(c) for c in children) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not [c for c in children if _alive(c)], "worker processes outlived the interrupted campaign"
+    _assert_gone(children)
     kept = cache_entries(cache_dir)
     assert 1 <= len(kept) < runs
 
@@ -410,20 +423,13 @@ def test_ctrl_c_while_the_local_cluster_starts_is_one_line(tmp_path: Path, after
         time.sleep(after_s)
         children = descendants(proc.pid)
         assert children and proc.poll() is None and not list((tmp_path / "out" / "cache").glob("*/*.json"))
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        err = _ctrl_c(proc)
     assert proc.returncode == 130, err
     lines = [line for line in err.splitlines() if line.strip()]
     assert "Traceback" not in err and "Error" not in err, err
     assert lines and lines[-1].startswith("hmodquad: ") and "resumes" in lines[-1], err
-    deadline = time.monotonic() + 20
-    while any(_alive(c) for c in children) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not [c for c in children if _alive(c)], "worker processes outlived the interrupted campaign"
+    _assert_gone(children)
 
 
 def test_a_campaign_runs_on_a_separately_started_scheduler(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
