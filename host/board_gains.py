@@ -164,10 +164,28 @@ def write_board_gains(params: GainParams, current: list[Gains], target: Gains, s
                 else:  # no answer: the write may have landed
                     why, unsure = "", name
                     held[i] = with_value(held[i], *FIELDS[name], value)
-                after = put_back(params, held, current, say, (i, unsure))
+                after = _put_back_unless_stopped(params, held, current, say, (i, unsure), f"after module {i + 1}'s write failed ({e})")
                 raise BoardGainsError(f"module {i + 1}: {e}{why}; {after}") from None
+            except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM mid-write: the write may have landed
+                held[i] = with_value(held[i], *FIELDS[name], value)
+                after = _put_back_unless_stopped(params, held, current, say, (i, name), "")
+                raise type(e)(f"while writing the gains: {after}") from None
             held[i] = with_value(held[i], *FIELDS[name], value)
     return target
+
+
+def _put_back_unless_stopped(params: GainParams, held: list[Gains], before: list[Gains], say: Callable[[str], None],
+                             unsure: tuple[int, str | None], after: str) -> str:  # fmt: skip
+    """put_back's phrase; a Ctrl-C or SIGTERM while putting back (a person who will not wait for the writes)
+    stops it, raised again with what each module may now hold, so that a stop always says what it left."""
+    try:
+        return put_back(params, held, before, say, unsure)
+    except KeyboardInterrupt as e:
+        left = "; ".join(f"module {i + 1} may hold " + ", ".join(f"{name.split('.')[1]}={b:g}" for name, _, b in diff)
+                         for i in range(len(held)) if (diff := differences(before[i], held[i])))  # fmt: skip
+        where = f" {after}" if after else ""
+        raise type(e)(f"while putting back the gains{where}: {left or 'no module changed'}: the modules may not fly the "
+                      "same gains; the next fly names any that differ (reboot them for the defaults)") from None
 
 
 FIELDS = {name: (field, axis) for name, field, axis in PARAMS}

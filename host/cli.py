@@ -815,7 +815,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hmodquad: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt as e:
-        print(f"hmodquad: interrupted ({stopped_by(e)})", file=sys.stderr)
+        detail = f" {e}" if str(e) else ""  # where it stopped and what it left (board_gains: the gains written)
+        print(f"hmodquad: interrupted ({stopped_by(e)}){detail}", file=sys.stderr)
         return exit_code(e)
     except BrokenPipeError:
         # the reader (`| head`) went away: not an error of ours

@@ -4,7 +4,10 @@ against the compiled runtime's own refusals (the bridge's parameter plumbing, si
 from __future__ import annotations
 
 import math
+import os
+import signal
 import struct
+import time
 from dataclasses import replace
 
 import pytest
@@ -286,3 +289,78 @@ def test_a_gain_refused_on_one_modules_own_gains_names_that_module() -> None:
                                               r"gains refused: kiR_x = 1500 must be below kR_x x kw_x"):  # fmt: skip
         set_board_gains(b, 2, {"kiR_x": 1500}, apply_gains)
     assert b.writes == []
+
+
+class InterruptedBoards(Boards):
+    """A real signal (os.kill: Python raises it as a person's Ctrl-C would be) at the given writes, counted from
+    1; landed: the write reaches the module before the signal (it came as the read-back was awaited)."""
+
+    def __init__(self, n: int, at: tuple[int, ...], sig: int = signal.SIGINT, landed: bool = True) -> None:
+        super().__init__(n)
+        self.at, self.sig, self.landed = at, sig, landed
+
+    def set_param(self, module: int, name: str, value: float) -> float:
+        if len(self.writes) + 1 in self.at:
+            if self.landed:
+                super().set_param(module, name, value)
+            else:
+                self.writes.append((module, name, value))
+            os.kill(os.getpid(), self.sig)
+            time.sleep(1.0)  # the handler runs at the next bytecode: the sleep is interrupted
+            raise AssertionError("the signal was not raised")
+        return super().set_param(module, name, value)
+
+
+@pytest.mark.parametrize("landed", [True, False])
+def test_ctrl_c_while_writing_puts_every_module_back_and_says_so(landed: bool) -> None:
+    """Ctrl-C at module 2's second write (3 writes each): module 1 is written, module 2 half-written (perhaps
+    its interrupted write too); both are put back, and the interrupt, still a KeyboardInterrupt, says so."""
+    b = InterruptedBoards(3, at=(5,), landed=landed)
+    with pytest.raises(KeyboardInterrupt) as e:
+        set_board_gains(b, 3, {"kiR_x": 400, "kiR_y": 400, "kiR_z": 100}, apply_gains)
+    assert all(rt.gains() == Gains.default() for rt in b.rt), [rt.gains() for rt in b.rt]
+    assert str(e.value) == "while writing the gains: modules 1, 2 put back to the gains they held: no module's gains changed"
+    assert [m for m, _, _ in b.writes[5:]] == [0, 0, 0, 1, 1]  # module 3 untouched; module 2's interrupted write undone too
+
+
+def test_a_second_ctrl_c_while_putting_back_stops_it_and_names_what_each_module_may_hold() -> None:
+    """Ctrl-C at module 2's first write, again at the put-back's second write (module 1's kiR_y): a person
+    who will not wait; the interrupt names what modules 1 and 2 may now hold (module 1's kiR_y as written: the
+    put-back's interrupted write may or may not have landed)."""
+    b = InterruptedBoards(2, at=(4, 6))
+    with pytest.raises(KeyboardInterrupt) as e:
+        set_board_gains(b, 2, {"kiR_x": 400, "kiR_y": 400, "kiR_z": 100}, apply_gains)
+    assert b.rt[0].gains().kiR == (0.0, 0.0, 100.0) and b.rt[1].gains().kiR == (400.0, 0.0, 0.0)  # kiR_y's put-back landed
+    assert str(e.value) == ("while putting back the gains: module 1 may hold kiR_y=400, kiR_z=100; module 2 may hold "
+                            "kiR_x=400: the modules may not fly the same gains; the next fly names any that differ "
+                            "(reboot them for the defaults)")  # fmt: skip
+    b.at = ()
+    with pytest.raises(BoardGainsError, match="module 2 flies hmqGain.kiR_x = 400, module 1 0"):
+        set_board_gains(b, 2, {}, apply_gains)  # the next fly, as the message says
+
+
+def test_ctrl_c_while_putting_back_after_a_refusal_names_the_refusal() -> None:
+    class Both(BusyBoards, InterruptedBoards):
+        def __init__(self) -> None:
+            InterruptedBoards.__init__(self, 3, at=(9,))  # write 7, module 3's first, refused; 9: module 1's second put-back
+            self.busy, self.silent_after = (2,), None
+
+    with pytest.raises(KeyboardInterrupt) as e:
+        set_board_gains(Both(), 3, {"kiR_x": 400, "kiR_y": 400, "kiR_z": 100}, apply_gains)
+    msg = str(e.value)
+    assert msg.startswith("while putting back the gains after module 3's write failed (m3: hmqGain.kiR_x = 400 was refused"), msg
+    assert "module 1 may hold kiR_y=400, kiR_z=100; module 2 may hold kiR_x=400, kiR_y=400, kiR_z=100: " in msg, msg
+
+
+@pytest.mark.parametrize("sig, rc, said", [(signal.SIGINT, 130, "Ctrl-C"), (signal.SIGTERM, 143, "SIGTERM")])
+def test_fly_stopped_while_writing_the_gains_is_one_line_and_leaves_the_modules_as_they_were(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], sig: int, rc: int, said: str
+) -> None:
+    """hmodquad fly --gain, Ctrl-C or a process manager's SIGTERM at module 2's first write (4 each): exit 130 /
+    143, one line saying where it stopped and that modules 1 and 2 are back to what they flew."""
+    boards = InterruptedBoards(4, at=(5,), sig=sig)
+    assert fly_rect6(monkeypatch, boards, "--gain", "kiR_x=400", "--gain", "kp=3") == rc
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"hmodquad: interrupted ({said}) while writing the gains: modules 1, 2 put back to the gains they held: no module's gains changed", err
+    assert not any("Traceback" in line for line in err), err
+    assert all(rt.gains() == Gains.default() for rt in boards.rt)
