@@ -113,7 +113,7 @@ HMQ_OWN_FRAME static void attitude_control(const struct hmq_config *c, const str
   struct hmq_vec w_d = hmq_mkvec(0.0f, 0.0f, ref->yaw_rate);
   o->e_w = hmq_vsub(w_F, hmq_mtvmul(*R, w_d));
   /* plus the reference's angular acceleration: 0 from a trajectory, the runtime's attitude integral */
-  struct hmq_vec a_R = hmq_vsub(ref->alpha, hmq_vadd(hmq_veltmul(g->kR, o->e_R), hmq_veltmul(g->kw, o->e_w)));
+  struct hmq_vec a_R = hmq_attitude_accel(g, ref->alpha, o->e_R, o->e_w);
   const struct hmq_mat33 *I = &c->s.inertia;
   o->torque = hmq_vadd(hmq_mvmul(*I, hmq_mvmul(R_SF, a_R)), hmq_vcross(x->omega, hmq_mvmul(*I, x->omega)));
 

@@ -105,6 +105,13 @@ struct hmq_control_out {
 void hmq_gains_default(struct hmq_gains *g);
 int hmq_gains_validate(const struct hmq_gains *g);
 
+/* the attitude law's angular acceleration on F, a_R = alpha_ref - K_R e_R - K_w e_w: the controller's, and
+ * the runtime's to judge a saturated step (inline: kept out of hmq_control_out, on the stabilizer's stack) */
+static inline struct hmq_vec hmq_attitude_accel(const struct hmq_gains *g, struct hmq_vec alpha, struct hmq_vec e_R,
+                                                struct hmq_vec e_w) {
+  return hmq_vsub(alpha, hmq_vadd(hmq_veltmul(g->kR, e_R), hmq_veltmul(g->kw, e_w)));
+}
+
 /* the wrench the structure needs now; every module computes the same */
 int hmq_control_wrench(const struct hmq_config *c, const struct hmq_gains *g, const struct hmq_state *x,
                        const struct hmq_reference *ref, struct hmq_control_out *out);

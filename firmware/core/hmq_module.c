@@ -230,10 +230,8 @@ HMQ_OWN_FRAME static void integrate(struct hmq_module *m, const struct hmq_refer
     bool airborne = m->est.pos.z > m->limits.land_z + HMQ_DETECT_MIN_HEIGHT;
     bool any_kiR = m->gains.kiR.x > 0.0f || m->gains.kiR.y > 0.0f || m->gains.kiR.z > 0.0f; /* else it adds 0 */
     if (use_integral && airborne && any_kiR && hmq_visfinite(out->e_R)) {
-      /* the attitude law's a_R (hmq_control.c's attitude_control; not kept in hmq_control_out, which lives on
-       * the stabilizer's stack), needed only to judge a saturated step */
-      struct hmq_vec a_R = saturated ? hmq_vsub(alpha, hmq_vadd(hmq_veltmul(m->gains.kR, out->e_R), hmq_veltmul(m->gains.kw, out->e_w)))
-                                     : hmq_vzero();
+      /* the attitude law's a_R, as the controller computed it, needed only to judge a saturated step */
+      struct hmq_vec a_R = saturated ? hmq_attitude_accel(&m->gains, alpha, out->e_R, out->e_w) : hmq_vzero();
       m->att_integral = integral_step(m->att_integral, out->e_R, dt, m->gains.kiR, HMQ_ATT_INTEGRAL_MAX_ALPHA, -1.0f,
                                       a_R, saturated);
     }
