@@ -187,15 +187,23 @@ def test_the_bound_is_checked_in_float32_as_the_core_does() -> None:
         apply_gains(Gains.default(), {"ki_x": 23.9999999})
 
 
-def test_the_modules_integrals_stay_together() -> None:
+@pytest.mark.parametrize("poses", ["broadcast", "unicast_lossy"])
+def test_the_modules_integrals_stay_together(poses: str) -> None:
     """Each module integrates its own estimate: a lasting difference between the estimates would make their
     integrals drift apart (a random walk or a ramp) and the modules fight. With a common motion capture
     they do not: the spread between rect6's four modules settles in the first seconds and is no larger
-    after two minutes (0.9 / 1.0 rad/s^2 at 30 / 120 s, seed 0: 1 % of the clamp)."""
+    after two minutes (0.9 / 1.0 rad/s^2 at 30 / 120 s, seed 0: 1 % of the clamp; broadcast poses, each
+    module missing its own 1 %). Nor when each module gets each pose at its own time (unicast, a radio each,
+    20 % of packets lost each way: every pose arrives, after 1.1 retransmissions on average, 21-25 ms old):
+    0.8 / 0.7."""
+    from hmodquad.sim.world import Imperfections
+
     g = replace(Gains.default(), kiR=KIR, ki=(3.0, 3.0, 3.0))
+    link = {} if poses == "broadcast" else {"radios": 4, "broadcast": False,
+                                            "imperfections": replace(Imperfections(), radio_loss=0.2)}  # fmt: skip
     spread = {}
     for seconds in (30.0, 120.0):
-        r = run(preset_structure("rect6"), parse_trajectory_spec("hover:z=1"), seconds, seed=0, gains=g)
+        r = run(preset_structure("rect6"), parse_trajectory_spec("hover:z=1"), seconds, seed=0, gains=g, **link)  # type: ignore[arg-type]
         a = np.array([m.integral_alpha for m in r.modules])
         assert all(m.mode == "flying" for m in r.modules)
         spread[seconds] = float((a.max(axis=0) - a.min(axis=0)).max())
