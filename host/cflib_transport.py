@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from .battery_guard import PowerReading
 from .mocap import host_clock_us
 from .radio_broadcast import (BroadcastError, Broadcaster, RadioBroadcaster, UdpBroadcaster, group_links, parse_link,
                               stamp)  # fmt: skip
@@ -107,6 +108,7 @@ class CflibTransport:
             cf.appchannel.packet_received.add_callback(lambda data, i=i: self._rx.put((i, bytes(data))))
             cf.connection_lost.add_callback(lambda uri, msg, i=i: self._lost.__setitem__(i, str(msg)))
         self._vbat: list[float | None] = [None] * len(self.uris)
+        self._power: list[PowerReading | None] = [None] * len(self.uris)
         self._log_reads: dict[tuple[int, tuple[str, ...]], _LogRead] = {}
         self.channels, self.warnings = group_links(self.links, broadcast)
         self._broadcasters: list[Broadcaster | None] = []
@@ -136,24 +138,49 @@ class CflibTransport:
             return None
 
     def _watch_battery(self, i: int) -> None:
-        """Log pm.vbat at 1 Hz where the firmware has it (a real board; the bridge has none)."""
+        """Log pm.vbat and pm.state at 1 Hz where the firmware has them (a board, the bridge's endpoints, the
+        firmware in the loop): the status line and fly's battery guard (host/battery_guard.py)."""
         from cflib.crazyflie.log import LogConfig
 
         toc = self.cfs[i].log.toc
-        if toc is None or "vbat" not in toc.toc.get("pm", {}):  # (the lookup by name prints when missing)
+        pm = toc.toc.get("pm", {}) if toc is not None else {}
+        if "vbat" not in pm:  # (the lookup by name prints when missing)
             return
         conf = LogConfig(name="hmq_battery", period_in_ms=1000)
         conf.add_variable("pm.vbat", "float")
-        conf.data_received_cb.add_callback(lambda _t, data, _c, i=i: self._vbat.__setitem__(i, float(data["pm.vbat"])))
+        if "state" in pm:
+            conf.add_variable("pm.state", "int8_t")
+
+        def got(_t: int, data: dict[str, float], _c: object, i: int = i) -> None:
+            self._vbat[i] = float(data["pm.vbat"])
+            state = data.get("pm.state")
+            old = self._power[i]
+            self._power[i] = PowerReading(float(data["pm.vbat"]), None if state is None else int(state),
+                                          1 if old is None else old.count + 1)  # fmt: skip
+
+        conf.data_received_cb.add_callback(got)
         try:
             self.cfs[i].log.add_config(conf)
             conf.start()
         except (KeyError, AttributeError):
-            pass  # no battery reading: the status line shows none
+            pass  # no battery reading: the status line shows none, the guard judges nothing
 
     def battery(self) -> list[float | None]:
         """Each module's battery voltage (V), None where unknown."""
         return list(self._vbat)
+
+    def power(self) -> list[PowerReading | None]:
+        """Each module's newest pm.vbat and pm.state sample, None before the first."""
+        return list(self._power)
+
+    def low_voltage(self, module: int) -> float | None:
+        """The module's pm.lowVoltage (V), None where its firmware has none or it does not answer."""
+        if not self.has_param(module, "pm.lowVoltage"):
+            return None
+        try:
+            return self.get_param(module, "pm.lowVoltage")
+        except ParamError:
+            return None
 
     def _connect_one(self, i: int, timeout_s: float) -> str | None:
         cf, uri = self.cfs[i], self.uris[i]

@@ -220,6 +220,7 @@ def _fly_gains(texts: list[str], can_uri: str | None) -> dict[str, float | int]:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
+    from .battery_guard import BatteryGuard, low_voltages
     from .board_gains import BoardGainsError, check_board_gains, not_default, write_board_gains
     from .cflib_transport import DEFAULT_CACHE, CflibTransport, ConnectError
     from .sim.overrides import OverrideError, apply_gains
@@ -303,10 +304,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
                     raise CliError(str(e)) from None
             commander = Commander(transport, spec, mocap=mocap.stream, rates=StreamRates(pose_hz=args.pose_hz))
             commander.plan_streams(probes=True)  # refuses, exit 2, a flight whose traffic cannot fit
+            guard = None  # pm.vbat and pm.state, where the modules log them (cflib's links)
+            if hasattr(transport, "power"):
+                lows = low_voltages(len(spec.modules), [m.params.board for m in spec.modules], transport.low_voltage)  # type: ignore[attr-defined]
+                guard = BatteryGuard([m.name for m in spec.modules], lows, transport.power)  # type: ignore[attr-defined]
             options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff, check=not args.force)
             report = fly(commander, mocap.stream, trajectory, options, platform_arm=getattr(transport, "platform_arm", None),
                          lost_links=getattr(transport, "lost_links", None), battery=getattr(transport, "battery", None),
-                         status=status, params=transport if hasattr(transport, "set_param") else None)  # fmt: skip
+                         status=status, params=transport if hasattr(transport, "set_param") else None,
+                         battery_guard=guard)  # fmt: skip
             can_errors = dict(getattr(transport, "errors", {}))
             if getattr(transport, "log_error", None):
                 can_errors[f"the CAN log stopped: {transport.log_error}"] = 1  # type: ignore[attr-defined]
@@ -346,7 +352,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         for m in report.modules:
             print(f"  {m.name}: {m.mode}, last error {m.last_error}, refused packets {m.rx_errors}, "
                   f"saturated steps {m.saturated_steps}, poses {m.poses_delivered * 100:.0f}% "
-                  f"(the oldest {m.pose_age_max_ms:.0f} ms on arrival)")  # fmt: skip
+                  f"(the oldest {m.pose_age_max_ms:.0f} ms on arrival)"
+                  + (f", battery down to {m.vbat_min_v:.2f} V" if m.vbat_min_v == m.vbat_min_v else ""))  # fmt: skip
         for f in files:
             print(f"  wrote {f}")
     if report.link_lost:

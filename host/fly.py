@@ -26,6 +26,7 @@ import numpy as np
 
 from . import _native as N
 from . import tumble
+from .battery_guard import BatteryGuard, BatteryLow
 from .cflib_transport import ParamError
 from .commander import Commander, CommanderError
 from .mocap import MocapError, PoseStream
@@ -76,6 +77,7 @@ class ModuleReport:
     rotors_out: int = 0  # rotors of the structure its allocation leaves out (failed, docs/allocation.md)
     poses_delivered: float = float("nan")  # the fraction of the poses sent that it counted (its STATUS)
     pose_age_max_ms: float = float("nan")  # the oldest pose on arrival it reported
+    vbat_min_v: float = float("nan")  # the lowest pm.vbat it logged while fly watched (the battery guard)
 
 
 @dataclass
@@ -161,6 +163,7 @@ def fly(
     battery: Callable[[], list[float | None]] | None = None,
     status: StatusLine | None = None,
     params: BoardParams | None = None,
+    battery_guard: BatteryGuard | None = None,
 ) -> FlightReport:
     """Fly the structure the commander drives. Never returns with motors armed."""
     spec: StructureSpec = commander.structure
@@ -193,6 +196,8 @@ def fly(
             raise FlightAborted(f"motion capture stalled: no pose for {age:.2f} s{gone}")
         if bad:
             raise FlightAborted(gone[2:])
+        if battery_guard is not None:
+            battery_guard.check_in_flight()
 
     try:
         say("waiting for motion capture")
@@ -210,6 +215,8 @@ def fly(
         sync_s = options.sync_s or (2.0 if commander.transport.supports_broadcast else 4.0)
         say(f"synchronising clocks ({sync_s:g} s)")
         commander.sync(sync_s)
+        if battery_guard is not None:  # the newest readings, a second old at most: no take-off on a low battery
+            battery_guard.check_before_arming()
         if platform_arm is not None:
             platform_arm(True)
             _wait_motors_allowed(commander, options.platform_arm_wait_s, say)
@@ -244,7 +251,7 @@ def fly(
             raise  # nothing is armed: the medium cannot be used, as a module that does not connect
         report.outcome, report.link_lost = f"link lost: {e}", modules_alone(Limits.default())
         say(f"{report.outcome}: {report.link_lost}")
-    except (CommanderError, FlightAborted, MocapError, ParamError, KeyboardInterrupt) as e:
+    except (CommanderError, FlightAborted, BatteryLow, MocapError, ParamError, KeyboardInterrupt) as e:
         report.outcome = f"interrupted ({stopped_by(e)})" if isinstance(e, KeyboardInterrupt) else str(e)
         if flying and (lost := _stop_safely(commander, options.land_wait_s, say)) is not None:
             report.outcome += f"; then link lost while stopping: {lost}"
@@ -285,9 +292,14 @@ def fly(
                 N.strerror(st.safety_reason) if st and st.safety_reason else "",
                 st.rotors_out if st else -1,
                 d.delivered() if d else float("nan"), d.age_max_ms if d else float("nan"),
+                _or_nan(battery_guard.lowest[i]) if battery_guard is not None else float("nan"),
             )
         )  # fmt: skip
     return report
+
+
+def _or_nan(v: float | None) -> float:
+    return float("nan") if v is None else v
 
 
 MOTORS_ALLOWED = 0x20  # STATUS flags: the platform lets the motors run (contract 2)
