@@ -556,6 +556,19 @@ class Commander:
         """The command to every module at once, then their acks (each retried until it comes): on a radio
         shared by several modules this takes one round trip, not one per module (a START must reach them all
         before its time)."""
+        got = self._send_to_all(message)
+        if len(got) < self.n:
+            i = min(set(range(self.n)) - got.keys())
+            raise self._fail(step, f"no reply after {self.retries} tries of {self.reply_timeout_s * 1e3:.0f} ms", i)
+        acks = [got[i] for i in range(self.n)]
+        refused = [(i, a) for i, a in enumerate(acks) if a.code != 0]
+        if refused:
+            i, a = refused[0]
+            raise self._fail(step, f"refused: {N.strerror(a.code)} (mode {P.MODES[a.mode]})", i)
+        return acks
+
+    def _send_to_all(self, message: P.Message) -> dict[int, P.Ack]:
+        """_command_all's exchange: the acks that came, by module, after every retry (none raised)."""
         packet = message.encode()
         want = set(range(self.n))
         self._pending = [(i, m) for i, m in self._pending if i not in want]  # stale answers
@@ -579,15 +592,7 @@ class Commander:
                     self._dispatch(i, raw)
             if len(got) == self.n:
                 break
-        if len(got) < self.n:
-            i = min(want - got.keys())
-            raise self._fail(step, f"no reply after {self.retries} tries of {self.reply_timeout_s * 1e3:.0f} ms", i)
-        acks = [got[i] for i in range(self.n)]
-        refused = [(i, a) for i, a in enumerate(acks) if a.code != 0]
-        if refused:
-            i, a = refused[0]
-            raise self._fail(step, f"refused: {N.strerror(a.code)} (mode {P.MODES[a.mode]})", i)
-        return acks
+        return got
 
     def arm(self) -> None:
         """Arm every module; if one refuses, the others are disarmed again."""
@@ -610,11 +615,8 @@ class Commander:
     def land(self, wait_s: float = 10.0) -> None:
         """Land every module; waits (streaming poses) until all are down, up to wait_s (a module in failsafe
         ignores the landing and comes down on its own; it is disarmed once its motors stop)."""
-        for i in range(self.n):
-            try:
-                self._command(i, P.Land(), "land")
-            except CommanderError:
-                pass  # the module's own host timeout lands it
+        self._send_to_all(P.Land())  # every module at once: they come down together, not one round trip apart;
+        # a module that does not answer lands on its own host timeout, one that refuses is down already
         if wait_s <= 0:
             return
         end = self.transport.now_us() + int(wait_s * 1e6)

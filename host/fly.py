@@ -172,6 +172,8 @@ def fly(
     flying = False
     armed = False  # the modules were (or may have been) armed: a failing medium from then on is a lost link
     t_flight0 = 0.0
+    start_us = 0  # the structure time every module starts at, once commanded
+    floor_z = math.nan  # m, where the structure stood when fly began (mocap)
 
     def say(text: str) -> None:
         if status is not None:
@@ -182,10 +184,16 @@ def fly(
             i, why = next(iter(lost.items()))
             raise FlightAborted(f"module {i + 1} ({spec.modules[i].name}): link lost: {why}")
         age = mocap.stats().age_s
-        bad = [(i, m) for i, m in enumerate(commander.modes()) if m in ("failsafe", "emergency")]
+        modes = commander.modes()
+        bad = [(i, m) for i, m in enumerate(modes) if m in ("failsafe", "emergency")]
         # a module that chose to land by itself (lost control, host lost) says why: the flight is over
-        bad += [(i, m) for i, m in enumerate(commander.modes())
+        bad += [(i, m) for i, m in enumerate(modes)
                 if m == "landing" and (st := commander.statuses.get(i)) is not None and st.safety_reason]  # fmt: skip
+        # a module whose motors are off while the others fly: it went through its failsafe or landing and
+        # stopped between two of its STATUS packets (a landing started on the floor stops at once), or
+        # disarmed itself before the start; armed is the start delay, until a STATUS after the start says more
+        late = commander.transport.now_us() > start_us + START_SLACK_US
+        bad += [(i, m) for i, m in enumerate(modes) if m in REST_MODES or (m == "armed" and late)]
         gone = ""
         if bad:
             i, mode = bad[0]
@@ -206,6 +214,7 @@ def fly(
         commander.configure()
         here = mocap(commander.transport.now_us())
         assert here is not None  # wait_healthy saw poses
+        floor_z = float(here.pos[2])
         trajectory.validate()
         program = [(options.takeoff_s, takeoff_segment(here.pos, trajectory, options.takeoff_s)),
                    (options.duration_s, trajectory)]  # fmt: skip
@@ -253,7 +262,11 @@ def fly(
         say(f"{report.outcome}: {report.link_lost}")
     except (CommanderError, FlightAborted, BatteryLow, MocapError, ParamError, KeyboardInterrupt) as e:
         report.outcome = f"interrupted ({stopped_by(e)})" if isinstance(e, KeyboardInterrupt) else str(e)
-        if flying and (lost := _stop_safely(commander, options.land_wait_s, say)) is not None:
+        height = _height(mocap, commander, floor_z) if flying else None
+        cut = height is not None and height < CUT_BELOW_M
+        if cut:
+            report.outcome += f"; motors cut {100 * height:.0f} cm above where it took off"  # type: ignore[operator]
+        if flying and (lost := _stop_safely(commander, options.land_wait_s, say, cut=cut)) is not None:
             report.outcome += f"; then link lost while stopping: {lost}"
             report.link_lost = modules_alone(Limits.default())
     finally:
@@ -301,6 +314,14 @@ def fly(
 def _or_nan(v: float | None) -> float:
     return float("nan") if v is None else v
 
+
+# A stop below this height above where the structure took off cuts every module's motors at once instead of
+# landing (a decision): near the floor a landing stops each module as its own estimate reaches land_z, and one
+# module stopped, or still holding in its failsafe, while the others push tips the structure over on the floor
+# (rect6: 44 deg); cut, it drops that far, level.
+CUT_BELOW_M = 0.10
+REST_MODES = ("idle", "configured", "synced")  # motors off, disarmed
+START_SLACK_US = 500_000  # after the start time: a module still armed has not started (2 STATUS periods + a radio's delay)
 
 MOTORS_ALLOWED = 0x20  # STATUS flags: the platform lets the motors run (contract 2)
 
@@ -375,11 +396,24 @@ def modules_alone(limits: Limits) -> str:
             f"without the host (the runtime's default limits)")  # fmt: skip
 
 
-def _stop_safely(commander: Commander, wait_s: float, say: StatusLine) -> TransportError | None:
+def _height(mocap: PoseStream, commander: Commander, floor_z: float) -> float | None:
+    """m above where the structure stood, from a pose at most 0.1 s old (the modules' own timeout); else None."""
+    if mocap.stats().age_s > 0.1 or math.isnan(floor_z):
+        return None
+    pose = mocap(commander.transport.now_us())
+    return None if pose is None else float(pose.pos[2]) - floor_z
+
+
+def _stop_safely(commander: Commander, wait_s: float, say: StatusLine, cut: bool = False) -> TransportError | None:
     """Land and wait until every module is down (a failsafe module comes down on its own); else cut the motors.
-    Returns the transport's error if its medium failed meanwhile (then nothing reaches the modules)."""
-    say("stopping: landing")
+    cut: cut them now (on or near the floor, CUT_BELOW_M). Returns the transport's error if its medium failed
+    meanwhile (then nothing reaches the modules)."""
     try:
+        if cut:
+            say("stopping: near the floor: cutting the motors")
+            commander.emergency()
+            return None
+        say("stopping: landing")
         try:
             commander.land(wait_s=wait_s)
             return None

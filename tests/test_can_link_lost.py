@@ -82,10 +82,15 @@ def test_a_bus_that_fails_in_flight_ends_the_flight_as_a_lost_link_and_the_modul
     cut, words = CUTS[how]
     report, f, lines = fly_cut(cut)
     try:
-        assert report.outcome.startswith(f"link lost: {f.transport.name}: ") and words in report.outcome, report.outcome
+        # a transmit queue that stays full is given up after 108 ms of retries, by when a module without poses
+        # has failed safe (100 ms) and said so at once: then the failsafe comes first, the lost link after it
+        lost = f"link lost: {f.transport.name}: "
+        first = report.outcome.startswith(lost) or (how == "queue full" and f"; then {lost.replace(':', ' while stopping:', 1)}"
+                                                    in report.outcome)  # fmt: skip
+        assert first and words in report.outcome, report.outcome
         assert "fail safe" in report.link_lost and "100 ms" in report.link_lost, report.link_lost
         assert report.flown_s > 0 and len(report.track) >= 50  # the trajectory's first 0.5 s at 120 Hz, kept
-        assert [m.mode for m in report.modules] == ["flying", "flying"]  # as last heard
+        assert all(m.mode in ("flying", "failsafe") for m in report.modules), report.modules  # as last heard
         f.run_for(6.0)  # hold 1 s, blind descent at most 3 s, then motors off
         statuses = [m.status() for m in f.network.modules]
         assert all(st.mode == "failsafe" and st.failsafe_phase == 2 for st in statuses), statuses
@@ -195,11 +200,14 @@ def test_fly_over_a_bus_that_fails_in_flight_exits_3_with_one_line_and_writes_th
     out, err = capsys.readouterr()
     assert done and code == 3, (code, err)
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
-    assert err.startswith(f"hmodquad: link lost: {f.transport.name}: cannot send: Transmit buffer full"), err
+    # the failsafe the full queue causes may be heard before the queue is given up (test above)
+    lost = f"link lost: {f.transport.name}: cannot send: Transmit buffer full"
+    assert err.startswith(f"hmodquad: {lost}") or (err.startswith("hmodquad: module ") and
+                                                   lost.replace(":", " while stopping:", 1) in err), err  # fmt: skip
     assert "fail safe" in err
     saved = json.loads((tmp_path / "flight.json").read_text())
     printed = json.loads(out)
-    assert saved["outcome"] == printed["outcome"] and saved["outcome"].startswith("link lost: "), saved
+    assert saved["outcome"] == printed["outcome"] and "link lost" in saved["outcome"], saved
     assert "fail safe" in saved["link_lost"] and printed["can_errors"]
     assert (tmp_path / "flight.csv").exists()
 

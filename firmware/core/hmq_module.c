@@ -372,8 +372,11 @@ void hmq_module_step(struct hmq_module *m, uint64_t local_us, struct hmq_vec gyr
   if (!motors_run(m) || !m->motors_allowed) memset(forces, 0, HMQ_ROTORS_PER_MODULE * sizeof(float));
   memcpy(m->forces, forces, sizeof(m->forces));
   hmq_clock_hold(&m->clock, hmq_mode_busy(m), local_us);
-  if (m->host_seen && m->limits.status_period_us && m->mono_us - m->last_status_us >= m->limits.status_period_us)
-    hmq_send_status(m);
+  /* unsolicited STATUS: every status_period_us, and at once on a mode change (a module that fails safe,
+   * lands for its own reason or stops while the others fly: the host lands them all, and a period could
+   * pass the whole of a failsafe, a landing and the stop at the floor between two) */
+  bool due = m->mono_us - m->last_status_us >= m->limits.status_period_us || m->mode != m->status_mode;
+  if (m->host_seen && m->limits.status_period_us && due) hmq_send_status(m);
 }
 
 void hmq_module_get_status(const struct hmq_module *m, struct hmq_module_status *s) {

@@ -166,6 +166,7 @@ struct hmq_module {
   float land_yaw;
   bool host_seen;
   bool beacons_broadcast;          /* the last beacon said it was broadcast */
+  uint8_t status_mode;             /* the mode the last STATUS carried: another is sent at once */
   uint64_t last_rx_us, last_status_us; /* mono */
   struct hmq_monitor monitor;      /* touch-down detector and loss-of-control watchdog */
   struct hmq_vec imu_gyro, imu_accel; /* the last IMU sample within range (used in place of one that is not) */

@@ -72,6 +72,7 @@ void hmq_send_status(struct hmq_module *m) {
   p[29] = popcount32(m->failed_rotors);
   hmq_tx_push(m, p, sizeof(p));
   m->last_status_us = m->mono_us;
+  m->status_mode = m->mode;
 }
 
 int hmq_drop(struct hmq_module *m, int code) {

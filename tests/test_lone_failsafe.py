@@ -1,0 +1,148 @@
+"""One module failing safe, landing or stopping on its own while the others fly: fly() in simulated time.
+
+Each module decides its failsafe alone; only the host can bring the others with it. Found in the take-off
+review (tests/test_takeoff_late_host.py, docs/flying.md's Known problems): module 1 alone went through its
+failsafe, a landing and the stop at the floor between two of its STATUS packets, so fly saw it `synced`, a
+mode it did not judge, while the other three flew on and tipped the structure to 50 deg on the floor. Now a
+module sends a STATUS at once on every mode change, fly takes any module disarmed or still armed after the
+start as stopped, lands every module at once (not one round trip apart) and, near the floor, cuts every
+module's motors instead of landing them (a landing there stops each module as its own estimate reaches
+land_z, while a module in its failsafe hold still pushes: 44 deg).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+from can_flight import SimPoses
+
+import hmodquad.protocol as P
+from hmodquad.commander import Commander
+from hmodquad.fly import FlightReport, FlyOptions, fly
+from hmodquad.presets import preset_structure, preset_trajectory
+from hmodquad.sim.cworld import CWorld
+from hmodquad.sim.transport import SimTransport
+from hmodquad.sim.world import Imperfections, radio_links
+from hmodquad.structure import build
+
+
+def _tilt_deg(q: np.ndarray) -> float:
+    _, qx, qy, _ = q
+    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))))
+
+
+class _Hiding(SimTransport):
+    """The simulator's radio, with the STATUS packets `hide` says are lost on their way to the host."""
+
+    hide: Callable[[int, P.Status], bool] = staticmethod(lambda i, s: False)  # type: ignore[assignment]
+
+    def receive(self, timeout_s: float) -> list[tuple[int, bytes]]:
+        out = []
+        for i, packet in super().receive(timeout_s):
+            msg = P.decode(packet) if packet[:1] else None
+            if not (isinstance(msg, P.Status) and self.hide(i, msg)):
+                out.append((i, packet))
+        return out
+
+
+class _Session:
+    """rect6 standing on the floor (as the bridge starts it), fly()'s take-off and rectangle, in simulated
+    time; `fault_s` after every module flies, module 1's board clock steps back 50 ms (a clock fault: it fails
+    safe alone, HMQ_ERR_NOT_SYNCED, for good) or, with `pose_gap_s`, its radio link loses every packet for that
+    long (out of range; a radio per module: it fails safe alone, HMQ_ERR_NO_MOCAP, and lands under control
+    once the poses are back)."""
+
+    def __init__(self, fault_s: float, seed: int = 1, hide: Callable[[int, P.Status], bool] | None = None,
+                 pose_gap_s: float | None = None) -> None:  # fmt: skip
+        spec = preset_structure("rect6")
+        s = build(spec)
+        imp = Imperfections()
+        radios = 1 if pose_gap_s is None else len(spec.modules)  # unicast poses at 120 Hz: a radio each (docs/radio.md)
+        self.world = world = CWorld(s, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), imperfections=imp, seed=seed,
+                                    radios=radios)  # fmt: skip
+        w = world._w
+        w.held, w.has_ground, w.on_ground, w.ground_z = False, True, True, 0.0
+        for c in range(len(s.max_thrust)):
+            w.thrust[c] = 0.0
+        self.transport = transport = _Hiding(world, radio_links(imp, len(spec.modules), seed), broadcast=pose_gap_s is None)
+        if hide is not None:
+            transport.hide = hide  # type: ignore[method-assign]
+        self.pose_gap_s, self.loss = pose_gap_s, w.radio.link[0].loss
+        self.commander = Commander(transport, spec, mocap=None)
+        poses = SimPoses.__new__(SimPoses)
+        super(SimPoses, poses).__init__(clock=transport.now_us)
+        poses.world, poses._last_t_us, poses.during = world, -1, self._during
+        self.commander.mocap = poses
+        self.poses, self.fault_s = poses, fault_s
+        self.flying_us: int | None = None
+        self.fault_us: int | None = None
+        self.max_tilt_deg = 0.0
+        self.modes: list[tuple[int, list[str]]] = []  # (us, every module's mode as it is) at each change
+        self.seen: list[tuple[int, list[str]]] = []  # (us, the modes as the host knows them) at each change
+
+    def _during(self, now_us: int) -> None:
+        modes = [m.status().mode for m in self.transport.modules]
+        if self.flying_us is None and all(m == "flying" for m in modes):
+            self.flying_us = now_us
+        if self.flying_us is not None and self.fault_us is None and now_us - self.flying_us >= self.fault_s * 1e6:
+            if self.pose_gap_s is None:
+                self.world._w.boot_us[0] -= 50_000.0
+            self.fault_us = now_us
+        if self.pose_gap_s is not None and self.fault_us is not None:
+            gone = now_us - self.fault_us < self.pose_gap_s * 1e6
+            self.world._w.radio.link[0].loss = 1.0 if gone else self.loss
+        self.max_tilt_deg = max(self.max_tilt_deg, _tilt_deg(self.world.pose_at(now_us)[1]))
+        if not self.modes or self.modes[-1][1] != modes:
+            self.modes.append((now_us, modes))
+        seen = self.commander.modes()
+        if not self.seen or self.seen[-1][1] != seen:
+            self.seen.append((now_us, seen))
+
+    def fly(self) -> FlightReport:
+        return fly(self.commander, self.poses, preset_trajectory("rect6"), FlyOptions(duration_s=4.0, takeoff_s=3.0))
+
+    def first(self, log: list[tuple[int, list[str]]], module: int, mode: str) -> int:
+        return next(t for t, m in log if m[module] == mode)
+
+
+def test_a_module_failing_safe_on_the_floor_cuts_every_modules_motors_at_once() -> None:
+    """Module 1 fails safe 0.4 s into the take-off, 2 cm up: the host hears it at once (its STATUS does not
+    wait for its period) and cuts all four; the structure stays level (before: landed one module at a time,
+    9.5 deg; landed at once, 44 deg as module 1's failsafe hold pushed on)."""
+    s = _Session(fault_s=0.4)
+    report = s.fly()
+    assert report.outcome.startswith("module 1 (m1) went to failsafe (clock not synchronised); motors cut"), report.outcome
+    assert s.first(s.seen, 0, "failsafe") - s.first(s.modes, 0, "failsafe") < 20_000  # heard within a radio's delay
+    assert s.max_tilt_deg < 5.0, s.max_tilt_deg  # measured 2.9 (landed at once: 44; one module at a time: 9.5)
+    cut = [s.first(s.modes, i, "emergency") for i in range(4)]
+    assert max(cut) - min(cut) < 30_000, cut  # one after another on the radio, within a few ms
+
+
+def test_in_the_air_every_module_lands_at_once() -> None:
+    """Module 1 fails safe 2 s in (at about 0.4 m, above CUT_BELOW_M): the other three get the LAND together,
+    one exchange on the shared radio (before: one round trip after another, 0.11 s apart)."""
+    s = _Session(fault_s=2.0)
+    report = s.fly()
+    assert report.outcome == "module 1 (m1) went to failsafe (clock not synchronised)", report.outcome
+    landing = [s.first(s.modes, i, "landing") for i in (1, 2, 3)]
+    assert max(landing) - min(landing) < 30_000, landing
+    assert s.world.pose_at(s.transport.now_us())[0][2] < 0.05  # all down
+    assert [m.mode for m in report.modules] == ["synced"] * 4, report.modules  # down and disarmed
+
+
+def test_a_module_seen_only_after_it_stopped_stops_the_flight() -> None:
+    """Module 1's link is out for 0.13 s right after the start: it fails safe, lands under control once the
+    poses are back and, still on the floor, stops; the STATUS packets that carried its failsafe and its
+    landing are lost (the host hears only the `synced` after them): fly takes a module disarmed in flight as
+    stopped and cuts the others (before: it flew on with module 1's motors off)."""
+    s = _Session(fault_s=0.05, pose_gap_s=0.13, hide=lambda i, st: i == 0 and P.MODES[st.mode] in ("failsafe", "landing"))
+    report = s.fly()
+    path = [m[0] for _, m in s.modes]
+    path = [m for k, m in enumerate(path) if k == 0 or path[k - 1] != m]  # module 1's modes, each once in turn
+    after = path[path.index("flying"):]
+    assert after[:2] == ["flying", "failsafe"] and "synced" in after[2:4], path  # its landing shorter than a sample
+    assert "failsafe" not in [m[0] for _, m in s.seen] and "landing" not in [m[0] for _, m in s.seen], s.seen
+    assert report.outcome.startswith("module 1 (m1) went to synced (no fresh motion-capture pose); motors cut"), report.outcome
+    assert s.max_tilt_deg < 25.0, s.max_tilt_deg  # measured 16.6 (before: 56, module 2 lost control)
