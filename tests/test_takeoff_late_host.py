@@ -78,6 +78,7 @@ class LateTransport:
     def __init__(self, inner: SimTransport, stalls: Stalls) -> None:
         self.inner, self.stalls = inner, stalls
         self._held: list[tuple[int, str, tuple]] = []
+        self.held = 0  # packets held to a stall's end
 
     def __getattr__(self, name: str):  # now_us, channels, supports_broadcast, ... as the inner transport's
         return getattr(self.inner, name)
@@ -96,6 +97,7 @@ class LateTransport:
             getattr(self.inner, name)(*args)
         else:
             self._held.append((end, name, args))
+            self.held += 1
 
     def send(self, module: int, packet: bytes) -> None:
         self._out("send", module, packet)
@@ -127,6 +129,7 @@ class LateMocap:
         self._last: Pose | None = None
         self._last_taken = -1
         self.stamp_error_max_us = 0
+        self.stamped_late = 0  # frames relayed with a stamp newer than when they were taken
 
     def __call__(self, now_us: int) -> Pose | None:
         if self.stalls.end_of(now_us) is not None:
@@ -139,6 +142,7 @@ class LateMocap:
         end = self.stalls.end_of(arrived)
         stamp = pose.t_us if end is None else end - MOCAP_LATENCY_US
         self.stamp_error_max_us = max(self.stamp_error_max_us, stamp - pose.t_us)
+        self.stamped_late += stamp > pose.t_us
         self._last = Pose(stamp, pose.pos, pose.quat)
         return self._last
 
@@ -169,7 +173,8 @@ def take_off(name: str, stalls: Stalls | None = None, seed: int = 1, traj_s: flo
     inner = SimTransport(world, radio_links(imp, len(spec.modules), seed))
     stalls = stalls or Stalls([])
     mocap = LateMocap(world.mocap, stalls)
-    c = Commander(LateTransport(inner, stalls), spec, mocap=mocap)
+    late = LateTransport(inner, stalls)
+    c = Commander(late, spec, mocap=mocap)
     c.configure()
     c.upload_program([(3.0, takeoff_segment(np.zeros(3), traj, 3.0)), (traj_s, traj)])
     c.sync(2.0)
@@ -188,7 +193,8 @@ def take_off(name: str, stalls: Stalls | None = None, seed: int = 1, traj_s: flo
     statuses = [m.status() for m in inner.modules]
     return {"tilt_deg": tilt, "rmse_m": float(np.sqrt(np.mean(np.square(errors)))),
             "modes": [st.mode for st in statuses], "reasons": [st.safety_reason for st in statuses],
-            "stamp_error_max_ms": mocap.stamp_error_max_us / 1e3}  # fmt: skip
+            "stamp_error_max_ms": mocap.stamp_error_max_us / 1e3, "held": late.held,
+            "stamped_late": mocap.stamped_late}  # fmt: skip
 
 
 def test_t4_takes_off_from_level_on_the_floor_without_rolling_over() -> None:
@@ -210,7 +216,9 @@ def test_take_off_with_the_host_late_and_its_poses_bunched(name: str, seed: int)
     frame). The take-off and the flight are as without it."""
     stalls = Stalls.drawn(100 + seed, 0, 30_000_000, (10_000, 40_000))
     r = take_off(name, stalls, seed=seed)
-    assert r["stamp_error_max_ms"] > 4.0, r  # the injection did act
+    # the injection did act: packets held to stalls' ends, poses relayed stamped late (by up to a frame period,
+    # 8.3 ms: how much late depends on where the frames fall in the stalls)
+    assert r["held"] > 100 and r["stamped_late"] > 10 and r["stamp_error_max_ms"] > 0.0, r
     assert r["tilt_deg"] < (12.0 if name == "t4" else 2.0), r
     assert r["rmse_m"] < 0.005, r
     assert set(r["modes"]) <= {"flying", "landing"} and not any(r["reasons"]), r
