@@ -128,6 +128,36 @@ class _Vibration(C.Structure):
         ("lpf", _Lpf2),
         ("delay", ((C.c_double * 2) * 3) * MAX_M),
         ("out", (C.c_double * 3) * MAX_M),
+        ("raw", (C.c_double * 3) * MAX_M),
+    ]
+
+
+class HealthC(C.Structure):
+    """struct hmq_health: one module's firmware propeller test (sim/csrc/hmq_health.h)."""
+
+    _fields_ = [
+        ("start_prop_test", C.c_uint8),
+        ("prop_test_pwm_ratio", C.c_uint16),
+        ("threshold", C.c_float),
+        ("threshold_low", C.c_float),
+        ("on_ms", C.c_uint16),
+        ("off_ms", C.c_uint16),
+        ("variance_start_ms", C.c_uint16),
+        ("own_ratio", C.c_uint16),
+        ("var_x", C.c_float * 4),
+        ("var_y", C.c_float * 4),
+        ("motor_pass", C.c_uint8),
+        ("test_count", C.c_uint16),
+        ("state", C.c_uint8),
+        ("motor", C.c_uint8),
+        ("tick", C.c_uint32),
+        ("beep_ms", C.c_uint32),
+        ("noise_x", C.c_float),
+        ("noise_y", C.c_float),
+        ("acc_x", C.c_float * 100),
+        ("acc_y", C.c_float * 100),
+        ("ratio", C.c_uint16 * 4),
+        ("overrun", C.c_uint32),
     ]
 
 
@@ -180,6 +210,8 @@ class _World(C.Structure):
         ("module_steps", C.c_uint64),
         ("module_rx_ns", C.c_uint64),
         ("module_rx", C.c_uint64),
+        ("health", HealthC * MAX_M),
+        ("testing", C.c_uint8 * MAX_M),
     ]
 
 
@@ -227,6 +259,10 @@ def _lib() -> C.CDLL:
     dll.hmq_cf2_compensate.restype = C.c_float
     dll.hmq_lipo_cell_voltage.argtypes = [C.c_double]
     dll.hmq_lipo_cell_voltage.restype = C.c_double
+    dll.hmq_health_init.argtypes = [C.POINTER(HealthC), C.c_bool]
+    dll.hmq_health_sizeof.restype = C.c_ulong
+    if dll.hmq_health_sizeof() != C.sizeof(HealthC):
+        raise RuntimeError(f"{path}: struct hmq_health is {dll.hmq_health_sizeof()} bytes, the mirror {C.sizeof(HealthC)}")
     if dll.hmq_world_sizeof() != C.sizeof(_World):
         raise RuntimeError(f"{path}: struct hmq_world is {dll.hmq_world_sizeof()} bytes, the mirror {C.sizeof(_World)}")
     return dll

@@ -19,6 +19,8 @@ double hmq_lipo_cell_voltage(double charge) {
 
 static double curve_at(const double c[3], double u) { return c[0] + u * (c[1] + u * c[2]); }
 
+static void motor_thrusts(const struct hmq_actuator *a, double target_n[4]);
+
 void hmq_actuator_reset(struct hmq_actuator *a, double charge, uint64_t now_us) {
   struct hmq_battery *b = &a->battery;
   b->charge = charge;
@@ -82,6 +84,21 @@ void hmq_actuator_targets(struct hmq_actuator *a, const float u[4], bool running
     if (a->board == HMQ_BOARD_CF2) value[j] = (int32_t)hmq_cf2_compensate(a, (float)value[j], a->supply_filtered);
   }
   cap(value, armed ? a->idle_thrust : 0u, a->ratio);
+  motor_thrusts(a, target_n);
+}
+
+void hmq_actuator_ratios(struct hmq_actuator *a, const uint16_t ratio[4], double target_n[4]) {
+  memcpy(a->ratio, ratio, sizeof(a->ratio));
+  if (a->board == HMQ_BOARD_IDEAL) { /* the ideal board's motor: the true curve at ratio / 65535 */
+    for (int j = 0; j < 4; j++) target_n[j] = curve_at(a->true_curve[j], (double)ratio[j] / RATIO_MAX);
+    return;
+  }
+  motor_thrusts(a, target_n);
+}
+
+/* the motors at a->ratio: each rotor's thrust (N) at the battery's voltage now */
+static void motor_thrusts(const struct hmq_actuator *a, double target_n[4]) {
+  const struct hmq_battery *b = &a->battery;
   for (int j = 0; j < 4; j++) {
     double t;
     if (a->board == HMQ_BOARD_CF2) { /* 8-bit PWM: motorsConv16ToBits(), duty over a period of 256 */

@@ -82,6 +82,13 @@ void hmq_actuator_reset(struct hmq_actuator *a, double charge, uint64_t now_us);
  */
 void hmq_actuator_targets(struct hmq_actuator *a, const float u[4], bool running, bool armed, double target_n[4]);
 
+/*
+ * One tick with the motors set directly, as motorsSetRatio() sets them (the firmware's propeller test,
+ * sim/csrc/hmq_health.h): the rotors' target thrusts (N) for these 16-bit ratios, with no battery
+ * compensation, no cap and no idle thrust (the supervisor and power distribution do not run).
+ */
+void hmq_actuator_ratios(struct hmq_actuator *a, const uint16_t ratio[4], double target_n[4]);
+
 /* the battery over dt seconds with the rotors at thrust_n (N): charge, voltage, current, pm.state */
 void hmq_battery_step(struct hmq_actuator *a, const double thrust_n[4], double dt, uint64_t now_us);
 

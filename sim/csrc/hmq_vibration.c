@@ -35,5 +35,8 @@ void hmq_vibration_sample(struct hmq_vibration *v, int n_rotors, const double *t
     for (int k = 0; k < 3; k++) board[k] += cs * v->disk[c][0][k] + sn * v->disk[c][1][k];
   }
   for (int i = 0; i < (n_rotors + HMQ_ROTORS_PER_MODULE - 1) / HMQ_ROTORS_PER_MODULE; i++)
-    for (int k = 0; k < 3; k++) v->out[i][k] = filtered ? lpf2_apply(&v->lpf, v->delay[i][k], raw[i][k]) : raw[i][k];
+    for (int k = 0; k < 3; k++) {
+      v->raw[i][k] = raw[i][k];
+      v->out[i][k] = filtered ? lpf2_apply(&v->lpf, v->delay[i][k], raw[i][k]) : raw[i][k];
+    }
 }

@@ -40,6 +40,7 @@ struct hmq_vibration {
   struct hmq_lpf2 lpf;                 /* the board's low-pass at the sample rate */
   double delay[HMQ_MAX_MODULES][3][2]; /* the filter's state, per module and axis */
   double out[HMQ_MAX_MODULES][3];      /* m/s^2, module frame: the filtered vibration the controller reads */
+  double raw[HMQ_MAX_MODULES][3];      /* m/s^2, module frame: as the accelerometer feels it, unfiltered */
 };
 
 /* the Butterworth low-pass at cutoff_hz for samples at sample_hz (bilinear, prewarped: the firmware's design) */

@@ -103,7 +103,10 @@ static void rotor_step(struct hmq_world *w, double dt, uint64_t now_us) {
   for (int i = 0; i < w->n_modules; i++) {
     struct hmq_actuator *a = &w->act[i];
     double target[HMQ_ROTORS_PER_MODULE];
-    hmq_actuator_targets(a, &w->u[HMQ_ROTORS_PER_MODULE * i], !w->motors_locked[i], w->armed[i], target);
+    if (w->testing[i]) /* the propeller test sets the motors itself */
+      hmq_actuator_ratios(a, w->health[i].ratio, target);
+    else
+      hmq_actuator_targets(a, &w->u[HMQ_ROTORS_PER_MODULE * i], !w->motors_locked[i], w->armed[i], target);
     for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
       int c = HMQ_ROTORS_PER_MODULE * i + j;
       double t = target[j] * w->thrust_gain[c];
@@ -183,7 +186,9 @@ static void specific_force_at(const struct hmq_world *w, const struct body_now *
   for (int k = 0; k < 3; k++) f_S[k] = b->f_com[k] + tangential[k] + centripetal[k];
 }
 
-static void sense(struct hmq_world *w, const struct body_now *b, int i, struct hmq_vec *gyro, struct hmq_vec *accel) {
+/* module i's gyro and accelerometer with the rotors' vibration vib (m/s^2, its frame) */
+static void sense_with(struct hmq_world *w, const struct body_now *b, int i, const double vib[3], struct hmq_vec *gyro,
+                       struct hmq_vec *accel) {
   double f_S[3], g[3], a[3];
   if (b->still) { /* the stand or the floor holds it still: the same at every board */
     const double up[3] = {0.0, 0.0, GRAVITY};
@@ -200,11 +205,16 @@ static void sense(struct hmq_world *w, const struct body_now *b, int i, struct h
   mtv(w->R_SM[i], f_S, a);
   for (int k = 0; k < 3; k++) {
     g[k] += w->gyro_bias[i][k] + (w->gyro_noise > 0.0 ? w->gyro_noise * gaussian(w->rng) : 0.0);
-    a[k] += w->vibration.out[i][k] + w->accel_bias[i][k] +
+    a[k] += vib[k] + w->accel_bias[i][k] +
             (w->accel_noise > 0.0 ? w->accel_noise * gaussian(w->rng) : 0.0);
   }
   *gyro = hmq_mkvec((float)g[0], (float)g[1], (float)g[2]);
   *accel = hmq_mkvec((float)a[0], (float)a[1], (float)a[2]);
+}
+
+/* what the module's controller reads: the vibration through the board's low-pass */
+static void sense(struct hmq_world *w, const struct body_now *b, int i, struct hmq_vec *gyro, struct hmq_vec *accel) {
+  sense_with(w, b, i, w->vibration.out[i], gyro, accel);
 }
 
 void hmq_world_sense(struct hmq_world *w, int module, double gyro[3], double accel[3]) {
@@ -241,6 +251,22 @@ static uint64_t cpu_of_call_ns(uint64_t t0, uint64_t t1) {
   return (t1 - t0) - (e1 - e0);
 }
 
+/* each module's 1 kHz stabilizer step as far as its propeller test goes (before the physics' 1 ms): the test
+ * takes the step when it runs, sampling the board's accelerometer (g, as the firmware's driver hands it over) */
+static void health_steps(struct hmq_world *w) {
+  struct body_now b;
+  bool looked = false;
+  for (int i = 0; i < w->n_modules; i++) {
+    if (!hmq_health_runs(&w->health[i])) continue;
+    if (!looked) body_now(w, &b), looked = true;
+    struct hmq_vec gyro, accel;
+    sense_with(w, &b, i, w->vibration.raw[i], &gyro, &accel);
+    const float acc_g[3] = {accel.x / (float)GRAVITY, accel.y / (float)GRAVITY, accel.z / (float)GRAVITY};
+    hmq_health_step(&w->health[i], acc_g);
+    w->testing[i] = 1; /* its motors are the test's for the rest of this control step */
+  }
+}
+
 /* one control step at w->next_step_us; returns whether a module has a packet to send */
 static bool control_step(struct hmq_world *w, struct hmq_module *const *modules) {
   w->now_us = w->next_step_us;
@@ -251,6 +277,18 @@ static bool control_step(struct hmq_world *w, struct hmq_module *const *modules)
   for (int i = 0; i < w->n_modules; i++) {
     struct hmq_vec gyro, accel;
     float forces[HMQ_ROTORS_PER_MODULE];
+    const struct hmq_health *h = &w->health[i];
+    w->testing[i] = h->state != HMQ_HEALTH_IDLE || h->start_prop_test;
+    if (w->testing[i]) { /* the propeller test has the loop: no runtime step; the log has the test's ratios */
+      w->armed[i] = 0;
+      for (int j = 0; j < HMQ_ROTORS_PER_MODULE; j++) {
+        const double *k = w->act[i].cfg_curve[j], r = (double)h->ratio[j] / 65535.0;
+        command[HMQ_ROTORS_PER_MODULE * i + j] = k[0] + r * (k[1] + r * k[2]);
+        any_thrust |= h->ratio[j] > 0;
+      }
+      any_tx |= modules[i]->tx_count > 0;
+      continue;
+    }
     sense(w, &b, i, &gyro, &accel);
     hmq_module_set_motors_allowed(modules[i], !w->motors_locked[i]); /* the platform's word, as a board's supervisor */
     uint64_t t0 = w->time_modules ? cpu_ns() : 0;
@@ -275,6 +313,7 @@ static bool control_step(struct hmq_world *w, struct hmq_module *const *modules)
   if (w->held && any_thrust) w->held = false;
   if (!w->held)
     for (int s = 0; s < PHYSICS_SUBSTEPS; s++) {
+      health_steps(w);
       physics_step(w, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS, w->now_us + (uint64_t)(s * CONTROL_US / PHYSICS_SUBSTEPS));
       hmq_vibration_sample(&w->vibration, w->n_rotors, w->thrust, w->max_thrust, CONTROL_US * 1e-6 / PHYSICS_SUBSTEPS,
                            true);

@@ -18,6 +18,7 @@
 #include <stdint.h>
 
 #include "hmq_actuator.h"
+#include "hmq_health.h"
 #include "hmq_module.h"
 #include "hmq_radio.h"
 #include "hmq_vibration.h"
@@ -85,6 +86,13 @@ struct hmq_world {
    * slower while it is set */
   uint8_t time_modules;
   uint64_t module_step_ns, module_steps, module_rx_ns, module_rx;
+  /* each module's firmware propeller test (hmq_health.h; the bridge serves its parameters and logs). While
+   * one runs it has the module's 1 kHz loop: the runtime is not stepped and the motors get the test's
+   * ratios whatever the platform's arming (motorsSetRatio()); its accelerometer sample each 1 ms is the
+   * board's, with the vibration unfiltered (the driver's 500 Hz low-pass at 1 kHz: its cutoff is at the
+   * Nyquist rate, where the design's zeros and poles meet at z = -1 and it passes every frequency) */
+  struct hmq_health health[HMQ_MAX_MODULES];
+  uint8_t testing[HMQ_MAX_MODULES]; /* this control step, module i's motors are the test's */
 };
 
 /* sizeof(struct hmq_world), for the ctypes mirror's check */
