@@ -132,8 +132,7 @@ def run_prop_test(
         missing = [p for p in PARAMS if not link.has_param(i, p)] + [v for v in LOGS if not link.has_log(i, v)]
         if missing:
             raise PropTestError(f"{who} has no {missing[0]}: its firmware has no propeller test, or one older than "
-                                "the one read here (crazyflie-firmware 2a18fc29's health.c); the bridge without --firmware "
-                                "emulates none: fly through the firmware in the loop to rehearse it")  # fmt: skip
+                                "the one read here (crazyflie-firmware 2a18fc29's health.c)")  # fmt: skip
         low, high = link.get_param(i, LOW), link.get_param(i, HIGH)
         if not low > 0.0:  # X + Y >= 0 always: a motor that does not spin would pass
             raise PropTestError(f"{who}: {LOW} = {low:g}: a motor that does not spin would pass (its X + Y is the "

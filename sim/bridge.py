@@ -157,6 +157,8 @@ class Bridge:
         for module, rotor, t_s in fail_rotors:  # (0-based module, rotor M1..M4 = 0..3, s of the log's time)
             self.world.fail_rotor(4 * module + rotor, int(t_s * 1e6))
         w.arm_with_mode = 0  # the platform is armed when its endpoint is (cflib's arming request)
+        for i, m in enumerate(spec.modules):  # the firmware's propeller test, as the board's (a Bolt's without one)
+            self.world._lib.hmq_health_init(C.byref(w.health[i]), m.params.board is None or BOARDS[m.params.board].brushless)
         for c in range(len(self.structure.max_thrust)):
             w.thrust[c] = 0.0
         links = radio_links(imp, len(spec.modules), seed)
@@ -178,6 +180,7 @@ class Bridge:
                 on_arming=(lambda armed, i=i: self._lock_motors(i, not armed)),
                 power=(lambda i=i: self.power(i)),
                 motors=(lambda i=i: self.motor_ratios(i)),
+                health=w.health[i],
             )
             for i, m in enumerate(self.modules)
         ]
@@ -236,8 +239,12 @@ class Bridge:
         return Power(self.battery_voltage(module), self.world.pm_state(module))
 
     def motor_ratios(self, module: int) -> tuple[int, int, int, int]:
-        """The 16-bit ratios module's motors got at the last step (its commands u), as motor.m1..m4 report them."""
-        return motor_ratios(self.world.last_forces()[module], bool(self.world._w.motors_locked[module]))
+        """The 16-bit ratios module's motors got at the last step (its commands u, or its propeller test's), as
+        motor.m1..m4 report them."""
+        w = self.world._w
+        if w.testing[module]:
+            return tuple(int(r) for r in w.health[module].ratio)  # type: ignore[return-value]
+        return motor_ratios(self.world.last_forces()[module], bool(w.motors_locked[module]))
 
     def _lock_motors(self, module: int, locked: bool) -> None:
         self.world._w.motors_locked[module] = int(locked)

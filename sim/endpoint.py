@@ -10,7 +10,8 @@ radio. Anything it cannot parse is dropped and counted, never raised.
 
 Besides the app's parameters and logs it serves the firmware's own groups that
 clients read (``deck``, ``pm``, ``motor``, ``stabilizer.thrust``, ``sys``,
-``supervisor.info``; see ``board.py``). Parameter writes answer as the
+``supervisor.info``; see ``board.py``) and, given the module's propeller test,
+the ``health`` group that runs it (``health.py``). Parameter writes answer as the
 firmware's ``param_logic.c`` does: the written value is echoed before the value
 is applied, so a write the module refuses (its callback puts the old value
 back) looks accepted until the parameter is read again; a write to a
@@ -29,11 +30,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from hmodquad._native import CoreError
-from hmodquad.runtime import ModuleRuntime
+from hmodquad.runtime import ModuleRuntime, RuntimeStatus
 
 from .board import BOARD_LOGS, BOARD_PARAMS, BoardLogVar, BoardParamVar, BoardState, EmulatedBoard, board_param_type
 from .board import motor_ratios as _motor_ratios
-from .module_vars import LOG_TYPES, LOGS, PARAM_READ_ONLY, PARAM_TYPES, PARAMS, STRUCT_CODES, LogVar, ParamVar, Power
+from .cworld import HealthC
+from .health import HEALTH_LOGS, HEALTH_PARAMS, HealthLogVar, HealthParamVar
+from .module_vars import LOG_TYPES, LOGS, PARAM_READ_ONLY, PARAM_TYPES, PARAMS, STRUCT_CODES, LogVar, Number, ParamVar, Power
 
 PROTOCOL_VERSION = 12  # >= 12: cflib uses the supervisor port for arming
 MAX_PAYLOAD = 30
@@ -64,7 +67,7 @@ def _toc_crc(entries: list[tuple[int, str, str]]) -> int:
 @dataclass
 class _LogBlock:
     period_ms: int = 100
-    variables: list[tuple[LogVar | BoardLogVar, str]] = field(default_factory=list)  # with the type fetched as
+    variables: list[tuple[LogVar | BoardLogVar | HealthLogVar, str]] = field(default_factory=list)  # with the type fetched as
     running: bool = False
     next_ms: float = 0.0
 
@@ -94,9 +97,11 @@ class CrazyflieEndpoint:
         on_arming: Callable[[bool], None] | None = None,
         power: Callable[[], Power] | None = None,
         motors: Callable[[], Sequence[int]] | None = None,
+        health: HealthC | None = None,
     ) -> None:
         """power: the battery's readings for pm.vbat and pm.state (default: a full 1S cell); motors: the four
-        16-bit motor ratios now (default: the module's commands, 0 while the platform is not armed)."""
+        16-bit motor ratios now (default: the module's commands, 0 while the platform is not armed); health: the
+        module's propeller test in the world (its group served; default none: the group is absent)."""
         self.runtime = runtime
         self.to_module = to_module
         self.requires_arming = requires_arming
@@ -106,8 +111,11 @@ class CrazyflieEndpoint:
         self._motors = motors
         self.counters = EndpointCounters()
         self._blocks: dict[int, _LogBlock] = {}
-        self._logs: tuple[LogVar | BoardLogVar, ...] = (*LOGS, *BOARD_LOGS)
-        self._params: tuple[ParamVar | BoardParamVar, ...] = (*PARAMS, *BOARD_PARAMS)
+        self._health = health
+        self._logs: tuple[LogVar | BoardLogVar | HealthLogVar, ...] = (*LOGS, *BOARD_LOGS,
+                                                                       *(HEALTH_LOGS if health is not None else ()))
+        self._params: tuple[ParamVar | BoardParamVar | HealthParamVar, ...] = (
+            *PARAMS, *BOARD_PARAMS, *(HEALTH_PARAMS if health is not None else ()))
         self._log_toc = [(LOG_TYPES[v.ctype], v.group, v.name) for v in self._logs]
         self._param_toc = [(_param_type(p), p.group, p.name) for p in self._params]
         self._log_crc, self._param_crc = _toc_crc(self._log_toc), _toc_crc(self._param_toc)
@@ -186,6 +194,14 @@ class CrazyflieEndpoint:
         if self._on_arming is not None:
             self._on_arming(self.platform_armed)
 
+    def _read_param(self, p: ParamVar | BoardParamVar | HealthParamVar) -> Number:
+        if isinstance(p, BoardParamVar):
+            return p.value
+        if isinstance(p, HealthParamVar):
+            assert self._health is not None
+            return p.read(self._health)
+        return p.read(self.runtime)
+
     # ---- TOCs ----
 
     @staticmethod
@@ -247,7 +263,7 @@ class CrazyflieEndpoint:
                 return ENOENT
             block = existing
         fetch_names = {code: name for name, code in LOG_TYPES.items()}
-        added: list[tuple[LogVar | BoardLogVar, str]] = []
+        added: list[tuple[LogVar | BoardLogVar | HealthLogVar, str]] = []
         for k in range(0, len(items), 3):
             type_byte, ident = items[k], struct.unpack("<H", items[k + 1 : k + 3])[0]
             if ident >= len(self._logs) or (type_byte & 0x0F) not in fetch_names:
@@ -277,14 +293,19 @@ class CrazyflieEndpoint:
         out = []
         for block_id, block in due:
             block.next_ms = max(block.next_ms + block.period_ms, now_ms - block.period_ms)
-            body = b"".join(
-                _pack(fetch, var.read(board) if isinstance(var, BoardLogVar) else var.read(status))
-                for var, fetch in block.variables
-            )
+            body = b"".join(_pack(fetch, self._read_log(var, board, status)) for var, fetch in block.variables)
             ts = timestamp_ms & 0xFFFFFF
             out.append(packet(LOGGING, 2, bytes([block_id, ts & 0xFF, ts >> 8 & 0xFF, ts >> 16]) + body))
         self.counters.log_packets += len(out)
         return out
+
+    def _read_log(self, var: LogVar | BoardLogVar | HealthLogVar, board: BoardState, status: RuntimeStatus) -> Number:
+        if isinstance(var, BoardLogVar):
+            return var.read(board)
+        if isinstance(var, HealthLogVar):
+            assert self._health is not None  # served only with it
+            return var.read(self._health)
+        return var.read(status)
 
     # ---- params ----
 
@@ -298,14 +319,17 @@ class CrazyflieEndpoint:
             return [packet(PARAM, channel, data[0:2] + bytes([ENOENT if channel == 1 else PARAM_NOT_FOUND]))]
         p = self._params[ident]
         if channel == 1:  # read: id, status, value
-            value = p.value if isinstance(p, BoardParamVar) else p.read(self.runtime)
-            return [packet(PARAM, 1, data[0:2] + b"\x00" + _pack(p.ctype, value))]
+            return [packet(PARAM, 1, data[0:2] + b"\x00" + _pack(p.ctype, self._read_param(p)))]
         # write: id, value. A read-only parameter gets no answer; otherwise the packet is echoed as it came
         # (the value written), then the value is applied: a refusal puts the old value back, unseen
         if isinstance(p, BoardParamVar) or p.write is None:
             return []
         code = "<" + STRUCT_CODES[p.ctype]
         (value,) = struct.unpack(code, data[2 : 2 + struct.calcsize(code)])
+        if isinstance(p, HealthParamVar):  # the firmware's own variable: stored as written, read at its next step
+            assert self._health is not None
+            p.write(self._health, value)
+            return [packet(PARAM, 2, bytes(data))]
         try:
             p.write(self.runtime, value)
         except (CoreError, ValueError):
@@ -313,10 +337,12 @@ class CrazyflieEndpoint:
         return [packet(PARAM, 2, bytes(data))]
 
 
-def _param_type(p: ParamVar | BoardParamVar) -> int:
+def _param_type(p: ParamVar | BoardParamVar | HealthParamVar) -> int:
     """The TOC's type byte: the C type, and the read-only and core flags."""
     if isinstance(p, BoardParamVar):
         return board_param_type(p)
+    if isinstance(p, HealthParamVar):
+        return PARAM_TYPES[p.ctype] | p.flags
     return PARAM_TYPES[p.ctype] | (PARAM_READ_ONLY if p.write is None else 0)
 
 

@@ -5,7 +5,8 @@ The stand-in keeps health.c's interface (firmware 2a18fc29): startPropTest start
 only where an upper threshold is. The real firmware runs the same procedure in tests/test_sitl.py (a motor
 dead on the floor found through stock cflib; skipped without CRAZYFLIE_BASE). Here: what the real firmware
 in the loop cannot easily show (thresholds, a disagreement, a test that never ends, restoring the ratio on
-every path, one module at a time) and the command line against the Python bridge, which has no test."""
+every path, one module at a time). The Python bridge's emulation of it (sim/csrc/hmq_health.h) is
+tested through stock cflib in tests/test_bridge_prop_test.py."""
 
 from __future__ import annotations
 
@@ -202,32 +203,6 @@ def test_a_test_counter_that_wraps_still_counts_as_a_new_test() -> None:
     fw = Firmware([Board(count=0xFFFF, motor_pass=FINISHED_BIT)])  # a finished test before: bit 7 already set
     (r,) = run(fw)
     assert fw.boards[0].count == 0 and r.failed == [] and fw.now >= 12.1  # it waited for this test, not the last
-
-
-def test_prop_test_against_the_bridge_says_it_has_no_test(tmp_path) -> None:
-    """The Python bridge emulates no health group: one line naming the way to rehearse it, exit 2."""
-    import threading
-
-    from hmodquad.presets import preset_structure
-    from hmodquad.sim.bridge import Bridge
-    from hmodquad.sim.bridge_session import free_port_base
-
-    b = Bridge(preset_structure("helix4"), port=free_port_base(2))
-    stop = threading.Event()
-    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
-    thread.start()
-    try:
-        proc = subprocess.run([sys.executable, "-m", "hmodquad.cli", "prop-test", "helix4", "--uris", b.uris[0], "--ratio",
-                               "30000", "--cache", str(tmp_path)], capture_output=True, text=True, timeout=60)  # fmt: skip
-    finally:
-        stop.set()
-        thread.join(5)
-        b.close()
-    assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.splitlines()[-1] == ("hmodquad: error: propeller test: module 1 (m1) has no health.propTestPWMRatio: "
-                                            "its firmware has no propeller test, or one older than the one read here "
-                                            "(crazyflie-firmware 2a18fc29's health.c); the bridge without --firmware "
-                                            "emulates none: fly through the firmware in the loop to rehearse it"), proc.stderr  # fmt: skip
 
 
 @pytest.mark.parametrize("extra, message", [
