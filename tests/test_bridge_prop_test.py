@@ -369,3 +369,33 @@ def test_a_ratio_of_0_on_a_bolt_spins_nothing_and_the_runtime_waits_out_the_test
         assert during == 0 and 440 <= after <= 460, (during, after)  # the test ends at 12.1 s: 0.9 s at 500 Hz
     finally:
         b.close()
+
+
+@pytest.mark.parametrize("structure, ratio, spinning", [
+    ("helix4", 30000, (21.2, 21.7)),  # the model: 100 x a^2 / 2 x (1 + cos^2 10 deg), a = 10 x 30000 / 65535 / 9.81 g
+    ("rect5", 30000, (18.8, 19.3)),
+    (RECT5_BOLT, 30000, (6.5, 6.9)),  # the Bolt's quadratic curve: less thrust at 30000
+    (PAIR_CF2, 0, (60.0, 72.0)),  # full power for 49 ms, sampled from the start of the period
+])  # fmt: skip
+def test_the_figures_come_from_the_vibration_model_and_the_noise(structure: str, ratio: int, spinning: tuple) -> None:
+    """Over seeds 0-19, module 1's M3 dead from the start: the spinning motors' X + Y is the vibration model's,
+    the dead one's the accelerometer noise's, 2 x 99 x (0.05 / 9.81)^2 = 0.0051 expected (docs/flying.md's
+    table is this test's output, -s)."""
+    spin, dead = [], []
+    for seed in range(20):
+        spec, _ = resolve_structure(structure)
+        b = Bridge(spec, port=free_port_base(2 * len(spec.modules)), seed=seed, fail_rotors=[(0, 2, 0.0)])
+        try:
+            h = b.world._w.health[0]
+            h.prop_test_pwm_ratio, h.start_prop_test = ratio, 1
+            _run(b, 13.0)
+            assert h.motor_pass == 0x80
+            v = [float(h.var_x[m] + h.var_y[m]) for m in range(4)]
+            spin += [v[0], v[1], v[3]]
+            dead.append(v[2])
+        finally:
+            b.close()
+    print(f"{Path(structure).stem} ratio {ratio}, seeds 0-19: spinning X+Y {min(spin):.4g}-{max(spin):.4g} (mean "
+          f"{sum(spin) / len(spin):.4g}), dead {min(dead):.2g}-{max(dead):.2g} (mean {sum(dead) / len(dead):.2g})")
+    assert spinning[0] < min(spin) and max(spin) < spinning[1], spin
+    assert 0.003 < min(dead) and max(dead) < 0.0075 and abs(sum(dead) / len(dead) - 0.0051) < 0.0005, dead
