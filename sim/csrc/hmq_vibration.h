@@ -16,6 +16,8 @@
  * signal is not modelled (docs/simulator.md). The firmware in the loop takes
  * it unfiltered: there the firmware's own driver filters (sitl_sensors.c, at
  * 30 Hz in flight and 500 Hz in its propeller test, as sensors_bmi088_bmp3xx.c).
+ * raw[] keeps it unfiltered for the bridge's own emulation of that test
+ * (hmq_health.h), whose 500 Hz at 1 kHz passes every frequency.
  */
 #ifndef HMQ_VIBRATION_H
 #define HMQ_VIBRATION_H
