@@ -257,6 +257,8 @@ static void health_steps(struct hmq_world *w) {
   struct body_now b;
   bool looked = false;
   for (int i = 0; i < w->n_modules; i++) {
+    const struct hmq_health *idle = &w->health[i];
+    if (idle->state == HMQ_HEALTH_IDLE && !idle->start_prop_test) continue; /* the common case, without a call */
     if (!hmq_health_runs(&w->health[i])) continue;
     if (!looked) body_now(w, &b), looked = true;
     struct hmq_vec gyro, accel;
