@@ -16,6 +16,8 @@
  * signal is not modelled (docs/simulator.md). The firmware in the loop takes
  * it unfiltered: there the firmware's own driver filters (sitl_sensors.c, at
  * 30 Hz in flight and 500 Hz in its propeller test, as sensors_bmi088_bmp3xx.c).
+ * raw[] keeps it unfiltered for the bridge's own emulation of that test
+ * (hmq_health.h), whose 500 Hz at 1 kHz passes every frequency.
  */
 #ifndef HMQ_VIBRATION_H
 #define HMQ_VIBRATION_H
@@ -40,6 +42,7 @@ struct hmq_vibration {
   struct hmq_lpf2 lpf;                 /* the board's low-pass at the sample rate */
   double delay[HMQ_MAX_MODULES][3][2]; /* the filter's state, per module and axis */
   double out[HMQ_MAX_MODULES][3];      /* m/s^2, module frame: the filtered vibration the controller reads */
+  double raw[HMQ_MAX_MODULES][3];      /* m/s^2, module frame: as the accelerometer feels it, unfiltered */
 };
 
 /* the Butterworth low-pass at cutoff_hz for samples at sample_hz (bilinear, prewarped: the firmware's design) */
