@@ -104,6 +104,30 @@ def test_a_lost_packet_is_retransmitted_arc_times_then_sent_again_by_cflib() -> 
     assert s.busy_us == 1000 + 830 + 3 * (130 + 4 * 604.5) + 2 * 1660 + 830 == 13624
 
 
+def test_a_link_that_stopped_answering_holds_the_radio_one_send_at_a_time() -> None:
+    """cflib's resends are separate requests on the shared radio's queue (radiodriver.py: the link's thread
+    sends, gets the failure back, then sends the same packet again), and the broadcaster takes the radio between
+    any two of them (radio_broadcast.LockedRadio): module 0 dead for good, its null packet failing every send,
+    neither the broadcasts nor module 1's packet wait for more than one failed send."""
+    m = quiet(RadioParams(), n=2)
+    m.c.link[0].loss = 1.0
+    m.c.poll_due_us[0] = 0  # cflib polls module 0 at 0: every attempt is lost
+    m.send(1, POSE, 2000)
+    for k in range(60):  # the poses, at 120 Hz for half a second
+        m.broadcast(0, POSE, 1000 + k * 8333)
+        m.run_until(1000 + k * 8333)
+    m.run_until(600_000)
+    s = m.stats()
+    failed_send = 2000 + 830 + 130 + 4 * (40.5 + 500) + 830  # after a broadcast: address and acks back, 5952 us
+    assert s.broadcasts == 60 and s.cast_wait_max_us <= failed_send
+    # the first send: one setup (the address), bulk, settle, four attempts, bulk back: free at 4952; the pose
+    # goes first (2 setups), then module 1's packet (2 setups), ready before module 0's second send
+    down1 = [t for t, i, d in m.down() if i == 1]
+    assert down1[0] == 4952 + 2000 + 830 + 130 + 104.5 + 0.5  # the first pose heard, 8017
+    assert 11088 in down1  # module 1's packet: 8023 + 2 setups + 830 + 130 + 104.5
+    assert s.wait_max_us == 8023 - 2000  # it waited for one failed send and one pose
+
+
 def test_retries_follow_the_geometric_law_and_each_packet_arrives_once() -> None:
     """Packet and ack each lost with p: the first attempt heard is geometric in (1 - p); the number of attempts
     until an ack is geometric in (1 - p)^2. 5-sigma bounds from the binomial and geometric variances."""
