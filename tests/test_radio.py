@@ -96,11 +96,15 @@ def test_a_unicast_on_an_idle_radio_arrives_after_its_airtime_and_the_next_waits
 def test_a_lost_packet_is_retransmitted_arc_times_then_sent_again_by_cflib() -> None:
     m = quiet(RadioParams(), n=1, loss=1.0, resends=2)
     m.send(0, POSE, 0)
-    m.run_until(0)
+    starts = []
+    while len(starts) < 3:  # cflib's three sends, each a transaction of its own (then it polls the link)
+        starts.append(m.next_start_us())
+        m.run_until(starts[-1])
     s = m.stats()
     assert (s.attempts, s.retransmits, s.resends, s.failed) == (12, 9, 2, 1)
     assert m.down() == [] and m.c.lost == 1
-    # setup + bulk, then 3 sends of [settle + 4 (packet + ARD)], bulk in and out between them, bulk in at the end
+    # each send: bulk, settle + 4 (packet + ARD), bulk back with the failure; the first after the address's setup
+    assert starts == [0, 1000 + 830 + 2548 + 830, 5208 + 830 + 2548 + 830]
     assert s.busy_us == 1000 + 830 + 3 * (130 + 4 * 604.5) + 2 * 1660 + 830 == 13624
 
 

@@ -239,6 +239,11 @@ static struct next next_of(const struct hmq_radio *r, uint32_t k) {
       t = r->ping_due_us[i];
     }
     uint32_t order = kind == DATA ? q->p[q->head].order : UINT32_MAX;
+    if (r->resend_kind[i] != NONE) { /* cflib sends the unacknowledged packet again, in its turn */
+      kind = (enum kind)r->resend_kind[i];
+      t = r->resend_due_us[i];
+      order = UINT32_MAX;
+    }
     if (t < ready || (t == ready && order < first)) {
       ready = t;
       first = order;
@@ -313,12 +318,15 @@ static void broadcast_now(struct hmq_radio *r, uint32_t k, uint64_t t0) {
   ring_pop(&c->casts);
 }
 
-/* a unicast to module m from t0: a host packet (DATA), cflib's ping, or its null packet (POLL) */
+/* one of cflib's sends to module m from t0: a host packet (DATA), cflib's ping, or its null packet (POLL); ARC
+ * retransmissions in the dongle. Unacknowledged, cflib sends the same packet again (up to `resends` times), each
+ * send a transaction of its own that takes its turn when the failure is back (radiodriver.py's link thread puts
+ * it on the shared radio's queue after the status of the last): other links and broadcasts go in between. */
 static void unicast_now(struct hmq_radio *r, int m, enum kind kind, uint64_t t0) {
   const struct hmq_radio_link *l = &r->link[m];
   struct hmq_radio_channel *c = &r->channel[l->radio];
   const struct hmq_radio_params *p = &r->params[l->radio];
-  bool poll = kind == POLL, data = kind == DATA;
+  bool poll = kind == POLL, data = kind == DATA, again = r->resend_kind[m] != NONE;
   struct hmq_radio_packet *pkt = data ? ring_head(&r->host_q[m]) : NULL;
   struct hmq_radio_packet *up = ring_head(&r->ack_q[m]);
   unsigned setups = (c->addressed != m ? 1u : 0u) + (c->ack_off ? 1u : 0u);
@@ -327,45 +335,44 @@ static void unicast_now(struct hmq_radio *r, int m, enum kind kind, uint64_t t0)
   double t = (double)t0 + setups * (double)p->usb_setup_us + p->usb_bulk_us; /* the packet is in the dongle */
   double air = 0.0, heard_at = -1.0, end = 0.0;
   bool acked = false;
-  for (uint32_t send = 0; send <= p->resends && !acked; send++) {
-    if (send > 0) {
-      t += 2.0 * p->usb_bulk_us; /* the failure reported to the host, the packet sent again */
-      c->stats.resends++;
-    }
-    for (uint32_t a = 0; a <= p->arc; a++) {
-      double on_air = t + p->settle_us + a * (toa + p->ard_us);
-      c->stats.attempts++;
-      if (a > 0) c->stats.retransmits++;
-      air += toa;
-      if (lost(r, l->loss)) continue;
-      if (heard_at < 0.0) heard_at = on_air + toa; /* Safelink: later copies are dropped */
-      air += toa_ack;
-      if (lost(r, l->loss)) continue;
-      acked = true;
-      end = on_air + toa + p->settle_us + toa_ack + p->irq_us + p->usb_bulk_us;
-      break;
-    }
-    if (!acked) t += p->settle_us + (p->arc + 1.0) * (toa + p->ard_us);
+  if (again) c->stats.resends++;
+  for (uint32_t a = 0; a <= p->arc; a++) {
+    double on_air = t + p->settle_us + a * (toa + p->ard_us);
+    c->stats.attempts++;
+    if (a > 0) c->stats.retransmits++;
+    air += toa;
+    if (lost(r, l->loss)) continue;
+    if (!r->heard[m] && heard_at < 0.0) heard_at = on_air + toa; /* Safelink: later copies are dropped */
+    air += toa_ack;
+    if (lost(r, l->loss)) continue;
+    acked = true;
+    end = on_air + toa + p->settle_us + toa_ack + p->irq_us + p->usb_bulk_us;
+    break;
   }
-  if (!acked) end = t + p->usb_bulk_us;
+  if (!acked) end = t + p->settle_us + (p->arc + 1.0) * (toa + p->ard_us) + p->usb_bulk_us; /* the failure is back */
+  if (heard_at >= 0.0) r->heard[m] = 1;
+  bool done = acked || r->sends[m] >= p->resends; /* acknowledged, or cflib gives it up */
   if (kind == PING) {
-    c->stats.pings++;
-    r->ping_due_us[m] = t0 + p->ping_period_us;
+    if (!again) {
+      c->stats.pings++;
+      r->ping_due_us[m] = t0 + p->ping_period_us;
+    }
     if (heard_at >= 0.0) { /* the firmware echoes it: it waits for an ack like any packet of the module's */
       static const uint8_t echo[PING_LEN] = {0};
       if (ring_push(r, &r->ack_q[m], m, echo, PING_LEN, at_us(heard_at))) ring_tail(&r->ack_q[m])->link = 1;
     }
   } else if (data) {
-    r->sent++;
+    if (!again) note_wait(&c->stats.wait_sum_us, &c->stats.wait_max_us, t0, pkt->at_us);
     if (heard_at >= 0.0)
       pool_put(r, r->down, &r->n_down, m, pkt->data, pkt->len, at_us(heard_at) + l->latency_us + jitter(r, l->jitter_us));
-    else
-      r->lost++;
-    if (!acked) c->stats.failed++;
-    note_wait(&c->stats.wait_sum_us, &c->stats.wait_max_us, t0, pkt->at_us);
-    c->stats.unicasts++;
-    ring_pop(&r->host_q[m]);
-  } else {
+    if (done) {
+      r->sent++;
+      if (!r->heard[m]) r->lost++;
+      if (!acked) c->stats.failed++;
+      c->stats.unicasts++;
+      ring_pop(&r->host_q[m]);
+    }
+  } else if (!again) {
     c->stats.polls++;
   }
   if (acked && up) { /* the ack carried the module's packet to the host */
@@ -385,6 +392,15 @@ static void unicast_now(struct hmq_radio *r, int m, enum kind kind, uint64_t t0)
   c->ack_off = 0;
   finish(c, t0, end, setups, air);
   if (!data) c->stats.link_us += c->free_us - t0;
+  if (done) {
+    r->resend_kind[m] = NONE;
+    r->sends[m] = 0;
+    r->heard[m] = 0;
+  } else { /* sent again when the failure is back, in its turn */
+    r->resend_kind[m] = (uint8_t)kind;
+    r->resend_due_us[m] = c->free_us;
+    r->sends[m]++;
+  }
   r->poll_due_us[m] = c->free_us + (acked && r->empty_polls[m] > p->poll_burst ? p->poll_idle_us : 0);
 }
 

@@ -10,8 +10,12 @@
  *     acknowledgement (RX settling, the ack on air with its payload, the IRQ),
  *     the bulk transfer back. A lost packet or ack is retransmitted ARD later,
  *     up to ARC times; then cflib sends it again (up to `resends` times) before
- *     it gives up. The module gets a packet once (Safelink), at the first
- *     attempt it hears.
+ *     it gives up. Each of cflib's sends is a transaction of its own: the link's
+ *     thread puts it on the shared radio's queue when the failure is back, so
+ *     packets and polls of other links that became ready before it, and
+ *     broadcasts, go between two sends (a link whose module stopped answering
+ *     holds the radio for one send at a time, not for all of them). The module
+ *     gets a packet once (Safelink), at the first attempt it hears.
  *   - A module -> host packet waits in the module's radio queue and rides on
  *     the payload of the next acknowledgement the module sends; cflib polls
  *     every link with null packets to collect them (back to back for
@@ -108,7 +112,7 @@ struct hmq_radio_stats {
   uint32_t pings;            /* cflib's pings, and their echoes carried back */
   uint32_t attempts;         /* packets on air (first tries, retransmissions and resends) */
   uint32_t retransmits;      /* automatic retransmissions */
-  uint32_t resends;          /* cflib's sends again after ARC retransmissions failed */
+  uint32_t resends;          /* cflib's sends again after ARC retransmissions failed (a transaction each) */
   uint32_t failed;           /* unicasts given up after every resend */
   uint32_t setups;           /* USB vendor setups */
   uint32_t uplinks;          /* module packets carried on acks */
@@ -138,6 +142,11 @@ struct hmq_radio {
   uint64_t poll_due_us[HMQ_MAX_MODULES];         /* when cflib polls the link next */
   uint64_t ping_due_us[HMQ_MAX_MODULES];         /* when cflib pings it next */
   uint32_t empty_polls[HMQ_MAX_MODULES];         /* acks without data since the last with */
+  /* cflib sending an unacknowledged packet again: the same packet (data, ping or null), a transaction each */
+  uint64_t resend_due_us[HMQ_MAX_MODULES];       /* when the failure is back and the link sends it again */
+  uint32_t sends[HMQ_MAX_MODULES];               /* sends of that packet so far, unacknowledged */
+  uint8_t resend_kind[HMQ_MAX_MODULES];          /* what is sent again (0: nothing) */
+  uint8_t heard[HMQ_MAX_MODULES];                /* the module heard it (Safelink: later copies are dropped) */
   /* past the channel: unordered pools, each packet with its arrival time */
   struct hmq_radio_packet down[HMQ_RADIO_QUEUE], up[HMQ_RADIO_QUEUE];
   uint32_t n_down, n_up;
