@@ -1,0 +1,81 @@
+"""A module that stops answering over real cflib (tests/fake_crazyradio.py's dongle, cflib 0.1.34's own driver and
+threads on top): the host's thread must not wait for its link (docs/radio.md, A link that stops answering).
+
+cflib's radio link keeps one packet for its module (``RadioDriver.out_queue = Queue(1)``), taken only after an
+acknowledged send, and ``RadioDriver.send_packet`` waits up to 2 s for room: the commander's thread sending
+to a module that stopped answering blocked until cflib called the link lost (100 failed sends, here over 1 s),
+and no other module got a pose meanwhile.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from fake_crazyradio import FakeCrazyflie, FakeCrazyradio
+from hmodquad import protocol as P
+
+DEAD_SEND_S = 0.01  # what the fake dongle takes for a send nobody acknowledges (ARC + 1 attempts and more)
+
+
+class SlowDeadRadio(FakeCrazyradio):
+    """A send to a Crazyflie that is gone takes DEAD_SEND_S before the dongle reports it unacknowledged."""
+
+    def write(self, endpoint: int, data: object, timeout: int = 0) -> int:
+        n = super().write(endpoint, data, timeout)
+        out = self.log[-1]
+        if out.ack and not any(cf.address == out.address and cf.channel == out.channel for cf in self.crazyflies):
+            time.sleep(DEAD_SEND_S)
+        return n
+
+
+@pytest.fixture
+def dongle(monkeypatch: pytest.MonkeyPatch) -> Iterator[SlowDeadRadio]:
+    import cflib.drivers.crazyradio as crazyradio
+    from cflib.crtp.radiodriver import RadioManager
+
+    d = SlowDeadRadio(serial_number="FAKE0")
+    monkeypatch.setattr(crazyradio, "_find_devices", lambda serial=None: [d])
+    RadioManager._radios = []
+    yield d
+    RadioManager._radios = []
+
+
+def test_sending_to_a_module_that_stopped_answering_does_not_hold_the_host(dongle: SlowDeadRadio, tmp_path: Path) -> None:
+    from hmodquad import cflib_transport
+    from hmodquad.cflib_transport import CflibTransport
+
+    STALL_S = getattr(cflib_transport, "STALL_S", 0.02)
+
+    cfs = [FakeCrazyflie(80, (0xE7,) * 4 + (k,)) for k in (1, 2)]
+    dongle.crazyflies += cfs
+    transport = CflibTransport(["radio://0/80/2M/E7E7E7E701", "radio://0/80/2M/E7E7E7E702"], cache_dir=tmp_path,
+                               broadcast=False)  # fmt: skip
+    try:
+        status = P.StatusRequest().encode()
+        dongle.crazyflies.remove(cfs[0])  # module 1 stops answering: every send to it fails from now on
+        took = []
+        for _ in range(5):  # the first fills its link's queue; the others find it full
+            t = time.monotonic()
+            transport.send(0, status)
+            took.append(time.monotonic() - t)
+            transport.send(1, status)  # module 2 still gets its packets
+        assert max(took) < STALL_S + 0.15, took  # before: until cflib lost the link, over 100 * DEAD_SEND_S
+        assert transport.dropped[0] >= 3 and transport.dropped[1] == 0
+        assert 0 not in transport.lost_links()  # cflib still resending (a live link would answer)
+        heard = len(cfs[0].unicast_app)
+        dongle.crazyflies.insert(0, cfs[0])  # it answers again: its link takes the queued packet
+        deadline = time.monotonic() + 2.0
+        while len(cfs[0].unicast_app) == heard and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert len(cfs[0].unicast_app) == heard + 1
+        transport.send(0, status)  # no longer stalled: sent
+        deadline = time.monotonic() + 2.0
+        while len(cfs[0].unicast_app) == heard + 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert len(cfs[0].unicast_app) == heard + 2 and len(cfs[1].unicast_app) >= 5
+    finally:
+        transport.close()
