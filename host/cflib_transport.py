@@ -13,6 +13,14 @@ Platform arming (the Bolt's ``CONFIG_MOTORS_REQUIRE_ARMING``) goes through
 ``cf.supervisor.send_arming_request``; :meth:`close` disarms every module
 before closing its link, whatever happened before.
 
+A module that stops answering (a board browned out, out of range) must not hold the host: cflib's radio link
+has a one-packet queue that its thread empties only after an acknowledged send (``radiodriver.py``: the
+``Queue(1)``, ``_RadioDriverThread.run``), and ``RadioDriver.send_packet`` waits up to 2 s for room in it, the
+caller's thread blocked (the commander's, which streams every module's poses). So :meth:`send` waits at most
+:data:`STALL_S` for a module's queue to free; then the packet is dropped (:attr:`dropped`) and so is every packet
+to that module until its link takes the one queued (its module answered again). cflib itself calls the link
+lost after 100 sends in a row unanswered.
+
 Parameters are written with :meth:`set_param`, which reads the value back: the
 firmware echoes a write with the value written before the parameter's callback
 runs, so a callback that refuses the value and puts the old one back
@@ -36,6 +44,7 @@ from .radio_broadcast import (BroadcastError, Broadcaster, RadioBroadcaster, Udp
 from .transport import Channel
 
 DEFAULT_CACHE = Path.home() / ".cache" / "hmodquad" / "cflib-toc"
+STALL_S = 0.02  # the longest send() waits for a radio link to take its last packet (a live one: its next turn)
 
 
 class ConnectError(RuntimeError):
@@ -104,6 +113,8 @@ class CflibTransport:
         self._lost: dict[int, str] = {}
         self._platform_armed = [False] * len(self.uris)
         self._closed = False
+        self.dropped = [0] * len(self.uris)  # packets not sent: the module's link had not taken the last one
+        self._stalled: set[int] = set()  # modules whose link did not take its last packet within STALL_S
         for i, cf in enumerate(self.cfs):
             cf.appchannel.packet_received.add_callback(lambda data, i=i: self._rx.put((i, bytes(data))))
             cf.connection_lost.add_callback(lambda uri, msg, i=i: self._lost.__setitem__(i, str(msg)))
@@ -218,7 +229,30 @@ class CflibTransport:
     def send(self, module: int, packet: bytes) -> None:
         if not 0 <= module < self.n_modules:
             raise IndexError(f"module {module} outside 0..{self.n_modules - 1}")
+        if not self._room(module):
+            self.dropped[module] += 1
+            return
         self.cfs[module].appchannel.send_packet(packet)
+
+    def _room(self, module: int) -> bool:
+        """The module's link can take a packet without blocking the caller (see the module's docstring): its
+        radio link's one-packet queue is empty, or empties within STALL_S; at once False while it is stalled."""
+        from cflib.crtp.radiodriver import RadioDriver
+
+        link = self.cfs[module].link
+        q = getattr(link, "out_queue", None) if isinstance(link, RadioDriver) else None
+        if q is None or not q.full():
+            self._stalled.discard(module)
+            return True
+        if module in self._stalled:
+            return False
+        deadline = time.monotonic() + STALL_S
+        while q.full():
+            if time.monotonic() >= deadline:
+                self._stalled.add(module)
+                return False
+            time.sleep(0.0005)
+        return True
 
     def broadcast(self, packet: bytes) -> None:
         """To every module: one broadcast per channel that has one, unicast on the others."""
@@ -382,7 +416,7 @@ class CflibTransport:
     def platform_arm(self, armed: bool = True) -> None:
         """The firmware's own arming (the Bolt needs it before its motors spin)."""
         for i, cf in enumerate(self.cfs):
-            if cf.link is not None:
+            if cf.link is not None and self._room(i):
                 cf.supervisor.send_arming_request(armed)
                 self._platform_armed[i] = armed
 
@@ -393,7 +427,7 @@ class CflibTransport:
         self._closed = True
         for i, cf in enumerate(self.cfs):
             try:
-                if cf.link is not None:
+                if cf.link is not None and self._room(i):  # a module that stopped answering does not delay the others'
                     cf.supervisor.send_arming_request(False)
                     self._platform_armed[i] = False
             except Exception:  # a dead link: nothing more to send on it
