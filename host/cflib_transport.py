@@ -16,9 +16,10 @@ before closing its link, whatever happened before.
 A module that stops answering (a board browned out, out of range) must not hold the host: cflib's radio link
 has a one-packet queue that its thread empties only after an acknowledged send (``radiodriver.py``: the
 ``Queue(1)``, ``_RadioDriverThread.run``), and ``RadioDriver.send_packet`` waits up to 2 s for room in it, the
-caller's thread blocked (the commander's, which streams every module's poses). So :meth:`send` waits at most
-:data:`STALL_S` for a module's queue to free; then the packet is dropped (:attr:`dropped`) and so is every packet
-to that module until its link takes the one queued (its module answered again). cflib itself calls the link
+caller's thread blocked (the commander's, which streams every module's poses). So :meth:`send` puts an
+app-channel packet into that queue itself, without blocking, for at most :data:`STALL_S`; then the packet is
+dropped (:attr:`dropped`) and so is every packet to that module until its link takes one (its module answered
+again). cflib itself calls the link
 lost after 100 sends in a row unanswered.
 
 Parameters are written with :meth:`set_param`, which reads the value back: the
@@ -114,7 +115,7 @@ class CflibTransport:
         self._platform_armed = [False] * len(self.uris)
         self._closed = False
         self.dropped = [0] * len(self.uris)  # packets not sent: the module's link had not taken the last one
-        self._stalled: set[int] = set()  # modules whose link did not take its last packet within STALL_S
+        self._stalled: dict[int, int] = {}  # module -> its link's queue's put count when it stalled (below)
         for i, cf in enumerate(self.cfs):
             cf.appchannel.packet_received.add_callback(lambda data, i=i: self._rx.put((i, bytes(data))))
             cf.connection_lost.add_callback(lambda uri, msg, i=i: self._lost.__setitem__(i, str(msg)))
@@ -229,29 +230,66 @@ class CflibTransport:
     def send(self, module: int, packet: bytes) -> None:
         if not 0 <= module < self.n_modules:
             raise IndexError(f"module {module} outside 0..{self.n_modules - 1}")
-        if not self._room(module):
+        q = self._radio_queue(module)
+        if q is None:
+            self.cfs[module].appchannel.send_packet(packet)
+        elif not self._put(module, q, packet):
             self.dropped[module] += 1
-            return
-        self.cfs[module].appchannel.send_packet(packet)
 
-    def _room(self, module: int) -> bool:
-        """The module's link can take a packet without blocking the caller (see the module's docstring): its
-        radio link's one-packet queue is empty, or empties within STALL_S; at once False while it is stalled."""
+    def _radio_queue(self, module: int) -> queue.Queue[object] | None:
+        """cflib's one-packet queue of the module's radio link (RadioDriver.out_queue); None for other links."""
         from cflib.crtp.radiodriver import RadioDriver
 
         link = self.cfs[module].link
         q = getattr(link, "out_queue", None) if isinstance(link, RadioDriver) else None
-        if q is None or not q.full():
-            self._stalled.discard(module)
+        return q if isinstance(q, queue.Queue) else None
+
+    def _put(self, module: int, q: queue.Queue[object], data: bytes) -> bool:
+        """The app-channel packet into the link's queue as Crazyflie.send_packet would (appchannel.send_packet's
+        packet; packet_sent called), without ever blocking past STALL_S: put_nowait, retried, where cflib's
+        RadioDriver.send_packet waits up to 2 s. Returns False (dropped) when the queue stayed full, and at once
+        while the module is stalled (_stalled)."""
+        import cflib.crazyflie.platformservice as platformservice
+        from cflib.crtp.crtpstack import CRTPPacket, CRTPPort
+
+        if self._stalled.get(module) == q.unfinished_tasks:
+            return False
+        pk = CRTPPacket()
+        pk.port, pk.channel, pk.data = CRTPPort.PLATFORM, platformservice.APP_CHANNEL, data
+        deadline = time.monotonic() + STALL_S
+        while True:
+            try:
+                q.put_nowait(pk)
+            except queue.Full:
+                if time.monotonic() >= deadline:
+                    self._stalled[module] = q.unfinished_tasks
+                    return False
+                time.sleep(0.0005)
+                continue
+            self._stalled.pop(module, None)
+            self.cfs[module].packet_sent.call(pk)
             return True
-        if module in self._stalled:
+
+    def _room(self, module: int) -> bool:
+        """For cflib's own requests (arming): the module's radio link's queue is empty, or empties within
+        STALL_S; at once False while the module is stalled, that is until its link takes a packet. The queue
+        counts every put that found room (queue.Queue's unfinished_tasks: cflib never calls task_done), and
+        room is made only by the link taking one: a count that moved means the module answered, even if
+        another sender (cflib's ping) filled the slot again. Best effort: another sender can fill the slot
+        between this check and cflib's put (then that put waits for the link, up to cflib's 2 s)."""
+        q = self._radio_queue(module)
+        if q is None or not q.full():
+            self._stalled.pop(module, None)
+            return True
+        if self._stalled.get(module) == q.unfinished_tasks:
             return False
         deadline = time.monotonic() + STALL_S
         while q.full():
             if time.monotonic() >= deadline:
-                self._stalled.add(module)
+                self._stalled[module] = q.unfinished_tasks
                 return False
             time.sleep(0.0005)
+        self._stalled.pop(module, None)
         return True
 
     def broadcast(self, packet: bytes) -> None:

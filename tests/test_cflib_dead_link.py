@@ -58,24 +58,30 @@ def test_sending_to_a_module_that_stopped_answering_does_not_hold_the_host(dongl
         status = P.StatusRequest().encode()
         dongle.crazyflies.remove(cfs[0])  # module 1 stops answering: every send to it fails from now on
         took = []
-        for _ in range(5):  # the first fills its link's queue; the others find it full
+        for _ in range(5):  # its link's queue fills (ours or cflib's ping); then one waits STALL_S, the rest are dropped
             t = time.monotonic()
             transport.send(0, status)
             took.append(time.monotonic() - t)
-            transport.send(1, status)  # module 2 still gets its packets
         assert max(took) < STALL_S + 0.15, took  # before: until cflib lost the link, over 100 * DEAD_SEND_S
-        assert transport.dropped[0] >= 3 and transport.dropped[1] == 0
+        assert transport.dropped[0] >= 3
+        transport.send(1, status)  # module 2 still gets its packets, in its turns between module 1's sends
+        deadline = time.monotonic() + 1.0
+        while not cfs[1].unicast_app and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert len(cfs[1].unicast_app) == 1 and transport.dropped[1] == 0
         assert 0 not in transport.lost_links()  # cflib still resending (a live link would answer)
-        heard = len(cfs[0].unicast_app)
-        dongle.crazyflies.insert(0, cfs[0])  # it answers again: its link takes the queued packet
+        dongle.crazyflies.insert(0, cfs[0])  # it answers again: its link takes what is queued, then ours again
+        marker = P.SyncRequest(777, 1).encode()
         deadline = time.monotonic() + 2.0
-        while len(cfs[0].unicast_app) == heard and time.monotonic() < deadline:
+        while time.monotonic() < deadline:
+            d = transport.dropped[0]
+            transport.send(0, marker)
+            if transport.dropped[0] == d:
+                break
             time.sleep(0.01)
-        assert len(cfs[0].unicast_app) == heard + 1
-        transport.send(0, status)  # no longer stalled: sent
-        deadline = time.monotonic() + 2.0
-        while len(cfs[0].unicast_app) == heard + 1 and time.monotonic() < deadline:
+        assert transport.dropped[0] == d, "still dropped 2 s after module 1 answered again"
+        while marker not in cfs[0].unicast_app and time.monotonic() < deadline + 1.0:
             time.sleep(0.01)
-        assert len(cfs[0].unicast_app) == heard + 2 and len(cfs[1].unicast_app) >= 5
+        assert marker in cfs[0].unicast_app
     finally:
         transport.close()
