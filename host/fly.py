@@ -173,6 +173,7 @@ def fly(
     armed = False  # the modules were (or may have been) armed: a failing medium from then on is a lost link
     t_flight0 = 0.0
     start_us = 0  # the structure time every module starts at, once commanded
+    before_arm: dict[int, object] = {}  # each module's last STATUS before ARM: its mode is no news of the flight
     floor_z = math.nan  # m, where the structure stood when fly began (mocap)
 
     def say(text: str) -> None:
@@ -192,8 +193,11 @@ def fly(
         # a module whose motors are off while the others fly: it went through its failsafe or landing and
         # stopped between two of its STATUS packets (a landing started on the floor stops at once), or
         # disarmed itself before the start; armed is the start delay, until a STATUS after the start says more
+        # A STATUS from before the ARM (the one the module sent at once as it armed was lost, the next periodic one
+        # not yet come) says `synced` of a module that is armed: judged only once the start's slack is over
         late = commander.transport.now_us() > start_us + START_SLACK_US
-        bad += [(i, m) for i, m in enumerate(modes) if m in REST_MODES or (m == "armed" and late)]
+        fresh = [late or commander.statuses.get(i) is not before_arm.get(i) for i in range(len(modes))]
+        bad += [(i, m) for i, m in enumerate(modes) if (m in REST_MODES and fresh[i]) or (m == "armed" and late)]
         gone = ""
         if bad:
             i, mode = bad[0]
@@ -230,6 +234,7 @@ def fly(
             platform_arm(True)
             _wait_motors_allowed(commander, options.platform_arm_wait_s, say)
         flying = armed = True  # from here a failure lands (LAND disarms a module still waiting to start)
+        before_arm = dict(commander.statuses)
         commander.arm()
         start_us = commander.start(options.start_delay_s)
         tracking = _Tracking(trajectory, start_us + int(options.takeoff_s * 1e6), options.duration_s)
