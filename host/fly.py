@@ -401,12 +401,20 @@ def modules_alone(limits: Limits) -> str:
             f"without the host (the runtime's default limits)")  # fmt: skip
 
 
+CUT_WINDOW_US = 100_000  # the poses the near-floor cut looks at: up to this long before the newest
+
+
 def _height(mocap: PoseStream, commander: Commander, floor_z: float) -> float | None:
-    """m above where the structure stood, from a pose at most 0.1 s old (the modules' own timeout); else None."""
+    """m above where the structure stood, from poses at most 0.1 s old (the modules' own timeout); else None.
+    The highest of the last CUT_WINDOW_US: a frame or two of a glitch (a swapped marker, an occluded body
+    reported at the origin) does not cut every motor in the air; a structure that is low stays low."""
     if mocap.stats().age_s > 0.1 or math.isnan(floor_z):
         return None
     pose = mocap(commander.transport.now_us())
-    return None if pose is None else float(pose.pos[2]) - floor_z
+    if pose is None:
+        return None
+    recent = [p for p in mocap.since(pose.t_us - CUT_WINDOW_US) if math.isfinite(float(p.pos[2]))] or [pose]
+    return max(float(p.pos[2]) for p in recent) - floor_z
 
 
 def _stop_safely(commander: Commander, wait_s: float, say: StatusLine, cut: bool = False) -> TransportError | None:
