@@ -151,26 +151,38 @@ def write_board_gains(params: GainParams, current: list[Gains], target: Gains, s
     modules written back (BoardGainsError)."""
     n_modules = len(current)
     held = list(current)  # what each module holds, as its read-backs said
-    for i in range(n_modules):
-        plan = write_plan(current[i], target)
-        if plan:
-            say(f"module {i + 1}: writing {len(plan)} gain parameters")
-        for name, value in plan:
-            try:
-                params.set_param(i, name, value)  # read back: raises ParamError where the app kept another value
-            except ParamError as e:
-                if refused(params, i, name, value):
-                    why, unsure = " (the set was checked whole: a module armed or flying refuses every gain)", None
-                else:  # no answer: the write may have landed
-                    why, unsure = "", name
-                    held[i] = with_value(held[i], *FIELDS[name], value)
-                after = _put_back_unless_stopped(params, held, current, say, (i, unsure), f"after module {i + 1}'s write failed ({e})")
-                raise BoardGainsError(f"module {i + 1}: {e}{why}; {after}") from None
-            except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM mid-write: the write may have landed
+    pending: tuple[int, str, float] | None = None  # the write under way: it may have landed
+    putting_back = False  # a failed write's put-back under way (its own Ctrl-C says what it left)
+    try:
+        for i in range(n_modules):
+            plan = write_plan(current[i], target)
+            if plan:
+                say(f"module {i + 1}: writing {len(plan)} gain parameters")
+            for name, value in plan:
+                pending = (i, name, value)
+                try:
+                    params.set_param(i, name, value)  # read back: raises ParamError where the app kept another value
+                except ParamError as e:
+                    if refused(params, i, name, value):
+                        why, unsure = " (the set was checked whole: a module armed or flying refuses every gain)", None
+                    else:  # no answer: the write may have landed
+                        why, unsure = "", name
+                        held[i] = with_value(held[i], *FIELDS[name], value)
+                    putting_back = True
+                    after = _put_back_unless_stopped(params, held, current, say, (i, unsure), f"after module {i + 1}'s write failed ({e})")
+                    raise BoardGainsError(f"module {i + 1}: {e}{why}; {after}") from None
                 held[i] = with_value(held[i], *FIELDS[name], value)
-                after = _put_back_unless_stopped(params, held, current, say, (i, name), "")
-                raise type(e)(f"while writing the gains: {after}") from None
-            held[i] = with_value(held[i], *FIELDS[name], value)
+                pending = None
+    except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM mid-write, or between two writes (the status line, say)
+        if putting_back:
+            raise  # the put-back's own: it says what it left
+        in_doubt: tuple[int, str | None] = (-1, None)
+        if pending is not None:  # the write under way may have landed
+            j, name, value = pending
+            held[j] = with_value(held[j], *FIELDS[name], value)
+            in_doubt = (j, name)
+        after = _put_back_unless_stopped(params, held, current, say, in_doubt, "")
+        raise type(e)(f"while writing the gains: {after}") from None
     return target
 
 
