@@ -173,6 +173,7 @@ def fly(
     armed = False  # the modules were (or may have been) armed: a failing medium from then on is a lost link
     t_flight0 = 0.0
     start_us = 0  # the structure time every module starts at, once commanded
+    before_arm: dict[int, object] = {}  # each module's last STATUS before ARM: its mode is no news of the flight
     floor_z = math.nan  # m, where the structure stood when fly began (mocap)
 
     def say(text: str) -> None:
@@ -192,8 +193,11 @@ def fly(
         # a module whose motors are off while the others fly: it went through its failsafe or landing and
         # stopped between two of its STATUS packets (a landing started on the floor stops at once), or
         # disarmed itself before the start; armed is the start delay, until a STATUS after the start says more
+        # A STATUS from before the ARM (the one the module sent at once as it armed was lost, the next periodic one
+        # not yet come) says `synced` of a module that is armed: judged only once the start's slack is over
         late = commander.transport.now_us() > start_us + START_SLACK_US
-        bad += [(i, m) for i, m in enumerate(modes) if m in REST_MODES or (m == "armed" and late)]
+        fresh = [late or commander.statuses.get(i) is not before_arm.get(i) for i in range(len(modes))]
+        bad += [(i, m) for i, m in enumerate(modes) if (m in REST_MODES and fresh[i]) or (m == "armed" and late)]
         gone = ""
         if bad:
             i, mode = bad[0]
@@ -230,6 +234,7 @@ def fly(
             platform_arm(True)
             _wait_motors_allowed(commander, options.platform_arm_wait_s, say)
         flying = armed = True  # from here a failure lands (LAND disarms a module still waiting to start)
+        before_arm = dict(commander.statuses)
         commander.arm()
         start_us = commander.start(options.start_delay_s)
         tracking = _Tracking(trajectory, start_us + int(options.takeoff_s * 1e6), options.duration_s)
@@ -396,12 +401,20 @@ def modules_alone(limits: Limits) -> str:
             f"without the host (the runtime's default limits)")  # fmt: skip
 
 
+CUT_WINDOW_US = 100_000  # the poses the near-floor cut looks at: up to this long before the newest
+
+
 def _height(mocap: PoseStream, commander: Commander, floor_z: float) -> float | None:
-    """m above where the structure stood, from a pose at most 0.1 s old (the modules' own timeout); else None."""
+    """m above where the structure stood, from poses at most 0.1 s old (the modules' own timeout); else None.
+    The highest of the last CUT_WINDOW_US: a frame or two of a glitch (a swapped marker, an occluded body
+    reported at the origin) does not cut every motor in the air; a structure that is low stays low."""
     if mocap.stats().age_s > 0.1 or math.isnan(floor_z):
         return None
     pose = mocap(commander.transport.now_us())
-    return None if pose is None else float(pose.pos[2]) - floor_z
+    if pose is None:
+        return None
+    recent = [p for p in mocap.since(pose.t_us - CUT_WINDOW_US) if math.isfinite(float(p.pos[2]))] or [pose]
+    return max(float(p.pos[2]) for p in recent) - floor_z
 
 
 def _stop_safely(commander: Commander, wait_s: float, say: StatusLine, cut: bool = False) -> TransportError | None:
