@@ -270,7 +270,7 @@ def fly(
         height = _height(mocap, commander, floor_z) if flying else None
         cut = height is not None and height < CUT_BELOW_M
         if cut:
-            report.outcome += f"; motors cut {100 * height:.0f} cm above where it took off"  # type: ignore[operator]
+            report.outcome += f"; motors cut {max(0.0, 100 * height):.0f} cm above where it took off"  # type: ignore[operator]
         if flying and (lost := _stop_safely(commander, options.land_wait_s, say, cut=cut)) is not None:
             report.outcome += f"; then link lost while stopping: {lost}"
             report.link_lost = modules_alone(Limits.default())
