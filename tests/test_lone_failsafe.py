@@ -146,3 +146,91 @@ def test_a_module_seen_only_after_it_stopped_stops_the_flight() -> None:
     assert "failsafe" not in [m[0] for _, m in s.seen] and "landing" not in [m[0] for _, m in s.seen], s.seen
     assert report.outcome.startswith("module 1 (m1) went to synced (no fresh motion-capture pose); motors cut"), report.outcome
     assert s.max_tilt_deg < 25.0, s.max_tilt_deg  # measured 16.6 (before: 56, module 2 lost control)
+
+
+# the review of these changes (2026-12-22): one lost STATUS, a mocap glitch at the failure
+
+
+def _drop_first(module: int, mode: str):
+    dropped = []
+
+    def hide(i: int, st: P.Status) -> bool:
+        if i == module and P.MODES[st.mode] == mode and not dropped:
+            dropped.append(st)
+            return True
+        return False
+
+    return hide, dropped
+
+
+def test_the_armed_status_lost_does_not_abort_the_flight() -> None:
+    """Module 1's STATUS saying `armed` (the one sent at once on the mode change) is lost on the radio, a 1 %
+    chance per module at the simulator's default loss: the host still holds its `synced` from before ARM,
+    which the rest-mode rule took as a module stopped in flight (seeds 0, 2, 3: `module 1 (m1) went to synced;
+    motors cut -0 cm above where it took off`, nothing flown)."""
+    for seed in (0, 3):
+        hide, dropped = _drop_first(0, "armed")
+        s = _Session(fault_s=1e9, seed=seed, hide=hide)
+        report = s.fly()
+        assert dropped, "the STATUS was not dropped"
+        assert report.outcome == "landed", (seed, report.outcome)
+
+
+def test_a_module_that_disarms_itself_before_the_start_still_stops_the_flight() -> None:
+    """The fix's other side: a module's own `synced` after its `armed` (it disarmed itself) is news, judged."""
+    s = _Session(fault_s=1e9, seed=0)
+    orig = s.commander.start
+
+    def start(delay_s: float) -> int:
+        t = orig(delay_s)
+        s.world._w.boot_us[0] -= 50_000.0  # module 1's clock steps back: it leaves `armed` for rest (NOT_SYNCED)
+        return t
+
+    s.commander.start = start  # type: ignore[method-assign]
+    report = s.fly()
+    assert report.outcome.startswith("module 1 (m1) went to synced"), report.outcome
+    assert report.flown_s < 1.0, report.flown_s
+
+
+class _GlitchSession(_Session):
+    """_Session whose motion capture reports the structure on the floor (z = 0, a swapped marker, a system
+    that reports the origin while the body is occluded) for `glitch_s` from the fault on."""
+
+    def __init__(self, fault_s: float, glitch_s: float, seed: int = 1, glitch_after_s: float = 0.0) -> None:
+        super().__init__(fault_s=fault_s, seed=seed)
+        self.glitch_s, self.glitch_after_s = glitch_s, glitch_after_s
+        poses = self.poses
+        world = self.world
+        session = self
+
+        def take(now_us: int) -> None:
+            if poses.during is not None:
+                poses.during(now_us)
+            pose = world.mocap(now_us)
+            if pose is not None and pose.t_us != poses._last_t_us:
+                poses._last_t_us = pose.t_us
+                pos = np.array(pose.pos, dtype=float)
+                since = now_us - session.fault_us - session.glitch_after_s * 1e6 if session.fault_us is not None else -1
+                if 0 <= since < session.glitch_s * 1e6:
+                    pos[2] = 0.0
+                poses.push(pos, pose.quat)
+
+        poses._take = take  # type: ignore[method-assign]
+
+
+def test_a_mocap_glitch_at_the_failure_does_not_cut_the_motors_in_the_air() -> None:
+    """Module 1 fails safe 2 s in, 0.81 m up (tests/test_lone_failsafe's in-the-air case: the others land at
+    once); 60-80 ms later, as fly's loop judges it, the motion capture reports z = 0 for 20 ms (two frames).
+    fly decided the cut on the newest pose alone: `motors cut 0 cm above where it took off`, every module's
+    motors off 0.81 m up."""
+    for after_s in (0.06, 0.07):
+        s = _GlitchSession(fault_s=2.0, glitch_s=0.02, glitch_after_s=after_s)
+        report = s.fly()
+        assert report.outcome == "module 1 (m1) went to failsafe (clock not synchronised)", (after_s, report.outcome)
+
+
+def test_low_for_the_whole_window_still_cuts() -> None:
+    """The cut's own case stays: tests/test_lone_failsafe's failure 2 cm up, every pose of the window low."""
+    s = _GlitchSession(fault_s=0.4, glitch_s=0.0)
+    report = s.fly()
+    assert "motors cut" in report.outcome, report.outcome
