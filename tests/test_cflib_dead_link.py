@@ -85,3 +85,41 @@ def test_sending_to_a_module_that_stopped_answering_does_not_hold_the_host(dongl
         assert marker in cfs[0].unicast_app
     finally:
         transport.close()
+
+
+def _bare_transport(n: int = 1) -> tuple[object, list[object]]:
+    """A CflibTransport over stub radio links, nothing connected and no thread: each link's one-packet queue is
+    cflib's RadioDriver.out_queue, which the test fills and empties as the link's thread would."""
+    import queue
+
+    from cflib.crtp.radiodriver import RadioDriver
+    from cflib.utils.callbacks import Caller
+
+    from hmodquad.cflib_transport import CflibTransport
+
+    class StubCf:
+        def __init__(self) -> None:
+            self.link = RadioDriver.__new__(RadioDriver)
+            self.link.out_queue = queue.Queue(1)
+            self.packet_sent = Caller()
+
+    t = CflibTransport.__new__(CflibTransport)
+    t.uris = [f"radio://0/80/2M/E7E7E7E70{k + 1}" for k in range(n)]
+    t.cfs = [StubCf() for _ in range(n)]
+    t.dropped, t._stalled = [0] * n, {}
+    return t, [cf.link.out_queue for cf in t.cfs]
+
+
+def test_a_module_whose_link_took_its_packet_is_sent_to_again_though_nothing_else_was_put() -> None:
+    """The stall ends when the link takes the queued packet, whoever puts next: a module whose link was slow for a
+    spell (a USB hiccup, a loaded laptop) and then emptied its queue must get the next packet. Keyed on the put
+    count alone, it stayed dropped until cflib's ping thread (one ping per 100 ms) happened to put; with no other
+    sender (cflib's link statistics stopped, or a cflib without that thread) for good."""
+    t, (q,) = _bare_transport()
+    q.put("cflib's packet")  # the slot is full: the link is busy resending
+    t.send(0, b"\x01")  # waits STALL_S, dropped, the module stalled
+    assert t.dropped == [1]
+    q.get_nowait()  # the module answered: its link took the packet; nobody else put since
+    t.send(0, b"\x02")
+    assert t.dropped == [1], "dropped although the link's queue was empty"
+    assert bytes(q.get_nowait().data) == b"\x02"
