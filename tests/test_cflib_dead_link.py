@@ -123,3 +123,30 @@ def test_a_module_whose_link_took_its_packet_is_sent_to_again_though_nothing_els
     t.send(0, b"\x02")
     assert t.dropped == [1], "dropped although the link's queue was empty"
     assert bytes(q.get_nowait().data) == b"\x02"
+
+
+def test_without_cflibs_pings_a_module_that_answers_again_is_not_dropped_for_good(dongle: SlowDeadRadio,
+                                                                                     tmp_path: Path) -> None:  # fmt: skip
+    """Over real cflib, its link statistics (the 100 ms ping thread, the only other sender in flight) stopped: a
+    module that stopped answering and answers again gets packets again."""
+    from hmodquad.cflib_transport import CflibTransport
+
+    cf = FakeCrazyflie(80, (0xE7,) * 4 + (1,))
+    dongle.crazyflies.append(cf)
+    transport = CflibTransport(["radio://0/80/2M/E7E7E7E701"], cache_dir=tmp_path, broadcast=False)
+    try:
+        transport.cfs[0].link_statistics.stop()
+        status = P.StatusRequest().encode()
+        dongle.crazyflies.remove(cf)
+        for _ in range(3):  # the first fills the link's queue, the next waits STALL_S and stalls the module
+            transport.send(0, status)
+        assert transport.dropped[0] >= 1
+        dongle.crazyflies.append(cf)  # it answers again; its link takes what it holds
+        marker = P.SyncRequest(778, 1).encode()
+        deadline = time.monotonic() + 1.0
+        while marker not in cf.unicast_app and time.monotonic() < deadline:
+            transport.send(0, marker)
+            time.sleep(0.01)
+        assert marker in cf.unicast_app, f"still dropped 1 s after the module answered again ({transport.dropped[0]})"
+    finally:
+        transport.close()
