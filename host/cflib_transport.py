@@ -248,11 +248,11 @@ class CflibTransport:
         """The app-channel packet into the link's queue as Crazyflie.send_packet would (appchannel.send_packet's
         packet; packet_sent called), without ever blocking past STALL_S: put_nowait, retried, where cflib's
         RadioDriver.send_packet waits up to 2 s. Returns False (dropped) when the queue stayed full, and at once
-        while the module is stalled (_stalled)."""
+        while the module is stalled (_stalled): its queue is still full and nothing was put since (as _room)."""
         import cflib.crazyflie.platformservice as platformservice
         from cflib.crtp.crtpstack import CRTPPacket, CRTPPort
 
-        if self._stalled.get(module) == q.unfinished_tasks:
+        if self._stalled.get(module) == q.unfinished_tasks and q.full():  # its link has taken nothing since
             return False
         pk = CRTPPacket()
         pk.port, pk.channel, pk.data = CRTPPort.PLATFORM, platformservice.APP_CHANNEL, data
