@@ -150,3 +150,39 @@ def test_without_cflibs_pings_a_module_that_answers_again_is_not_dropped_for_goo
         assert marker in cf.unicast_app, f"still dropped 1 s after the module answered again ({transport.dropped[0]})"
     finally:
         transport.close()
+
+
+def test_an_emergency_reaches_a_module_whose_link_comes_back_just_after(dongle: SlowDeadRadio, tmp_path: Path) -> None:
+    """Commander.emergency() is fire and forget, three repeats back to back: over cflib before the guard each put
+    waited for the link (up to 2 s), so a module whose link was out for a spell got its EMERGENCY once it was back.
+    A module stalled at that moment (its link's queue holding a pose) must still get it when its link comes back
+    within a fraction of a second, not only the stale pose."""
+    import threading
+    from types import SimpleNamespace
+
+    from hmodquad.cflib_transport import CflibTransport
+    from hmodquad.commander import Commander
+
+    cfs = [FakeCrazyflie(80, (0xE7,) * 4 + (k,)) for k in (1, 2)]
+    dongle.crazyflies += cfs
+    transport = CflibTransport(["radio://0/80/2M/E7E7E7E701", "radio://0/80/2M/E7E7E7E702"], cache_dir=tmp_path,
+                               broadcast=False)  # fmt: skip
+    try:
+        dongle.crazyflies.remove(cfs[0])  # module 1's link goes quiet (interference, a USB hiccup) for 150 ms
+        threading.Timer(0.15, lambda: dongle.crazyflies.insert(0, cfs[0])).start()
+        pose_like = P.SyncRequest(1, 2).encode()
+        for _ in range(3):  # the commander's stream to it: the queue fills, then it stalls
+            transport.send(0, pose_like)
+            transport.send(1, pose_like)
+            time.sleep(0.01)
+        commander = SimpleNamespace(transport=transport, n=2, reply_timeout_s=0.05, pump=lambda s: time.sleep(s))
+        Commander.emergency(commander)  # type: ignore[arg-type]
+        emergency = P.Emergency().encode()
+        deadline = time.monotonic() + 1.5
+        while emergency not in cfs[0].unicast_app and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert emergency in cfs[1].unicast_app
+        assert emergency in cfs[0].unicast_app, (f"module 1 never got the EMERGENCY; it heard {cfs[0].unicast_app}, "
+                                                 f"dropped {transport.dropped}, lost {transport.lost_links()}")
+    finally:
+        transport.close()
