@@ -40,12 +40,14 @@ from pathlib import Path
 
 from .battery_guard import PowerReading
 from .mocap import host_clock_us
+from .protocol import Emergency
 from .radio_broadcast import (BroadcastError, Broadcaster, RadioBroadcaster, UdpBroadcaster, group_links, parse_link,
                               stamp)  # fmt: skip
 from .transport import Channel
 
 DEFAULT_CACHE = Path.home() / ".cache" / "hmodquad" / "cflib-toc"
 STALL_S = 0.02  # the longest send() waits for a radio link to take its last packet (a live one: its next turn)
+OWED_WAIT_S = 0.5  # the longest close() waits for a link to take an EMERGENCY it had no room for
 
 
 class ConnectError(RuntimeError):
@@ -116,6 +118,7 @@ class CflibTransport:
         self._closed = False
         self.dropped = [0] * len(self.uris)  # packets not sent: the module's link had not taken the last one
         self._stalled: dict[int, int] = {}  # module -> its link's queue's put count when it stalled (below)
+        self._owed: dict[int, bytes] = {}  # module -> an EMERGENCY dropped: put as soon as its link has room
         for i, cf in enumerate(self.cfs):
             cf.appchannel.packet_received.add_callback(lambda data, i=i: self._rx.put((i, bytes(data))))
             cf.connection_lost.add_callback(lambda uri, msg, i=i: self._lost.__setitem__(i, str(msg)))
@@ -233,8 +236,19 @@ class CflibTransport:
         q = self._radio_queue(module)
         if q is None:
             self.cfs[module].appchannel.send_packet(packet)
-        elif not self._put(module, q, packet):
+            return
+        self._pay(module, q)
+        if not self._put(module, q, packet):
             self.dropped[module] += 1
+            if packet[1:2] == bytes([Emergency.TYPE]):  # (byte 0: the version) fire and forget, never retried
+                self._owed[module] = packet
+
+    def _pay(self, module: int, q: queue.Queue[object]) -> None:
+        """An EMERGENCY dropped earlier goes into the link's queue the moment it has room (never waits): the
+        commander does not retry one, and cflib's blocking put used to deliver it once the link was back."""
+        owed = self._owed.get(module)
+        if owed is not None and not q.full() and self._put(module, q, owed, wait_s=0.0):
+            del self._owed[module]
 
     def _radio_queue(self, module: int) -> queue.Queue[object] | None:
         """cflib's one-packet queue of the module's radio link (RadioDriver.out_queue); None for other links."""
@@ -244,7 +258,7 @@ class CflibTransport:
         q = getattr(link, "out_queue", None) if isinstance(link, RadioDriver) else None
         return q if isinstance(q, queue.Queue) else None
 
-    def _put(self, module: int, q: queue.Queue[object], data: bytes) -> bool:
+    def _put(self, module: int, q: queue.Queue[object], data: bytes, wait_s: float = STALL_S) -> bool:
         """The app-channel packet into the link's queue as Crazyflie.send_packet would (appchannel.send_packet's
         packet; packet_sent called), without ever blocking past STALL_S: put_nowait, retried, where cflib's
         RadioDriver.send_packet waits up to 2 s. Returns False (dropped) when the queue stayed full, and at once
@@ -256,7 +270,7 @@ class CflibTransport:
             return False
         pk = CRTPPacket()
         pk.port, pk.channel, pk.data = CRTPPort.PLATFORM, platformservice.APP_CHANNEL, data
-        deadline = time.monotonic() + STALL_S
+        deadline = time.monotonic() + wait_s
         while True:
             try:
                 q.put_nowait(pk)
@@ -316,6 +330,12 @@ class CflibTransport:
             b.send_stamped(packet, stamp_at)
 
     def receive(self, timeout_s: float) -> list[tuple[int, bytes]]:
+        for module in list(self._owed):
+            q = self._radio_queue(module)
+            if q is None:
+                del self._owed[module]
+            else:
+                self._pay(module, q)
         out = []
         try:
             out.append(self._rx.get(timeout=max(0.0, timeout_s)) if timeout_s > 0 else self._rx.get_nowait())
@@ -463,6 +483,10 @@ class CflibTransport:
         if self._closed:
             return
         self._closed = True
+        deadline = time.monotonic() + OWED_WAIT_S
+        while self._owed and time.monotonic() < deadline:  # an EMERGENCY still owed: its link may be back
+            self.receive(0.0)
+            time.sleep(0.005)
         for i, cf in enumerate(self.cfs):
             try:
                 if cf.link is not None and self._room(i):  # a module that stopped answering does not delay the others'

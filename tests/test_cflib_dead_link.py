@@ -106,7 +106,7 @@ def _bare_transport(n: int = 1) -> tuple[object, list[object]]:
     t = CflibTransport.__new__(CflibTransport)
     t.uris = [f"radio://0/80/2M/E7E7E7E70{k + 1}" for k in range(n)]
     t.cfs = [StubCf() for _ in range(n)]
-    t.dropped, t._stalled = [0] * n, {}
+    t.dropped, t._stalled, t._owed = [0] * n, {}, {}
     return t, [cf.link.out_queue for cf in t.cfs]
 
 
@@ -175,12 +175,15 @@ def test_an_emergency_reaches_a_module_whose_link_comes_back_just_after(dongle: 
             transport.send(0, pose_like)
             transport.send(1, pose_like)
             time.sleep(0.01)
-        commander = SimpleNamespace(transport=transport, n=2, reply_timeout_s=0.05, pump=lambda s: time.sleep(s))
+        def pump(seconds: float) -> None:  # the commander's: collecting replies
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                transport.receive(0.005)
+
+        commander = SimpleNamespace(transport=transport, n=2, reply_timeout_s=0.05, pump=pump)
         Commander.emergency(commander)  # type: ignore[arg-type]
+        transport.close()  # fly, after its cut, on the way out (it disarms first: more sends, more pumping)
         emergency = P.Emergency().encode()
-        deadline = time.monotonic() + 1.5
-        while emergency not in cfs[0].unicast_app and time.monotonic() < deadline:
-            time.sleep(0.01)
         assert emergency in cfs[1].unicast_app
         assert emergency in cfs[0].unicast_app, (f"module 1 never got the EMERGENCY; it heard {cfs[0].unicast_app}, "
                                                  f"dropped {transport.dropped}, lost {transport.lost_links()}")
