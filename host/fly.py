@@ -204,7 +204,11 @@ def fly(
             st = commander.statuses.get(i)
             why = f" ({N.strerror(st.safety_reason)})" if st is not None and st.safety_reason else ""
             gone = f"; module {i + 1} ({spec.modules[i].name}) went to {mode}{why}"
-        if age > options.mocap_stall_s or (bad and age > 0.1):  # the modules' own timeout is 0.1 s
+        # the modules' own timeout is 0.1 s of a pose's age, the relay's latency included: a module that failed
+        # safe for want of poses while the host's own are 0.05 s old or more is the motion capture's stall, heard
+        # at once (its STATUS on the mode change), not a radio that lost one module's poses
+        no_mocap = bad and (st := commander.statuses.get(bad[0][0])) is not None and st.safety_reason == NO_MOCAP
+        if age > options.mocap_stall_s or (bad and age > (0.05 if no_mocap else 0.1)):
             raise FlightAborted(f"motion capture stalled: no pose for {age:.2f} s{gone}")
         if bad:
             raise FlightAborted(gone[2:])
@@ -326,6 +330,7 @@ def _or_nan(v: float | None) -> float:
 # (rect6: 44 deg); cut, it drops that far, level.
 CUT_BELOW_M = 0.10
 REST_MODES = ("idle", "configured", "synced")  # motors off, disarmed
+NO_MOCAP = -51  # HMQ_ERR_NO_MOCAP (firmware/core/hmq_error.h): a module's mocap timeout
 START_SLACK_US = 500_000  # after the start time: a module still armed has not started (2 STATUS periods + a radio's delay)
 
 MOTORS_ALLOWED = 0x20  # STATUS flags: the platform lets the motors run (contract 2)
