@@ -8,6 +8,7 @@ wait lets simulated time pass, so a session does not depend on how loaded the ma
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
@@ -20,10 +21,15 @@ from hmodquad.sim.world import Imperfections, radio_links
 from hmodquad.structure import StructureSpec, build
 
 
-class SimPoses(PoseStream):
-    """fly's pose stream fed by the world's motion capture at the bus's clock: each frame once, when asked."""
+class _Clock(Protocol):
+    def now_us(self) -> int: ...
 
-    def __init__(self, world: CWorld, network: CanNetwork) -> None:
+
+class SimPoses(PoseStream):
+    """fly's pose stream fed by the world's motion capture at the simulated link's clock (a CanNetwork's, a
+    SimTransport's): each frame once, when asked."""
+
+    def __init__(self, world: CWorld, network: _Clock) -> None:
         super().__init__(clock=network.now_us)
         self.world = world
         self._last_t_us = -1

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from bridge_thread import served
 
 from hmodquad.battery_guard import LOW_READINGS, BatteryGuard, BatteryLow, PowerReading, low_voltages
 
@@ -114,11 +115,6 @@ def _fly_bolt_rect6(tmp_path: Path, *, battery=None, imperfections=None, duratio
     mav = free_port_base(1)
     b = Bridge(spec, port=free_port_base(len(spec.modules) + 1), mocap_out=f"udpout:127.0.0.1:{mav}",
                battery=battery, imperfections=imperfections)  # fmt: skip
-    stop = threading.Event()
-    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
-    thread.start()
-    source = open_source(f"mavlink:udpin:127.0.0.1:{mav}", latency_us=10_000)
-    transport = CflibTransport(b.uris, cache_dir=tmp_path / "cache")
     said: list[str] = []
 
     def status(text: str) -> None:
@@ -126,20 +122,20 @@ def _fly_bolt_rect6(tmp_path: Path, *, battery=None, imperfections=None, duratio
         if on_status is not None:
             on_status(text, b)
 
-    try:
-        lows = low_voltages(len(spec.modules), [m.params.board for m in spec.modules], transport.low_voltage)
-        g = BatteryGuard([m.name for m in spec.modules], lows, transport.power)
-        commander = Commander(transport, spec, mocap=source.stream)
-        report = fly(commander, source.stream, parse_trajectory_spec("hover:z=0.8"), FlyOptions(duration_s=duration_s, takeoff_s=2),
-                     platform_arm=transport.platform_arm, lost_links=transport.lost_links, status=status,
-                     battery_guard=g if guarded else None)  # fmt: skip
-    finally:
-        transport.close()
-        source.close()
-        time.sleep(0.2)
-        stop.set()
-        thread.join(5)
-        b.close()
+    with served(b, join_s=5):
+        source = open_source(f"mavlink:udpin:127.0.0.1:{mav}", latency_us=10_000)
+        transport = CflibTransport(b.uris, cache_dir=tmp_path / "cache")
+        try:
+            lows = low_voltages(len(spec.modules), [m.params.board for m in spec.modules], transport.low_voltage)
+            g = BatteryGuard([m.name for m in spec.modules], lows, transport.power)
+            commander = Commander(transport, spec, mocap=source.stream)
+            report = fly(commander, source.stream, parse_trajectory_spec("hover:z=0.8"),
+                         FlyOptions(duration_s=duration_s, takeoff_s=2), platform_arm=transport.platform_arm,
+                         lost_links=transport.lost_links, status=status, battery_guard=g if guarded else None)  # fmt: skip
+        finally:
+            transport.close()
+            source.close()
+            time.sleep(0.2)
     return report, b, said
 
 

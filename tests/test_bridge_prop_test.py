@@ -19,13 +19,13 @@ import signal
 import struct
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from bridge_thread import served
 
 from hmodquad.cli import resolve_structure
 from hmodquad.presets import preset_structure
@@ -49,15 +49,8 @@ def serving(spec: StructureSpec, prepare: Callable[[Bridge], None] | None = None
     b = Bridge(spec, port=free_port_base(2 * len(spec.modules)), **kw)  # type: ignore[arg-type]
     if prepare is not None:
         prepare(b)
-    stop = threading.Event()
-    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
-    thread.start()
-    try:
+    with served(b):
         yield b
-    finally:
-        stop.set()
-        thread.join(10)
-        b.close()
 
 
 def uris(b: Bridge) -> str:

@@ -28,14 +28,6 @@ from hmodquad.trajectory_spec import parse_trajectory_spec
 NO_MOCAP = N.strerror(-51)  # HMQ_ERR_NO_MOCAP (firmware/core/hmq_error.h): its mocap timeout
 
 
-class _Poses(SimPoses):
-    """SimPoses over a SimTransport's clock (SimPoses takes a CAN network's)."""
-
-    def __init__(self, world: CWorld, transport: SimTransport) -> None:
-        super(SimPoses, self).__init__(clock=transport.now_us)
-        self.world, self._last_t_us, self.during = world, -1, None
-
-
 def dead_for(t0_s: float, width_s: float, trajectory: str | None = None, module: int = 0,
              seed: int = 1) -> tuple[FlightReport, CWorld]:  # fmt: skip
     """rect6 from the floor, module's link losing every packet (and every broadcast) for [t0, t0 + width) after
@@ -46,7 +38,7 @@ def dead_for(t0_s: float, width_s: float, trajectory: str | None = None, module:
     w = world._w
     w.held, w.has_ground, w.on_ground, w.ground_z = False, True, True, 0.0
     transport = SimTransport(world, radio_links(imp, len(spec.modules), seed))
-    poses = _Poses(world, transport)
+    poses = SimPoses(world, transport)
     commander = Commander(transport, spec, mocap=poses)
     loss0, start = w.radio.link[module].loss, []
 

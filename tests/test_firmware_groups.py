@@ -7,12 +7,12 @@ values a firmware-in-the-loop session reports are compared with these in ``tests
 from __future__ import annotations
 
 import struct
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from bridge_thread import served
 
 from hmodquad.presets import preset_structure
 from hmodquad.runtime import ModuleRuntime
@@ -36,22 +36,11 @@ CFCLIENT_LOGS = ("pm.vbat", "pm.state", "stabilizer.thrust", "motor.m1", "motor.
                  "sys.canfly", "supervisor.info")  # fmt: skip
 
 
-def _serve(b: Bridge) -> Iterator[Bridge]:
-    stop = threading.Event()
-    thread = threading.Thread(target=b.serve, kwargs={"stop": stop}, daemon=True)
-    thread.start()
-    try:
-        yield b
-    finally:
-        stop.set()
-        thread.join(5)
-        b.close()
-
-
 @pytest.fixture
 def bolt() -> Iterator[Bridge]:
-    yield from _serve(Bridge(preset_structure("rect5"), port=free_port_base(2), imperfections=Imperfections.ideal(),
-                             battery=lambda i: 7.9 - 0.1 * i))  # fmt: skip
+    with served(Bridge(preset_structure("rect5"), port=free_port_base(2), imperfections=Imperfections.ideal(),
+                       battery=lambda i: 7.9 - 0.1 * i), join_s=5) as b:  # fmt: skip
+        yield b
 
 
 def _connect(uri: str, cache: Path):  # type: ignore[no-untyped-def]
@@ -116,8 +105,8 @@ def test_stock_cflib_reads_the_firmware_groups_with_the_firmwares_types(bolt: Br
 
 
 def test_cf2_like_endpoints_arm_themselves_and_report_a_1s_pack(tmp_path: Path) -> None:
-    for b in _serve(Bridge(preset_structure("rect5"), port=free_port_base(2), imperfections=Imperfections.ideal(),
-                           requires_arming=False)):  # fmt: skip
+    with served(Bridge(preset_structure("rect5"), port=free_port_base(2), imperfections=Imperfections.ideal(),
+                       requires_arming=False), join_s=5) as b:  # fmt: skip
         scf = _connect(b.uris[0], tmp_path)
         try:
             data = _log_once(scf, ("pm.vbat", "sys.canfly", "supervisor.info"))

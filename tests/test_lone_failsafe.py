@@ -70,11 +70,9 @@ class _Session:
         if hide is not None:
             transport.hide = hide  # type: ignore[method-assign]
         self.pose_gap_s, self.loss = pose_gap_s, w.radio.link[0].loss
-        self.commander = Commander(transport, spec, mocap=None)
-        poses = SimPoses.__new__(SimPoses)
-        super(SimPoses, poses).__init__(clock=transport.now_us)
-        poses.world, poses._last_t_us, poses.during = world, -1, self._during
-        self.commander.mocap = poses
+        poses = SimPoses(world, transport)
+        poses.during = self._during
+        self.commander = Commander(transport, spec, mocap=poses)
         self.poses, self.fault_s = poses, fault_s
         self.flying_us: int | None = None
         self.fault_us: int | None = None
