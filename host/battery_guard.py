@@ -1,11 +1,12 @@
-"""fly's battery guard: no take-off on a low battery, and a landing before the firmware powers a module off.
+"""fly's battery guard: no take-off on a low battery, and a landing before a module's pack gives out.
 
 The Crazyflie firmware (``pm_stm32f4.c``) only warns about a low battery: once the voltage has stayed at or
-below ``pm.lowVoltage`` for 5 s, ``pm.state`` turns to low power (3) and the LEDs and buzzer say so; once it
-has also stayed below the critical voltage (``criticalLowVoltage``: a Bolt's 6.0 V, a CF2's 3.0 V) for
-5 s, the board shuts itself down, in flight too. One module of a docked structure switching off is four
-rotors gone at once. So ``fly`` watches each module's ``pm.vbat`` and ``pm.state`` (the transport's log
-block, 1 Hz) and:
+below ``pm.lowVoltage`` for 5 s, ``pm.state`` turns to low power (3) and the LEDs and buzzer say so. It
+does not land. Built with ``CONFIG_PM_AUTO_SHUTDOWN`` (off by default), it also switches the board off once
+the voltage has stayed below the critical voltage (``criticalLowVoltage``: a Bolt's 6.0 V, a CF2's 3.0 V)
+for 5 s, in flight too. Without that option the pack sags on until the rotors no longer hold the structure
+up. Either way, one module of a docked structure giving out is four rotors gone at once. So ``fly``
+watches each module's ``pm.vbat`` and ``pm.state`` (the transport's log block, 1 Hz) and:
 
 - before arming, refuses a module whose ``pm.state`` is low power or shutdown, or whose voltage is at or
   below its low voltage (not flown, exit 1: charge or swap it);
@@ -92,11 +93,11 @@ class BatteryGuard:
             self._seen[i] = r.count
             why = self._why(i, r)
             if why is not None and r.state in (PM_LOW_POWER, PM_SHUTDOWN):
-                raise BatteryLow(f"{self._who(i)} battery low ({why}): landing before its firmware shuts it down")
+                raise BatteryLow(f"{self._who(i)} battery low ({why}): landing while it still holds the structure up")
             self._below[i] = self._below[i] + 1 if why is not None else 0
             if self._below[i] >= LOW_READINGS:
                 raise BatteryLow(f"{self._who(i)} battery low ({why}, {self._below[i]} readings in a row): landing "
-                                 "before its firmware shuts it down")  # fmt: skip
+                                 "while it still holds the structure up")  # fmt: skip
 
 
 def low_voltages(n_modules: int, boards: Sequence[str | None], param: Callable[[int], float | None]) -> list[float | None]:

@@ -1,5 +1,5 @@
-"""fly's battery guard (host/battery_guard.py): no take-off on a low battery, a landing before the firmware
-shuts a module down; through stock cflib and the bridge's simulated batteries."""
+"""fly's battery guard (host/battery_guard.py): no take-off on a low battery, a landing before a module's
+pack gives out; through stock cflib and the bridge's simulated batteries."""
 
 from __future__ import annotations
 
@@ -152,7 +152,8 @@ def test_fly_does_not_take_off_with_one_module_low(tmp_path: Path) -> None:
 
 def test_fly_lands_when_a_modules_pack_sags_below_its_low_voltage_in_flight(tmp_path: Path) -> None:
     """Module 2's pack drops to 6.2 V a second into the flight: two readings later (1-2 s) fly lands, long before the
-    firmware's 5 s to low power and the 5 s after that to its shutdown; every module down and disarmed."""
+    firmware's 5 s to low power (and the 5 s after that to the shutdown of a firmware built with auto
+    shutdown); every module down and disarmed."""
     sagged = threading.Event()
 
     def on_status(text: str, b: object) -> None:
