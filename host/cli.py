@@ -353,6 +353,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             print(f"  {m.name}: {m.mode}, last error {m.last_error}, refused packets {m.rx_errors}, "
                   f"saturated steps {m.saturated_steps}, poses {m.poses_delivered * 100:.0f}% "
                   f"(the oldest {m.pose_age_max_ms:.0f} ms on arrival)"
+                  + (f", unheard {m.silent_max_ms:.0f} ms at most" if m.silent_max_ms == m.silent_max_ms else "")
                   + (f", battery down to {m.vbat_min_v:.2f} V" if m.vbat_min_v == m.vbat_min_v else ""))  # fmt: skip
         for f in files:
             print(f"  wrote {f}")

@@ -120,6 +120,10 @@ class Commander:
     streams: StreamScheduler = field(init=False)
     loads: list[ChannelLoad] = field(init=False, default_factory=list)  # each channel's traffic, as planned
     delivery: dict[int, PoseDelivery] = field(init=False, default_factory=dict)  # each module's poses, from its STATUS
+    # when the host last heard each module (any packet, garbled included: the link carried it), host us, and the
+    # longest it went without one since watch_silence() (fly: from the ARM on)
+    heard_us: dict[int, int] = field(init=False, default_factory=dict)
+    silence_max_us: dict[int, int] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.transport.n_modules != len(self.structure.modules):
@@ -214,7 +218,23 @@ class Commander:
         self._send_announcement()
         self.streams.run(self.mocap, self._sync_request, self._probe_channel)
 
-    def _dispatch(self, module: int, packet: bytes) -> None:
+    def watch_silence(self) -> None:
+        """From now on, silence_max_us holds the longest each module went unheard (heard_us restarts now)."""
+        now = self.transport.now_us()
+        self.heard_us = dict.fromkeys(range(self.n), now)
+        self.silence_max_us = dict.fromkeys(range(self.n), 0)
+
+    def silent_us(self, module: int, now_us: int | None = None) -> int:
+        """How long the host has gone without a packet from the module (since watch_silence() at most)."""
+        now = self.transport.now_us() if now_us is None else now_us
+        return max(0, now - self.heard_us.get(module, now))
+
+    def _dispatch(self, module: int, packet: bytes, at_us: int | None = None) -> None:
+        """Handle one packet from the module, which arrived at at_us (now when None)."""
+        at = self.transport.now_us() if at_us is None else at_us
+        if module in self.silence_max_us:
+            self.silence_max_us[module] = max(self.silence_max_us[module], at - self.heard_us[module])
+        self.heard_us[module] = max(at, self.heard_us.get(module, at))
         try:
             msg = P.decode(packet)
         except P.ProtocolError:

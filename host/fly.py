@@ -50,6 +50,8 @@ class BoardParams(Protocol):
 
     def set_param(self, module: int, name: str, value: float) -> float: ...
 
+    def get_param(self, module: int, name: str) -> float: ...
+
 
 @dataclass(frozen=True)
 class FlyOptions:
@@ -62,6 +64,10 @@ class FlyOptions:
     min_mocap_hz: float = 30.0
     check: bool = True  # evaluate the program against what the rotors can give before uploading it
     platform_arm_wait_s: float = 3.0  # for every platform to let its motors run after the arming request
+    # a module not heard from for this long in flight (no STATUS, no reply): its link or its board is gone, and
+    # the others are landed (or cut near the floor). 2.5 STATUS periods of 200 ms; a board whose status_us is
+    # longer gets 2.5 of its own periods
+    silent_s: float = 0.5
 
 
 @dataclass
@@ -78,6 +84,7 @@ class ModuleReport:
     poses_delivered: float = float("nan")  # the fraction of the poses sent that it counted (its STATUS)
     pose_age_max_ms: float = float("nan")  # the oldest pose on arrival it reported
     vbat_min_v: float = float("nan")  # the lowest pm.vbat it logged while fly watched (the battery guard)
+    silent_max_ms: float = float("nan")  # the longest the host went without a packet from it, from the ARM on
 
 
 @dataclass
@@ -175,6 +182,7 @@ def fly(
     start_us = 0  # the structure time every module starts at, once commanded
     before_arm: dict[int, object] = {}  # each module's last STATUS before ARM: its mode is no news of the flight
     floor_z = math.nan  # m, where the structure stood when fly began (mocap)
+    silent_us: list[int] = []  # each module's longest silence in flight before fly stops the flight, us
 
     def say(text: str) -> None:
         if status is not None:
@@ -212,6 +220,11 @@ def fly(
             raise FlightAborted(f"motion capture stalled: no pose for {age:.2f} s{gone}")
         if bad:
             raise FlightAborted(gone[2:])
+        now = commander.transport.now_us()
+        for i, limit_us in enumerate(silent_us):
+            if (quiet := commander.silent_us(i, now)) > limit_us:
+                raise FlightAborted(f"module {i + 1} ({spec.modules[i].name}) not heard for {quiet / 1e6:.2f} s: its "
+                                    "radio link or its board is gone (it fails safe on its own)")  # fmt: skip
         if battery_guard is not None:
             battery_guard.check_in_flight()
 
@@ -229,6 +242,7 @@ def fly(
         commander.upload_program(program, check=options.check)
         if params is not None:
             report.tumble_check = _set_tumble_check(spec, program, params, say)
+        silent_us = _silence_limits(spec, params, options.silent_s)
         sync_s = options.sync_s or (2.0 if commander.transport.supports_broadcast else 4.0)
         say(f"synchronising clocks ({sync_s:g} s)")
         commander.sync(sync_s)
@@ -239,6 +253,7 @@ def fly(
             _wait_motors_allowed(commander, options.platform_arm_wait_s, say)
         flying = armed = True  # from here a failure lands (LAND disarms a module still waiting to start)
         before_arm = dict(commander.statuses)
+        commander.watch_silence()
         commander.arm()
         start_us = commander.start(options.start_delay_s)
         tracking = _Tracking(trajectory, start_us + int(options.takeoff_s * 1e6), options.duration_s)
@@ -315,6 +330,8 @@ def fly(
                 st.rotors_out if st else -1,
                 d.delivered() if d else float("nan"), d.age_max_ms if d else float("nan"),
                 _or_nan(battery_guard.lowest[i]) if battery_guard is not None else float("nan"),
+                max(commander.silence_max_us[i], commander.silent_us(i)) / 1e3 if i in commander.silence_max_us
+                else float("nan"),
             )
         )  # fmt: skip
     return report
@@ -365,6 +382,27 @@ def _set_tumble_check(spec: StructureSpec, program: list[tuple[float, Trajectory
         params.set_param(i, tumble.PARAM, int(decision.enable))  # raises ParamError if not kept
     say(decision.describe())
     return decision.describe()
+
+
+STATUS_PARAM = "hmqLimit.status_us"  # the app's status_period_us (docs/crazyflie-app.md)
+SILENT_PERIODS = 2.5  # STATUS periods a module may go unheard in flight
+
+
+def _silence_limits(spec: StructureSpec, params: BoardParams | None, silent_s: float) -> list[int]:
+    """Each module's longest silence in flight, us: silent_s, or SILENT_PERIODS of its board's own STATUS
+    period where that is longer (read from boards that have the app's parameter). A board that sends no STATUS
+    unasked (status_us 0) is refused: fly could tell neither its failsafe nor its silence."""
+    out = []
+    for i, m in enumerate(spec.modules):
+        limit_us = int(silent_s * 1e6)
+        if params is not None and params.has_param(i, STATUS_PARAM):
+            period_us = int(params.get_param(i, STATUS_PARAM))
+            if period_us <= 0:
+                raise FlightAborted(f"module {i + 1} ({m.name}): {STATUS_PARAM} is 0, it sends no STATUS unasked and "
+                                    "fly could not tell it failed or went silent; set it to 200000 (the default)")  # fmt: skip
+            limit_us = max(limit_us, int(SILENT_PERIODS * period_us))
+        out.append(limit_us)
+    return out
 
 
 def _restore_tumble_check(spec: StructureSpec, params: BoardParams, say: StatusLine) -> None:

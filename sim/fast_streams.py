@@ -314,10 +314,10 @@ class FastStreams:
                 c.streams.pose_times.extend(s.pose_times[: s.n_pose_times])
                 s.n_pose_times = 0
             if s.n_out:  # in arrival order, as receive() would have handed them
-                arrived = [(int(p.module), bytes(p.data[: p.len])) for p in s.out[: s.n_out]]
+                arrived = [(int(p.module), bytes(p.data[: p.len]), int(p.at_us)) for p in s.out[: s.n_out]]
                 s.n_out = 0
-                for module, packet in arrived:
-                    c._dispatch(module, packet)
+                for module, packet, at_us in arrived:  # a kept STATUS is handed back late: when it came counts
+                    c._dispatch(module, packet, at_us)
             if s.mocap_rejected:
                 c.streams.rejected_poses += int(s.mocap_rejected)
                 s.mocap_rejected = 0

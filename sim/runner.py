@@ -75,6 +75,8 @@ class SimResult:
     module_steps: int = 0
     module_rx_s: float | None = None
     module_rx: int = 0
+    # the longest the commander went without a packet from each module, from the ARM to the end (us)
+    silence_max_us: list[int] = field(default_factory=list)
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -150,6 +152,7 @@ def run(
     commander.configure()
     commander.upload_program([(0.0, trajectory)], check=check, horizon_s=duration_s)
     commander.sync(2.0)
+    commander.watch_silence()
     commander.arm()
     commander.auto_announce = announce
     start_us = commander.start(START_DELAY_S)
@@ -231,6 +234,7 @@ def run(
     result.streams = "c" if commander.fast_streams is not None else "python"
     result.streams_note = note
     result.mocap_rejected = commander.mocap_rejected
+    result.silence_max_us = [max(commander.silence_max_us[i], commander.silent_us(i)) for i in range(len(spec.modules))]
     if commander.fast_streams is not None:
         result.stream_counts = vars(commander.fast_streams.counts())
         result.stream_counts["flight_loop_wall_s"], result.stream_counts["flight_loop_cpu_s"] = flight_loop

@@ -47,6 +47,8 @@ def assert_same(fast: SimResult, slow: SimResult) -> None:
     assert fast.rotor_reports == slow.rotor_reports
     assert fast.radios == slow.radios  # each simulated radio's airtime, packets, polls, retries
     assert fast.mocap_rejected == slow.mocap_rejected
+    # when each packet arrived, though the C loop hands a kept STATUS to Python only at its next handback
+    assert fast.silence_max_us == slow.silence_max_us and len(fast.silence_max_us) == len(fast.modules)
     for a, b in zip(fast.modules, slow.modules, strict=True):
         for f in fields(a):
             assert np.array_equal(getattr(a, f.name), getattr(b, f.name)), f"module status {f.name} differs"

@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 from can_flight import SimPoses
 
 import hmodquad.protocol as P
 from hmodquad.commander import Commander
-from hmodquad.fly import FlightReport, FlyOptions, fly
+from hmodquad.fly import STATUS_PARAM, FlightReport, FlyOptions, _silence_limits, fly
 from hmodquad.presets import preset_structure, preset_trajectory
 from hmodquad.sim.cworld import CWorld
 from hmodquad.sim.transport import SimTransport
@@ -232,3 +233,105 @@ def test_low_for_the_whole_window_still_cuts() -> None:
     s = _GlitchSession(fault_s=0.4, glitch_s=0.0)
     report = s.fly()
     assert "motors cut" in report.outcome, report.outcome
+
+
+# a module the host no longer hears (its link gone for good): nothing tells fly it failed safe but the silence
+
+
+def _dead_link(fault_s: float, silent_s: float = FlyOptions.silent_s) -> tuple[_Session, FlightReport]:
+    s = _Session(fault_s, pose_gap_s=1e3)  # module 1's link loses every packet from fault_s on
+    report = fly(s.commander, s.poses, preset_trajectory("rect6"),
+                 FlyOptions(duration_s=4.0, takeoff_s=3.0, silent_s=silent_s))  # fmt: skip
+    return s, report
+
+
+def _others_stop_after_s(s: _Session) -> float:
+    return (next(t for t, m in s.modes if m[1] in ("landing", "emergency")) - s.fault_us) / 1e6  # type: ignore[operator]
+
+
+def test_a_module_whose_link_dies_in_the_air_is_missed_within_half_a_second_and_the_others_land() -> None:
+    """Module 1's link dies for good 1 s and 5 s into the flight (0.5 m and 1 m up; a radio each, unicast): it
+    fails safe alone at its mocap timeout and says nothing more. fly stops the flight once it has not heard it
+    for 0.5 s (FlyOptions.silent_s): the others land 0.41 s after the link died, the structure within 9 deg.
+    Without the watch (silent_s = 1e9, as before) they flew on until module 2 lost control 3.5-4.8 s later and
+    landed itself, at 60-62 deg; cflib would have called the link lost only after its 100 failed sends, about
+    3 s on a shared dongle (docs/radio.md), and the simulated radio never does."""
+    for fault_s in (1.0, 5.0):
+        s, report = _dead_link(fault_s)
+        assert report.outcome.startswith("module 1 (m1) not heard for 0."), (fault_s, report.outcome)
+        assert "motors cut" not in report.outcome, report.outcome
+        assert _others_stop_after_s(s) < 0.6, _others_stop_after_s(s)  # measured 0.405
+        assert s.max_tilt_deg < 15.0, (fault_s, s.max_tilt_deg)  # measured 9.0, 8.7
+        assert report.modules[0].silent_max_ms > 500.0
+        assert all(m.silent_max_ms < 300.0 for m in report.modules[1:]), [m.silent_max_ms for m in report.modules]
+        assert report.modules[0].mode == "unknown"  # it answered no last status request: never reported as down
+    s, report = _dead_link(1.0, silent_s=1e9)
+    assert "lost control" in report.outcome and s.max_tilt_deg > 45.0, (report.outcome, s.max_tilt_deg)  # 59.6
+
+
+def test_a_module_whose_link_dies_at_the_take_off_is_missed_and_every_motor_cut() -> None:
+    """The same 0.3 s into the take-off, a few cm up: missed within 0.5 s, every module's motors cut. The
+    others climbing while module 1 holds in its failsafe for those 0.4 s tip the structure 38 deg before the
+    cut (a lone failsafe heard at once: 2.9 deg, above); without the watch, 62 deg and module 2 losing control."""
+    s, report = _dead_link(0.3)
+    assert report.outcome.startswith("module 1 (m1) not heard for 0."), report.outcome
+    assert "motors cut" in report.outcome, report.outcome
+    assert _others_stop_after_s(s) < 0.6, _others_stop_after_s(s)
+    assert s.max_tilt_deg < 45.0, s.max_tilt_deg  # measured 38.2
+
+
+def test_a_lossy_radio_is_not_taken_for_a_silent_module() -> None:
+    """One radio for all four, poses broadcast, 20 % of every packet and acknowledgement lost: the longest a
+    module went unheard was 349 ms over 40 seeds (a STATUS every 200 ms, sent again on the acks until one gets
+    through); four seeds here, every flight landed."""
+    for seed in range(4):
+        spec = preset_structure("rect6")
+        imp = replace(Imperfections(), radio_loss=0.2)
+        world = CWorld(build(spec), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), imperfections=imp, seed=seed)
+        w = world._w
+        w.held, w.has_ground, w.on_ground, w.ground_z = False, True, True, 0.0
+        transport = SimTransport(world, radio_links(imp, len(spec.modules), seed))
+        poses = SimPoses(world, transport)
+        report = fly(Commander(transport, spec, mocap=poses), poses, preset_trajectory("rect6"),
+                     FlyOptions(duration_s=10.0, takeoff_s=3.0))  # fmt: skip
+        assert report.outcome == "landed", (seed, report.outcome)
+        quiet = [m.silent_max_ms for m in report.modules]
+        assert 200.0 <= max(quiet) < 400.0, (seed, quiet)  # at least one STATUS period: the figure is measured
+
+
+class _StatusPeriods:
+    """Boards with the app's hmqLimit.status_us (and nothing else), as cflib's parameters would read."""
+
+    def __init__(self, periods_us: list[int | None]) -> None:
+        self.periods_us = periods_us
+
+    def has_param(self, module: int, name: str) -> bool:
+        return name == STATUS_PARAM and self.periods_us[module] is not None
+
+    def set_param(self, module: int, name: str, value: float) -> float:
+        raise AssertionError("nothing is written")
+
+    def get_param(self, module: int, name: str) -> float:
+        assert self.has_param(module, name)
+        return float(self.periods_us[module])  # type: ignore[arg-type]
+
+
+def test_each_modules_silence_limit_follows_its_boards_status_period() -> None:
+    """0.5 s, or 2.5 of the board's own STATUS periods where that is longer; a board without the parameter (CAN,
+    the simulator) gets 0.5 s."""
+    spec = preset_structure("rect6")
+    assert _silence_limits(spec, None, 0.5) == [500_000] * 4
+    assert _silence_limits(spec, _StatusPeriods([200_000, 1_000_000, None, 20_000]), 0.5) == [500_000, 2_500_000,
+                                                                                             500_000, 500_000]
+
+
+def test_a_board_that_sends_no_status_unasked_is_not_flown() -> None:
+    """hmqLimit.status_us = 0 turns a module's unsolicited STATUS off, the one on a mode change too: fly could
+    tell neither its failsafe nor its silence, so it does not arm (one line naming the module and the fix)."""
+    s = _Session(fault_s=1e9)
+    report = fly(s.commander, s.poses, preset_trajectory("rect6"), FlyOptions(duration_s=4.0, takeoff_s=3.0),
+                 params=_StatusPeriods([200_000, 200_000, 0, 200_000]))  # fmt: skip
+    assert report.outcome == ("module 3 (m3): hmqLimit.status_us is 0, it sends no STATUS unasked and fly could not "
+                              "tell it failed or went silent; set it to 200000 (the default)"), report.outcome
+    assert s.flying_us is None and all(m.status().mode != "armed" for m in s.transport.modules)
+    assert s.max_tilt_deg < 1.0
