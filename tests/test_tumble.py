@@ -112,6 +112,7 @@ class _AbortAtSync:
         self.transport = SimpleNamespace(now_us=lambda: 0, supports_broadcast=True)
         self.statuses: dict = {}
         self.delivery: dict = {}
+        self.silence_max_us: dict = {}  # fly never got to the ARM: nothing watched
 
     def configure(self) -> None: ...
     def upload_program(self, program, check: bool = True) -> None: ...  # type: ignore[no-untyped-def]
