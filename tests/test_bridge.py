@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bridge_thread import served
 
 from hmodquad.presets import preset_structure
 from hmodquad.runtime import ModuleRuntime
@@ -248,6 +249,53 @@ def test_ctrl_c_or_sigterm_in_flight_lands_disarms_and_exits(tmp_path: Path, sto
     assert b.world._w.on_ground
     if stop == signal.SIGTERM:
         assert "SIGTERM again: already stopping" in err, err
+
+
+def test_fly_killed_in_flight_leaves_every_module_to_come_down_on_its_own_level(tmp_path: Path) -> None:
+    """SIGKILL (the laptop crashing, the OOM killer): nothing lands the structure and nothing disarms it. Every
+    module loses its poses at once and fails safe at its mocap timeout (0.1 s), holds 1 s on its own estimate,
+    descends blind and stops its motors (runtime.md); together, so the structure stays level: rect5 from 1 m
+    was down 4.0 s after the kill, its motors off 0.5 s later, 0.1 deg at most. The platforms stay armed
+    (rect5's boards arm themselves, as a CF2)."""
+    import math
+
+    mav = free_port_base(1)
+    b = Bridge(preset_structure("rect5"), port=free_port_base(2), mocap_out=f"udpout:127.0.0.1:{mav}")
+    with served(b):
+        cmd = [sys.executable, "-m", "hmodquad.cli", "fly", "rect5", "--uris", ",".join(b.uris),
+               "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--duration", "20", "--takeoff", "2"]  # fmt: skip
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env={**os.environ, "HOME": str(tmp_path)})  # fmt: skip
+        try:
+            assert proc.stderr is not None
+            for line in proc.stderr:
+                if line.startswith("t ") and float(line.split()[1]) > 3.0:
+                    break
+            assert [m.status().mode for m in b.modules] == ["flying"] * 2
+            proc.kill()
+            proc.wait(10)
+            killed = time.monotonic()
+            tilt, down_s, off_s = 0.0, None, None
+            while time.monotonic() - killed < 8.0 and off_s is None:
+                w = b.world._w
+                _, (_, qx, qy, _) = b.world.pose_at(int(w.now_us))
+                tilt = max(tilt, math.degrees(math.acos(min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))))
+                st = [m.status() for m in b.modules]
+                if down_s is None and w.on_ground:
+                    down_s = time.monotonic() - killed
+                if all(x.mode == "failsafe" and x.failsafe_phase == 2 for x in st):
+                    off_s = time.monotonic() - killed
+                time.sleep(0.02)
+            reasons = {m.status().safety_reason for m in b.modules}
+            forces = b.world.last_forces()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert off_s is not None, "the modules did not stop their motors within 8 s"
+    assert down_s is not None and 3.0 < down_s < 6.0 and down_s <= off_s, (down_s, off_s)  # 1 s hold + the descent
+    assert tilt < 5.0, tilt  # measured 0.1
+    assert reasons == {-51}, reasons  # HMQ_ERR_NO_MOCAP (firmware/core/hmq_error.h), every module
+    assert not np.any(forces), forces
 
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM])
