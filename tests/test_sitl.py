@@ -299,6 +299,15 @@ def test_fix2_a_host_that_dies_in_flight_leaves_the_runtime_flying_down_unlocked
         assert posts[-1] == posts[-10]
         assert lp.bridge.world._w.on_ground
         assert all(lp.bridge.motor_ratios(i) == (7000,) * 4 for i in range(2))  # the runtime stopped: idle only
+        assert all(lp.info(i) & INFO_ARMED for i in range(2))
+        # the supervisor's landed timeout (3 s after it saw it land) disarms the platform: the idle stops too
+        armed_s = 8.0
+        while any(lp.info(i) & INFO_ARMED for i in range(2)) and armed_s < 12.0:
+            lp.link.advance(0.1)
+            armed_s += 0.1
+        print(f"host dead in flight: platforms disarmed {armed_s:.1f} s after the host's last packet")
+        assert 8.5 < armed_s < 10.5, armed_s
+        assert all(lp.bridge.motor_ratios(i) == (0,) * 4 for i in range(2))
 
 
 class _Boards:
