@@ -32,6 +32,7 @@ if TYPE_CHECKING:
 EXIT_USAGE = 2
 EXIT_LINK_LOST = 3  # fly: the transport's medium failed in flight (a CAN bus-off); the modules fail safe alone
 METRICS_AFTER_FLY_S = 1.0  # the flight's metrics leave out the trajectory's first second
+SILENCE_S = (0.25, 5.0)  # fly --silence: above the longest healthy silence measured (418 ms), and not forever
 
 
 class CliError(Exception):
@@ -250,6 +251,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise CliError(f"--mocap-latency-ms must be >= 0, got {args.mocap_latency_ms:g}")
     if not 1.0 <= args.pose_hz <= 500.0:
         raise CliError(f"--pose-hz must be within 1..500 Hz, got {args.pose_hz:g}")
+    if not SILENCE_S[0] <= args.silence <= SILENCE_S[1]:
+        raise CliError(f"--silence must be within {SILENCE_S[0]:g}..{SILENCE_S[1]:g} s, got {args.silence:g}")
     prop_test_timeout_s = 0.0
     if args.prop_test:
         prop_test_timeout_s = check_options(args.prop_test_ratio, args.prop_test_timeout, "prop-test-")
@@ -308,7 +311,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             if hasattr(transport, "power"):
                 lows = low_voltages(len(spec.modules), [m.params.board for m in spec.modules], transport.low_voltage)  # type: ignore[attr-defined]
                 guard = BatteryGuard([m.name for m in spec.modules], lows, transport.power)  # type: ignore[attr-defined]
-            options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff, check=not args.force)
+            options = FlyOptions(duration_s=duration, takeoff_s=args.takeoff, check=not args.force, silent_s=args.silence)
             report = fly(commander, mocap.stream, trajectory, options, platform_arm=getattr(transport, "platform_arm", None),
                          lost_links=getattr(transport, "lost_links", None), battery=getattr(transport, "battery", None),
                          status=status, params=transport if hasattr(transport, "set_param") else None,
@@ -697,6 +700,8 @@ def _page(text: str, page: str) -> dict[str, Any]:
 
 
 def parser() -> argparse.ArgumentParser:
+    from .fly import FlyOptions
+
     p = argparse.ArgumentParser(prog="hmodquad", description="H-ModQuad modular multi-rotors: design, simulate and fly structures of modules.",
                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     sub = p.add_subparsers(dest="command", required=True)
@@ -785,6 +790,9 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--trajectory", help="NAME:key=value,... as in hmodquad sim (default: the preset's)")
     f.add_argument("--duration", type=float, metavar="S", help="s of trajectory after the take-off (default: the preset's, else 20)")
     f.add_argument("--takeoff", type=float, default=3.0, metavar="S", help="s from the floor to the trajectory's start (default 3)")
+    f.add_argument("--silence", type=float, default=FlyOptions.silent_s, metavar="S",
+                   help="stop the flight when a module has not been heard for S s: its link or its board gone (default "
+                        f"0.5: 2.5 STATUS periods; {SILENCE_S[0]:g}..{SILENCE_S[1]:g}; docs/flying.md)")  # fmt: skip
     f.add_argument("--connect-timeout", type=float, default=20.0, metavar="S", help="s to wait for each module's link (default 20)")
     f.add_argument("--cache", help="cflib TOC cache folder (default ~/.cache/hmodquad/cflib-toc)")
     f.add_argument("--can-log", metavar="FILE", help="with a can:// URI: write the bus traffic to FILE (.log candump, .asc, .blf)")

@@ -232,9 +232,11 @@ class Commander:
     def _dispatch(self, module: int, packet: bytes, at_us: int | None = None) -> None:
         """Handle one packet from the module, which arrived at at_us (now when None)."""
         at = self.transport.now_us() if at_us is None else at_us
-        if module in self.silence_max_us:
+        if module in self.silence_max_us:  # a module index (0..n-1) once watch_silence() ran
             self.silence_max_us[module] = max(self.silence_max_us[module], at - self.heard_us[module])
-        self.heard_us[module] = max(at, self.heard_us.get(module, at))
+            self.heard_us[module] = max(at, self.heard_us[module])
+        elif 0 <= module < self.n:
+            self.heard_us[module] = max(at, self.heard_us.get(module, at))
         try:
             msg = P.decode(packet)
         except P.ProtocolError:
@@ -632,9 +634,10 @@ class Commander:
             raise
         return start_us
 
-    def land(self, wait_s: float = 10.0) -> None:
+    def land(self, wait_s: float = 10.0, watch: Callable[[], None] | None = None) -> None:
         """Land every module; waits (streaming poses) until all are down, up to wait_s (a module in failsafe
-        ignores the landing and comes down on its own; it is disarmed once its motors stop)."""
+        ignores the landing and comes down on its own; it is disarmed once its motors stop). watch() is called
+        at every look at the modules while it waits (it may raise to end the wait: fly's silence watch)."""
         self._send_to_all(P.Land())  # every module at once: they come down together, not one round trip apart;
         # a module that does not answer lands on its own host timeout, one that refuses is down already
         if wait_s <= 0:
@@ -646,6 +649,8 @@ class Commander:
             modes = self.modes()
             if all(m in DOWN_MODES for m in modes):
                 return
+            if watch is not None:
+                watch()
             if "failsafe" in modes:  # it comes down on its own; DISARM, refused while its motors run, ends it
                 self.disarm(strict=False)
         raise self._fail("land", f"not all modules landed within {wait_s:g} s: modes {self.modes()}")

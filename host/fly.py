@@ -64,9 +64,9 @@ class FlyOptions:
     min_mocap_hz: float = 30.0
     check: bool = True  # evaluate the program against what the rotors can give before uploading it
     platform_arm_wait_s: float = 3.0  # for every platform to let its motors run after the arming request
-    # a module not heard from for this long in flight (no STATUS, no reply): its link or its board is gone, and
-    # the others are landed (or cut near the floor). 2.5 STATUS periods of 200 ms; a board whose status_us is
-    # longer gets 2.5 of its own periods
+    # a module not heard from for this long in flight or landing (no STATUS, no reply): its link or its board is
+    # gone, and the others are landed (or cut near the floor). 2.5 STATUS periods of 200 ms; a board whose
+    # status_us is longer than silent_s / SILENT_PERIODS is not flown
     silent_s: float = 0.5
 
 
@@ -182,11 +182,18 @@ def fly(
     start_us = 0  # the structure time every module starts at, once commanded
     before_arm: dict[int, object] = {}  # each module's last STATUS before ARM: its mode is no news of the flight
     floor_z = math.nan  # m, where the structure stood when fly began (mocap)
-    silent_us: list[int] = []  # each module's longest silence in flight before fly stops the flight, us
 
     def say(text: str) -> None:
         if status is not None:
             status(text)
+
+    def check_heard(landing: bool = False) -> None:
+        now = commander.transport.now_us()
+        for i in range(len(spec.modules)):
+            if (quiet := commander.silent_us(i, now)) > options.silent_s * 1e6:
+                raise FlightAborted(f"module {i + 1} ({spec.modules[i].name}) not heard for {quiet / 1e6:.2f} s"
+                                    f"{' while landing' if landing else ''}: its radio link or its board is gone "
+                                    "(it fails safe on its own)")  # fmt: skip
 
     def check_health() -> None:
         if lost_links is not None and (lost := lost_links()):
@@ -220,17 +227,15 @@ def fly(
             raise FlightAborted(f"motion capture stalled: no pose for {age:.2f} s{gone}")
         if bad:
             raise FlightAborted(gone[2:])
-        now = commander.transport.now_us()
-        for i, limit_us in enumerate(silent_us):
-            if (quiet := commander.silent_us(i, now)) > limit_us:
-                raise FlightAborted(f"module {i + 1} ({spec.modules[i].name}) not heard for {quiet / 1e6:.2f} s: its "
-                                    "radio link or its board is gone (it fails safe on its own)")  # fmt: skip
+        check_heard()
         if battery_guard is not None:
             battery_guard.check_in_flight()
 
     try:
         say("waiting for motion capture")
         mocap.wait_healthy(options.min_mocap_hz)
+        if params is not None:  # before anything is written: a board fly could not watch is not flown
+            _check_status_periods(spec, params, options.silent_s)
         say("configuring")
         commander.configure()
         here = mocap(commander.transport.now_us())
@@ -242,7 +247,6 @@ def fly(
         commander.upload_program(program, check=options.check)
         if params is not None:
             report.tumble_check = _set_tumble_check(spec, program, params, say)
-        silent_us = _silence_limits(spec, params, options.silent_s)
         sync_s = options.sync_s or (2.0 if commander.transport.supports_broadcast else 4.0)
         say(f"synchronising clocks ({sync_s:g} s)")
         commander.sync(sync_s)
@@ -276,7 +280,7 @@ def fly(
         sync = commander.sync_report(window_s=min(10.0, max(2.0, (commander.transport.now_us() - start_us) / 1e6)))
         report.clock_skew_ms, report.clock_skew_method = sync.skew_us / 1e3, sync.skew_method
         say("landing")
-        commander.land(wait_s=options.land_wait_s)
+        commander.land(wait_s=options.land_wait_s, watch=lambda: check_heard(landing=True))
         flying = False
         report.outcome = "landed"
     except TransportError as e:
@@ -388,21 +392,24 @@ STATUS_PARAM = "hmqLimit.status_us"  # the app's status_period_us (docs/crazyfli
 SILENT_PERIODS = 2.5  # STATUS periods a module may go unheard in flight
 
 
-def _silence_limits(spec: StructureSpec, params: BoardParams | None, silent_s: float) -> list[int]:
-    """Each module's longest silence in flight, us: silent_s, or SILENT_PERIODS of its board's own STATUS
-    period where that is longer (read from boards that have the app's parameter). A board that sends no STATUS
-    unasked (status_us 0) is refused: fly could tell neither its failsafe nor its silence."""
-    out = []
+def _check_status_periods(spec: StructureSpec, params: BoardParams, silent_s: float) -> None:
+    """FlightAborted for a board (one with the app's parameter) whose STATUS period does not let fly watch it:
+    0 sends no STATUS unasked, not even on a mode change, so fly could tell neither its failsafe nor its
+    silence; one longer than silent_s / SILENT_PERIODS would make a healthy module look silent (a longer period
+    is flown with fly --silence raised to match: a decision, so that no board loosens the watch unsaid)."""
+    longest_us = silent_s * 1e6 / SILENT_PERIODS
     for i, m in enumerate(spec.modules):
-        limit_us = int(silent_s * 1e6)
-        if params is not None and params.has_param(i, STATUS_PARAM):
-            period_us = int(params.get_param(i, STATUS_PARAM))
-            if period_us <= 0:
-                raise FlightAborted(f"module {i + 1} ({m.name}): {STATUS_PARAM} is 0, it sends no STATUS unasked and "
-                                    "fly could not tell it failed or went silent; set it to 200000 (the default)")  # fmt: skip
-            limit_us = max(limit_us, int(SILENT_PERIODS * period_us))
-        out.append(limit_us)
-    return out
+        if not params.has_param(i, STATUS_PARAM):
+            continue
+        period_us = int(params.get_param(i, STATUS_PARAM))
+        if period_us <= 0:
+            raise FlightAborted(f"module {i + 1} ({m.name}): {STATUS_PARAM} is 0, it sends no STATUS unasked and "
+                                "fly could not tell it failed or went silent; set it to 200000 (the default)")  # fmt: skip
+        if period_us > longest_us:
+            raise FlightAborted(f"module {i + 1} ({m.name}): {STATUS_PARAM} is {period_us}, a STATUS every "
+                                f"{period_us / 1e6:g} s: fly stops a flight on a module unheard for {silent_s:g} s, "
+                                f"{SILENT_PERIODS:g} periods of at most {longest_us / 1e6:g} s; set it to 200000 (the "
+                                f"default) or give fly --silence {SILENT_PERIODS * period_us / 1e6:g}")  # fmt: skip
 
 
 def _restore_tumble_check(spec: StructureSpec, params: BoardParams, say: StatusLine) -> None:

@@ -255,8 +255,8 @@ def test_fly_killed_in_flight_leaves_every_module_to_come_down_on_its_own_level(
     """SIGKILL (the laptop crashing, the OOM killer): nothing lands the structure and nothing disarms it. Every
     module loses its poses at once and fails safe at its mocap timeout (0.1 s), holds 1 s on its own estimate,
     descends blind and stops its motors (runtime.md); together, so the structure stays level: rect5 from 1 m
-    was down 4.0 s after the kill, its motors off 0.5 s later, 0.1 deg at most. The platforms stay armed
-    (rect5's boards arm themselves, as a CF2)."""
+    was down and its motors off about 4 s after the kill (the blind descent's 3 s may end a few cm up or just
+    after the touch-down), 0.1 deg at most. The platforms stay armed (rect5's boards arm themselves, as a CF2)."""
     import math
 
     mav = free_port_base(1)
@@ -276,14 +276,14 @@ def test_fly_killed_in_flight_leaves_every_module_to_come_down_on_its_own_level(
             proc.wait(10)
             killed = time.monotonic()
             tilt, down_s, off_s = 0.0, None, None
-            while time.monotonic() - killed < 8.0 and off_s is None:
+            while time.monotonic() - killed < 8.0 and (off_s is None or down_s is None):
                 w = b.world._w
                 _, (_, qx, qy, _) = b.world.pose_at(int(w.now_us))
                 tilt = max(tilt, math.degrees(math.acos(min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))))
                 st = [m.status() for m in b.modules]
                 if down_s is None and w.on_ground:
                     down_s = time.monotonic() - killed
-                if all(x.mode == "failsafe" and x.failsafe_phase == 2 for x in st):
+                if off_s is None and all(x.mode == "failsafe" and x.failsafe_phase == 2 for x in st):
                     off_s = time.monotonic() - killed
                 time.sleep(0.02)
             reasons = {m.status().safety_reason for m in b.modules}
@@ -291,8 +291,8 @@ def test_fly_killed_in_flight_leaves_every_module_to_come_down_on_its_own_level(
         finally:
             if proc.poll() is None:
                 proc.kill()
-    assert off_s is not None, "the modules did not stop their motors within 8 s"
-    assert down_s is not None and 3.0 < down_s < 6.0 and down_s <= off_s, (down_s, off_s)  # 1 s hold + the descent
+    assert off_s is not None and down_s is not None, ("not down and stopped within 8 s", down_s, off_s)
+    assert 3.0 < down_s < 6.0 and abs(off_s - down_s) < 1.0, (down_s, off_s)  # 1 s hold + the descent, then off
     assert tilt < 5.0, tilt  # measured 0.1
     assert reasons == {-51}, reasons  # HMQ_ERR_NO_MOCAP (firmware/core/hmq_error.h), every module
     assert not np.any(forces), forces
@@ -337,6 +337,8 @@ def test_the_bridge_stopped_by_ctrl_c_or_sigterm_writes_its_log_and_metrics(tmp_
          "--gain: kp: must be in (0, 400] 1/s^2, got 500"),
         (["--uris", "can://virtual/hmq", "--mocap", "mavlink:udpin:127.0.0.1:9", "--gain", "kiR_x=400"],
          "--gain: the gains are the app's hmqGain parameters, which only cflib's links carry"),
+        (["--uris", ",".join(["udp://127.0.0.1:9"] * 4), "--mocap", "mavlink:udpin:127.0.0.1:9", "--silence", "0.1"],
+         "--silence must be within 0.25..5 s, got 0.1"),
     ],
 )
 def test_fly_refuses_bad_arguments_with_exit_2(extra: list[str], message: str) -> None:

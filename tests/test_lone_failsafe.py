@@ -17,11 +17,12 @@ from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from can_flight import SimPoses
 
 import hmodquad.protocol as P
 from hmodquad.commander import Commander
-from hmodquad.fly import STATUS_PARAM, FlightReport, FlyOptions, _silence_limits, fly
+from hmodquad.fly import STATUS_PARAM, FlightAborted, FlightReport, FlyOptions, _check_status_periods, fly
 from hmodquad.presets import preset_structure, preset_trajectory
 from hmodquad.sim.cworld import CWorld
 from hmodquad.sim.transport import SimTransport
@@ -316,13 +317,19 @@ class _StatusPeriods:
         return float(self.periods_us[module])  # type: ignore[arg-type]
 
 
-def test_each_modules_silence_limit_follows_its_boards_status_period() -> None:
-    """0.5 s, or 2.5 of the board's own STATUS periods where that is longer; a board without the parameter (CAN,
-    the simulator) gets 0.5 s."""
+def test_a_board_whose_status_period_would_loosen_the_watch_is_refused_naming_the_fix() -> None:
+    """The review's case: a board sending a STATUS every 1 s made the limit 2.5 s, and a link that died 1 s into
+    the flight tipped the structure 58.5 deg (every 1.5 s: never noticed). Now silent_s is the limit for every
+    module, and a board whose period does not fit 2.5 times into it is not flown; without the parameter (CAN,
+    the simulator's modules, a board without the app) it is not read."""
     spec = preset_structure("rect6")
-    assert _silence_limits(spec, None, 0.5) == [500_000] * 4
-    assert _silence_limits(spec, _StatusPeriods([200_000, 1_000_000, None, 20_000]), 0.5) == [500_000, 2_500_000,
-                                                                                             500_000, 500_000]
+    _check_status_periods(spec, _StatusPeriods([200_000, 20_000, None, 200_000]), 0.5)  # fits
+    with pytest.raises(FlightAborted) as e:
+        _check_status_periods(spec, _StatusPeriods([200_000, 1_000_000, None, 200_000]), 0.5)
+    assert str(e.value) == ("module 2 (m2): hmqLimit.status_us is 1000000, a STATUS every 1 s: fly stops a flight on a "
+                            "module unheard for 0.5 s, 2.5 periods of at most 0.2 s; set it to 200000 (the default) or "
+                            "give fly --silence 2.5"), str(e.value)
+    _check_status_periods(spec, _StatusPeriods([200_000, 1_000_000, None, 200_000]), 2.5)  # --silence 2.5
 
 
 def test_a_board_that_sends_no_status_unasked_is_not_flown() -> None:
@@ -333,5 +340,17 @@ def test_a_board_that_sends_no_status_unasked_is_not_flown() -> None:
                  params=_StatusPeriods([200_000, 200_000, 0, 200_000]))  # fmt: skip
     assert report.outcome == ("module 3 (m3): hmqLimit.status_us is 0, it sends no STATUS unasked and fly could not "
                               "tell it failed or went silent; set it to 200000 (the default)"), report.outcome
-    assert s.flying_us is None and all(m.status().mode != "armed" for m in s.transport.modules)
+    assert [m.status().mode for m in s.transport.modules] == ["idle"] * 4  # refused before anything was written
     assert s.max_tilt_deg < 1.0
+
+
+def test_a_module_whose_link_dies_as_the_structure_lands_is_named_and_the_rest_comes_down() -> None:
+    """The review's case: module 1's link dies 0.1 s before the trajectory's end, so the silence outlasts the
+    flight's loop into fly's landing. Before, fly waited its 15 s for module 1's landing and said only
+    `land: not all modules landed within 15 s`; now the landing's wait is watched too and the outcome names it."""
+    s, report = _dead_link(6.9)  # the take-off 3 s and the rectangle 4 s: its end 7 s after the start
+    assert report.outcome.startswith("module 1 (m1) not heard for 0."), report.outcome
+    assert " while landing: its radio link or its board is gone" in report.outcome, report.outcome
+    assert all(m.status().mode in ("synced", "emergency", "failsafe") for m in s.transport.modules[1:])
+    assert s.world.pose_at(s.transport.now_us())[0][2] < 0.05  # all down
+    assert s.max_tilt_deg < 30.0, s.max_tilt_deg

@@ -319,6 +319,9 @@ class _Boards:
     def has_param(self, module: int, name: str) -> bool:
         return name in self.hosts[module].params()
 
+    def get_param(self, module: int, name: str) -> float:
+        return float(self.hosts[module].get(name))
+
     def set_param(self, module: int, name: str, value: float) -> float:
         from hmodquad.cflib_transport import ParamError
 
