@@ -282,6 +282,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
         try:
             for warning in getattr(transport, "warnings", []):
                 status(warning)
+            if can_uri is not None:  # what fly reads over cflib's links and cannot over the bus
+                status("note: over CAN fly watches no battery, sets no tumble check and reads no gains (the boards' "
+                       "pm log and parameters are cflib's): check each pack and the boards before the flight")  # fmt: skip
             planned = None  # (what each module holds, the gains they are to fly): read and checked before the prop test
             if hasattr(transport, "get_param"):  # cflib's links carry the parameters: the gains every module flies
                 try:

@@ -327,6 +327,7 @@ def test_fly_names_a_bus_off_with_exit_2_and_logs_the_frames(tmp_path: Path, cap
     err = capsys.readouterr().err
     assert code == 2, err
     assert f"hmodquad: error: can://virtual/{ch}: bus-off" in err and "Traceback" not in err
+    assert "note: over CAN fly watches no battery, sets no tumble check and reads no gains" in err, err  # said at once
     logged = list(read_log(log))
     assert isinstance(logged[0].message, P.UploadBegin) and logged[0].route == "host -> m1"  # configure's first frame
     assert logged[-1].note == "error frame: bus-off"
