@@ -69,6 +69,14 @@ class ModuleActuators:
         return IDEAL_SUPPLY_V if self.board is None else self.board.reference_voltage
 
 
+def armed_idle(structure: Structure, module: int) -> int:
+    """powerDist.idleThrust of the module's board (of 65535): what every motor gets at least while armed, where
+    arming is required (a Bolt); 0 elsewhere (a CF2, no board)."""
+    board = structure.spec.modules[module].params.board
+    b = BOARDS[board] if board is not None else None
+    return int(round(float(structure.idle[4 * module]) * UINT16_MAX)) if b is not None and b.requires_arming else 0
+
+
 def module_actuators(structure: Structure, true_thrust_curve: tuple[float, float, float] | None,
                      battery_charge: float | None) -> list[ModuleActuators]:  # fmt: skip
     out = []
@@ -76,8 +84,7 @@ def module_actuators(structure: Structure, true_thrust_curve: tuple[float, float
         b = BOARDS[m.params.board] if m.params.board is not None else None
         cfg = structure.thrust_curves[4 * i : 4 * i + 4].copy()
         true = cfg.copy() if true_thrust_curve is None else np.array([true_thrust_curve] * 4, dtype=np.float64)
-        idle = int(round(float(structure.idle[4 * i]) * UINT16_MAX)) if b is not None and b.requires_arming else 0
-        out.append(ModuleActuators(b, cfg, true, idle, battery_charge if b is not None else None))
+        out.append(ModuleActuators(b, cfg, true, armed_idle(structure, i), battery_charge if b is not None else None))
     return out
 
 

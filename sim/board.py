@@ -29,8 +29,10 @@ module instead of measured:
   6 locked, 7 crashed, 8 high-level commander flying, 9 its trajectory finished,
   10 it is disabled, 11 deck fault): a Bolt-like module (arming required) can
   arm until armed, then can fly; a CF2-like one arms itself. "Flying" is the
-  supervisor's: a motor above idle (0 in the simulator) within the last 2 s. No
-  tumble, lock or crash is modelled (the module runtime has its own failsafes);
+  supervisor's: a motor commanded above powerDist.idleThrust (a Bolt's 7000, else 0)
+  within the last 2 s. The supervisor's preflight (30 s) and landed (3 s) timeouts
+  disarm a board that requires arming (EmulatedBoard). No tumble, lock, crash or
+  commander watchdog is modelled (the module runtime has its own failsafes);
   the high-level commander never ran, so its trajectory reads finished.
 """
 
@@ -51,6 +53,8 @@ UINT16_MAX = 65535
 # pm_stm32f4.c: LiPoTypicalChargeCurve, the voltage at 0 %, 10 %, ... 90 % charge
 LIPO_CHARGE_CURVE_V = (3.00, 3.78, 3.83, 3.87, 3.89, 3.92, 3.96, 4.00, 4.04, 4.10)
 IS_FLYING_HYSTERESIS_MS = 2000  # supervisor.c: low thrust this long before "not flying"
+PREFLIGHT_TIMEOUT_MS = 30_000  # supervisor.prefltTimeout: armed this long without flying, the platform disarms
+LANDED_TIMEOUT_MS = 3_000  # supervisor.landedTimeout (LANDING_TIMEOUT_MS): landed this long, it disarms
 
 
 def battery_level_percent(vbat: float) -> int:
@@ -76,6 +80,7 @@ class BoardState:
     armed: bool
     auto_arm: bool
     is_flying: bool
+    timed_out: bool = False  # the supervisor's preflight or landed timeout disarms the platform now
 
     @property
     def can_fly(self) -> bool:
@@ -93,19 +98,47 @@ class BoardState:
 
 
 class EmulatedBoard:
-    """Tracks what the firmware's supervisor would have seen of a simulated module; its power as the hook says."""
+    """Tracks what the firmware's supervisor would have seen of a simulated module; its power as the hook says.
 
-    def __init__(self, auto_arm: bool, power: Callable[[], Power]) -> None:
-        self.auto_arm, self._power = auto_arm, power
+    idle: powerDist.idleThrust where the board raises its armed motors to it (a Bolt's 7000), else 0. The
+    supervisor's two timeouts on a board that requires arming (supervisor_state_machine.c, 2a18fc29): armed
+    (ReadyToFly) for PREFLIGHT_TIMEOUT_MS without flying, or landed (Flying, then no motor above the idle for
+    IS_FLYING_HYSTERESIS_MS) for LANDED_TIMEOUT_MS, and it disarms the platform (BoardState.timed_out). A board
+    that arms itself (a CF2) arms again at once, so nothing changes there."""
+
+    def __init__(self, auto_arm: bool, power: Callable[[], Power], idle: int = 0) -> None:
+        self.auto_arm, self._power, self.idle = auto_arm, power, idle
         self._last_thrust_ms: float | None = None
+        self._phase: str | None = None  # the supervisor's "ready", "flying" or "landed" while armed
+        self._phase_ms = 0.0
 
     def update(self, now_ms: float, armed: bool, motor_ratios: Sequence[int], status: RuntimeStatus) -> BoardState:
+        """motor_ratios: what each motor is commanded before the idle (the app's u * 65535)."""
         ratios = tuple(int(r) for r in motor_ratios)
-        if any(r > 0 for r in ratios):  # isFlyingCheck(): any motor above the idle thrust (0 here)
+        if any(r > self.idle for r in ratios):  # isFlyingCheck(): a motor above the idle thrust
             self._last_thrust_ms = now_ms
         power = self._power()
         flying = self._last_thrust_ms is not None and now_ms - self._last_thrust_ms < IS_FLYING_HYSTERESIS_MS
-        return BoardState(status, float(power.vbat), int(power.state), ratios[:4], armed, self.auto_arm, flying)  # type: ignore[arg-type]
+        timed_out = self._supervise(now_ms, armed, flying)
+        return BoardState(status, float(power.vbat), int(power.state), ratios[:4], armed, self.auto_arm, flying,  # type: ignore[arg-type]
+                          timed_out)  # fmt: skip
+
+    def _supervise(self, now_ms: float, armed: bool, flying: bool) -> bool:
+        if self.auto_arm or not armed:
+            self._phase = None
+            return False
+        if self._phase is None:  # ReadyToFly: the preflight timeout runs from the arming
+            self._phase, self._phase_ms = "ready", now_ms
+        if flying:
+            self._phase = "flying"
+            return False
+        if self._phase == "flying":  # Landed: the landed timeout runs from here
+            self._phase, self._phase_ms = "landed", now_ms
+        limit = PREFLIGHT_TIMEOUT_MS if self._phase == "ready" else LANDED_TIMEOUT_MS
+        if now_ms - self._phase_ms > limit:
+            self._phase = None
+            return True
+        return False
 
 
 @dataclass(frozen=True)

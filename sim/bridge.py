@@ -51,6 +51,7 @@ from hmodquad.structure import StructureSpec, build
 
 from hmodquad.boards import BOARDS
 
+from .actuators import armed_idle
 from .board import motor_ratios
 from .cworld import CWorld
 from .endpoint import PLATFORM, CrazyflieEndpoint, header, packet
@@ -181,6 +182,7 @@ class Bridge:
                 power=(lambda i=i: self.power(i)),
                 motors=(lambda i=i: self.motor_ratios(i)),
                 health=w.health[i],
+                idle=armed_idle(self.structure, i),
             )
             for i, m in enumerate(self.modules)
         ]
@@ -291,6 +293,7 @@ class Bridge:
                     self._mav.mav.heartbeat_send(2, 0, 0, 0, 0)  # MAV_TYPE_QUADROTOR, generic autopilot
                     next_heartbeat = now + 1_000_000
                 for i, e in enumerate(self.endpoints):
+                    e.supervise(now / 1e3)  # its timeouts, whoever listens
                     if self.peers[i] is not None:
                         for p in e.due_log_packets(now / 1e3, now // 1000):
                             self._send(i, p)

@@ -83,6 +83,7 @@ class EndpointCounters:
     app_in: int = 0
     app_out: int = 0
     log_packets: int = 0
+    supervisor_disarms: int = 0  # the supervisor's preflight or landed timeout disarmed the platform
 
 
 class CrazyflieEndpoint:
@@ -98,16 +99,18 @@ class CrazyflieEndpoint:
         power: Callable[[], Power] | None = None,
         motors: Callable[[], Sequence[int]] | None = None,
         health: HealthC | None = None,
+        idle: int = 0,
     ) -> None:
         """power: the battery's readings for pm.vbat and pm.state (default: a full 1S cell); motors: the four
         16-bit motor ratios now (default: the module's commands, 0 while the platform is not armed); health: the
-        module's propeller test in the world (its group served; default none: the group is absent)."""
+        module's propeller test in the world (its group served; default none: the group is absent); idle: the
+        board's powerDist.idleThrust while armed (the supervisor's test of flying)."""
         self.runtime = runtime
         self.to_module = to_module
         self.requires_arming = requires_arming
         self.platform_armed = not requires_arming
         self._on_arming = on_arming
-        self.board = EmulatedBoard(not requires_arming, power or Power)
+        self.board = EmulatedBoard(not requires_arming, power or Power, idle)
         self._motors = motors
         self.counters = EndpointCounters()
         self._blocks: dict[int, _LogBlock] = {}
@@ -281,7 +284,14 @@ class CrazyflieEndpoint:
             status = self.runtime.status()
             ratios = self._motors() if self._motors is not None else _motor_ratios(status.forces, not self.platform_armed)
             self._board_state, self._board_ms = self.board.update(now_ms, self.platform_armed, ratios, status), now_ms
+            if self._board_state.timed_out:  # the supervisor's preflight or landed timeout: it disarms the platform
+                self._arm(False)
+                self.counters.supervisor_disarms += 1
         return self._board_state
+
+    def supervise(self, now_ms: float) -> None:
+        """What the firmware's supervisor does at its own 100 Hz, asked or not (its timeouts disarm)."""
+        self.board_state(now_ms)
 
     def due_log_packets(self, now_ms: float, timestamp_ms: int) -> list[bytes]:
         """The log-data packets whose period has come; values from the module's status now."""

@@ -251,32 +251,45 @@ def test_ctrl_c_or_sigterm_in_flight_lands_disarms_and_exits(tmp_path: Path, sto
         assert "SIGTERM again: already stopping" in err, err
 
 
-def test_fly_killed_in_flight_leaves_every_module_to_come_down_on_its_own_level(tmp_path: Path) -> None:
+@pytest.mark.parametrize("structure", ["rect5", "examples/rect5-bolt.yaml"])
+def test_fly_killed_in_flight_leaves_every_module_to_come_down_on_its_own_level(tmp_path: Path, structure: str) -> None:
     """SIGKILL (the laptop crashing, the OOM killer): nothing lands the structure and nothing disarms it. Every
     module loses its poses at once and fails safe at its mocap timeout (0.1 s), holds 1 s on its own estimate,
     descends blind and stops its motors (runtime.md); together, so the structure stays level: rect5 from 1 m
     was down and its motors off about 4 s after the kill (the blind descent's 3 s may end a few cm up or just
-    after the touch-down), 0.1 deg at most. The platforms stay armed (rect5's boards arm themselves, as a CF2)."""
+    after the touch-down), 0.1 deg at most. rect5's default boards arm themselves (as a CF2): they stay armed.
+    Bolts idle their motors on the floor until the supervisor's landed timeout disarms them, 3 s after 2 s
+    without a motor above the idle: 8.7 s after the host's last packet through the firmware in the loop
+    (tests/test_sitl.py), 9.1 s here (sim/board.py models the timeout)."""
     import math
 
+    from hmodquad.cli import resolve_structure
+
+    root = Path(__file__).resolve().parents[1]
+    path = str(root / structure) if structure.endswith(".yaml") else structure
+    spec, _ = resolve_structure(path)
+    bolt = structure.endswith("bolt.yaml")
     mav = free_port_base(1)
-    b = Bridge(preset_structure("rect5"), port=free_port_base(2), mocap_out=f"udpout:127.0.0.1:{mav}")
+    b = Bridge(spec, port=free_port_base(2), mocap_out=f"udpout:127.0.0.1:{mav}")
     with served(b):
-        cmd = [sys.executable, "-m", "hmodquad.cli", "fly", "rect5", "--uris", ",".join(b.uris),
-               "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--duration", "20", "--takeoff", "2"]  # fmt: skip
+        cmd = [sys.executable, "-m", "hmodquad.cli", "fly", path, "--uris", ",".join(b.uris),
+               "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--trajectory", "hover:z=1", "--duration", "20",
+               "--takeoff", "2"]  # fmt: skip
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 env={**os.environ, "HOME": str(tmp_path)})  # fmt: skip
         try:
             assert proc.stderr is not None
+            said = []
             for line in proc.stderr:
+                said.append(line)
                 if line.startswith("t ") and float(line.split()[1]) > 3.0:
                     break
-            assert [m.status().mode for m in b.modules] == ["flying"] * 2
+            assert [m.status().mode for m in b.modules] == ["flying"] * 2, "".join(said)
             proc.kill()
             proc.wait(10)
             killed = time.monotonic()
-            tilt, down_s, off_s = 0.0, None, None
-            while time.monotonic() - killed < 8.0 and (off_s is None or down_s is None):
+            tilt, down_s, off_s, disarmed_s = 0.0, None, None, None
+            while time.monotonic() - killed < 13.0 and (off_s is None or down_s is None or (bolt and disarmed_s is None)):
                 w = b.world._w
                 _, (_, qx, qy, _) = b.world.pose_at(int(w.now_us))
                 tilt = max(tilt, math.degrees(math.acos(min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))))
@@ -285,17 +298,28 @@ def test_fly_killed_in_flight_leaves_every_module_to_come_down_on_its_own_level(
                     down_s = time.monotonic() - killed
                 if off_s is None and all(x.mode == "failsafe" and x.failsafe_phase == 2 for x in st):
                     off_s = time.monotonic() - killed
+                    idle = [tuple(int(r) for r in w.act[i].ratio) for i in range(2)]  # what the ESCs get
+                if disarmed_s is None and not any(e.platform_armed for e in b.endpoints):
+                    disarmed_s = time.monotonic() - killed
                 time.sleep(0.02)
             reasons = {m.status().safety_reason for m in b.modules}
             forces = b.world.last_forces()
+            after = [tuple(int(r) for r in b.world._w.act[i].ratio) for i in range(2)]
         finally:
             if proc.poll() is None:
                 proc.kill()
-    assert off_s is not None and down_s is not None, ("not down and stopped within 8 s", down_s, off_s)
+    assert off_s is not None and down_s is not None, ("not down and stopped within 13 s", down_s, off_s)
     assert 3.0 < down_s < 6.0 and abs(off_s - down_s) < 1.0, (down_s, off_s)  # 1 s hold + the descent, then off
     assert tilt < 5.0, tilt  # measured 0.1
     assert reasons == {-51}, reasons  # HMQ_ERR_NO_MOCAP (firmware/core/hmq_error.h), every module
     assert not np.any(forces), forces
+    if bolt:
+        assert idle == [(7000,) * 4] * 2, idle  # the module stopped, the armed board idles
+        assert disarmed_s is not None and 7.5 < disarmed_s < 10.5, (off_s, disarmed_s)
+        assert after == [(0,) * 4] * 2 and all(e.counters.supervisor_disarms == 1 for e in b.endpoints), after
+        print(f"{structure}: off {off_s:.1f} s after the kill, disarmed by the landed timeout {disarmed_s:.1f} s after")
+    else:
+        assert disarmed_s is None and all(e.counters.supervisor_disarms == 0 for e in b.endpoints)
 
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM])

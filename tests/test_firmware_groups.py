@@ -202,6 +202,34 @@ def test_flying_is_thrust_within_the_last_two_seconds_and_ratios_are_the_firmwar
     assert motor_ratios([0.5, 0.5, 0.5, 0.5], locked=True) == (0, 0, 0, 0)  # motorsStop()
 
 
+def test_the_supervisors_timeouts_disarm_a_board_that_requires_arming() -> None:
+    """supervisor_state_machine.c (2a18fc29): armed 30 s without flying (the preflight timeout), or landed (no
+    motor above the idle for 2 s after flying) for 3 s (the landed timeout), and the platform disarms. Flying
+    is a motor above powerDist.idleThrust: a Bolt's armed motors at their idle 7000 are not."""
+    status = ModuleRuntime().status()
+    bolt = EmulatedBoard(False, lambda: Power(8.4, 0), idle=7000)
+    assert not bolt.update(0.0, True, (7000, 7000, 0, 0), status).is_flying  # at the idle: not flying
+    assert not bolt.update(30_000.0, True, (0,) * 4, status).timed_out
+    assert bolt.update(30_001.0, True, (0,) * 4, status).timed_out  # the preflight timeout
+    assert not bolt.update(30_002.0, False, (0,) * 4, status).timed_out  # disarmed: nothing runs
+    assert not bolt.update(40_000.0, True, (0,) * 4, status).timed_out  # armed again: the timeout starts over
+    assert bolt.update(40_010.0, True, (7001, 0, 0, 0), status).is_flying  # above the idle
+    assert not bolt.update(69_000.0, True, (9000,) * 4, status).timed_out  # flying: no timeout however long
+    # above the idle last at 69.0 s: flying 2 s more, then landed; 3 s after that, disarmed
+    assert bolt.update(70_999.0, True, (7000,) * 4, status).is_flying
+    assert not bolt.update(71_000.0, True, (7000,) * 4, status).is_flying
+    assert not bolt.update(74_000.0, True, (0,) * 4, status).timed_out
+    assert bolt.update(74_001.0, True, (0,) * 4, status).timed_out
+    # landed, then flying again before the timeout: no disarm
+    bolt.update(80_000.0, True, (0,) * 4, status)
+    bolt.update(80_010.0, True, (9000,) * 4, status)
+    bolt.update(82_020.0, True, (0,) * 4, status)  # landed
+    bolt.update(84_000.0, True, (9000,) * 4, status)  # flying again
+    assert not bolt.update(90_000.0, True, (9000,) * 4, status).timed_out
+    cf2 = EmulatedBoard(True, lambda: Power(4.0, 0))  # arms itself: arms again at once
+    assert not any(cf2.update(t, True, (0,) * 4, status).timed_out for t in (0.0, 30_001.0, 60_002.0))
+
+
 def test_the_transport_reads_back_what_it_writes(bolt: Bridge, tmp_path: Path) -> None:
     """Issue 12 fix 4: a refused write is caught by reading the parameter back, naming the value kept."""
     from hmodquad.cflib_transport import CflibTransport, ParamError
