@@ -32,7 +32,6 @@ if TYPE_CHECKING:
 EXIT_USAGE = 2
 EXIT_LINK_LOST = 3  # fly: the transport's medium failed in flight (a CAN bus-off); the modules fail safe alone
 METRICS_AFTER_FLY_S = 1.0  # the flight's metrics leave out the trajectory's first second
-SILENCE_S = (0.25, 5.0)  # fly --silence: above the longest healthy silence measured (418 ms), and not forever
 
 
 class CliError(Exception):
@@ -226,7 +225,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from .cflib_transport import DEFAULT_CACHE, CflibTransport, ConnectError
     from .sim.overrides import OverrideError, apply_gains
     from .commander import Commander
-    from .fly import FlyOptions, fly, write_outputs
+    from . import tumble
+    from .fly import SILENCE_MAX_S, SILENCE_MIN_S, FlyOptions, fly, write_outputs
     from .mocap import MocapError, open_source
     from .prop_test_command import check_motors, check_options, failures, print_results
     from .streams import StreamRates
@@ -247,12 +247,16 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise CliError(f"--duration must be more than {METRICS_AFTER_FLY_S:g} s, got {duration:g}")
     if not args.force:  # the take-off is checked too, once the modules say where the structure stands
         _check_feasible(structure, [(duration, trajectory)], duration)
+    if can_uri is not None and not (steep := tumble.decide(structure, [(duration, trajectory)])).enable:
+        raise CliError(f"{steep.describe()}: over CAN fly cannot turn the boards' tumble check off (a firmware "
+                       "parameter, which only cflib's links carry), and the supervisor would cut the motors in "
+                       "flight; fly this program over the radio")  # fmt: skip
     if args.mocap_latency_ms < 0:
         raise CliError(f"--mocap-latency-ms must be >= 0, got {args.mocap_latency_ms:g}")
     if not 1.0 <= args.pose_hz <= 500.0:
         raise CliError(f"--pose-hz must be within 1..500 Hz, got {args.pose_hz:g}")
-    if not SILENCE_S[0] <= args.silence <= SILENCE_S[1]:
-        raise CliError(f"--silence must be within {SILENCE_S[0]:g}..{SILENCE_S[1]:g} s, got {args.silence:g}")
+    if not SILENCE_MIN_S <= args.silence <= SILENCE_MAX_S:
+        raise CliError(f"--silence must be within {SILENCE_MIN_S:g}..{SILENCE_MAX_S:g} s, got {args.silence:g}")
     prop_test_timeout_s = 0.0
     if args.prop_test:
         prop_test_timeout_s = check_options(args.prop_test_ratio, args.prop_test_timeout, "prop-test-")
@@ -283,8 +287,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
             for warning in getattr(transport, "warnings", []):
                 status(warning)
             if can_uri is not None:  # what fly reads over cflib's links and cannot over the bus
-                status("note: over CAN fly watches no battery, sets no tumble check and reads no gains (the boards' "
-                       "pm log and parameters are cflib's): check each pack and the boards before the flight")  # fmt: skip
+                status("note: over CAN fly watches no battery, sets no tumble check and reads no gains and no STATUS "
+                       "period (the boards' pm log and parameters are cflib's): check each pack and the boards before "
+                       "the flight")  # fmt: skip
             planned = None  # (what each module holds, the gains they are to fly): read and checked before the prop test
             if hasattr(transport, "get_param"):  # cflib's links carry the parameters: the gains every module flies
                 try:
@@ -703,7 +708,7 @@ def _page(text: str, page: str) -> dict[str, Any]:
 
 
 def parser() -> argparse.ArgumentParser:
-    from .fly import FlyOptions
+    from .fly import SILENCE_MAX_S, SILENCE_MIN_S, FlyOptions
 
     p = argparse.ArgumentParser(prog="hmodquad", description="H-ModQuad modular multi-rotors: design, simulate and fly structures of modules.",
                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
@@ -795,7 +800,7 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--takeoff", type=float, default=3.0, metavar="S", help="s from the floor to the trajectory's start (default 3)")
     f.add_argument("--silence", type=float, default=FlyOptions.silent_s, metavar="S",
                    help="stop the flight when a module has not been heard for S s: its link or its board gone (default "
-                        f"0.5: 2.5 STATUS periods; {SILENCE_S[0]:g}..{SILENCE_S[1]:g}; docs/flying.md)")  # fmt: skip
+                        f"0.5: 2.5 STATUS periods; {SILENCE_MIN_S:g}..{SILENCE_MAX_S:g}; docs/flying.md)")  # fmt: skip
     f.add_argument("--connect-timeout", type=float, default=20.0, metavar="S", help="s to wait for each module's link (default 20)")
     f.add_argument("--cache", help="cflib TOC cache folder (default ~/.cache/hmodquad/cflib-toc)")
     f.add_argument("--can-log", metavar="FILE", help="with a can:// URI: write the bus traffic to FILE (.log candump, .asc, .blf)")

@@ -557,11 +557,12 @@ class Commander:
 
     # ---- flight ----
 
-    def refresh_status(self, tries: int = 3) -> list[P.Status]:
-        """Ask every module for its status; returns the statuses of those that answered."""
+    def refresh_status(self, tries: int = 3, modules: Sequence[int] | None = None) -> list[P.Status]:
+        """Ask each module (every one by default) for its status; returns the statuses of those that answered."""
         fresh: set[int] = set()
+        asked = range(self.n) if modules is None else modules
         for _ in range(tries):
-            missing = [i for i in range(self.n) if i not in fresh]
+            missing = [i for i in asked if i not in fresh]
             if not missing:
                 break
             for i in missing:
@@ -634,10 +635,13 @@ class Commander:
             raise
         return start_us
 
-    def land(self, wait_s: float = 10.0, watch: Callable[[], None] | None = None) -> None:
+    def land(self, wait_s: float = 10.0, watch: Callable[[], None] | None = None,
+             gone: Callable[[int], bool] | None = None) -> None:  # fmt: skip
         """Land every module; waits (streaming poses) until all are down, up to wait_s (a module in failsafe
         ignores the landing and comes down on its own; it is disarmed once its motors stop). watch() is called
-        at every look at the modules while it waits (it may raise to end the wait: fly's silence watch)."""
+        at every look at the modules while it waits (it may raise to end the wait: fly's silence watch); a
+        module gone(i) says is out of reach (fly: unheard too long) is neither asked nor waited for: it comes
+        down on its own."""
         self._send_to_all(P.Land())  # every module at once: they come down together, not one round trip apart;
         # a module that does not answer lands on its own host timeout, one that refuses is down already
         if wait_s <= 0:
@@ -645,18 +649,20 @@ class Commander:
         end = self.transport.now_us() + int(wait_s * 1e6)
         while self.transport.now_us() < end:
             self.pump(0.2)
-            self.refresh_status()
-            modes = self.modes()
-            if all(m in DOWN_MODES for m in modes):
-                return
-            if watch is not None:
+            if watch is not None:  # before the status round, whose retries to a silent module take 0.15 s
                 watch()
-            if "failsafe" in modes:  # it comes down on its own; DISARM, refused while its motors run, ends it
-                self.disarm(strict=False)
+            here = [i for i in range(self.n) if gone is None or not gone(i)]
+            self.refresh_status(modules=here)
+            modes = self.modes()
+            if all(modes[i] in DOWN_MODES for i in here):
+                return
+            if any(modes[i] == "failsafe" for i in here):  # down on its own; DISARM, refused while its motors run
+                self.disarm(strict=False, modules=here)
         raise self._fail("land", f"not all modules landed within {wait_s:g} s: modes {self.modes()}")
 
-    def disarm(self, strict: bool = True) -> None:
-        for i in range(self.n):
+    def disarm(self, strict: bool = True, modules: Sequence[int] | None = None) -> None:
+        """DISARM each module (every one by default); strict: a refusal or no answer raises."""
+        for i in range(self.n) if modules is None else modules:
             try:
                 ack = self._command(i, P.Disarm(), "disarm")
             except CommanderError:

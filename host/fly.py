@@ -187,6 +187,9 @@ def fly(
         if status is not None:
             status(text)
 
+    def unheard(i: int) -> bool:  # a module out of reach: the landing neither asks it nor waits for it
+        return commander.silent_us(i) > options.silent_s * 1e6
+
     def check_heard(landing: bool = False) -> None:
         now = commander.transport.now_us()
         for i in range(len(spec.modules)):
@@ -280,7 +283,7 @@ def fly(
         sync = commander.sync_report(window_s=min(10.0, max(2.0, (commander.transport.now_us() - start_us) / 1e6)))
         report.clock_skew_ms, report.clock_skew_method = sync.skew_us / 1e3, sync.skew_method
         say("landing")
-        commander.land(wait_s=options.land_wait_s, watch=lambda: check_heard(landing=True))
+        commander.land(wait_s=options.land_wait_s, watch=lambda: check_heard(landing=True), gone=unheard)
         flying = False
         report.outcome = "landed"
     except TransportError as e:
@@ -294,7 +297,7 @@ def fly(
         cut = height is not None and height < CUT_BELOW_M
         if cut:
             report.outcome += f"; motors cut {max(0.0, 100 * height):.0f} cm above where it took off"  # type: ignore[operator]
-        if flying and (lost := _stop_safely(commander, options.land_wait_s, say, cut=cut)) is not None:
+        if flying and (lost := _stop_safely(commander, options.land_wait_s, say, cut=cut, gone=unheard)) is not None:
             report.outcome += f"; then link lost while stopping: {lost}"
             report.link_lost = modules_alone(Limits.default())
     finally:
@@ -390,6 +393,8 @@ def _set_tumble_check(spec: StructureSpec, program: list[tuple[float, Trajectory
 
 STATUS_PARAM = "hmqLimit.status_us"  # the app's status_period_us (docs/crazyflie-app.md)
 SILENT_PERIODS = 2.5  # STATUS periods a module may go unheard in flight
+SILENCE_MIN_S, SILENCE_MAX_S = 0.25, 5.0  # fly --silence: above the longest healthy silence measured (418 ms),
+# and not forever
 
 
 def _check_status_periods(spec: StructureSpec, params: BoardParams, silent_s: float) -> None:
@@ -405,11 +410,13 @@ def _check_status_periods(spec: StructureSpec, params: BoardParams, silent_s: fl
         if period_us <= 0:
             raise FlightAborted(f"module {i + 1} ({m.name}): {STATUS_PARAM} is 0, it sends no STATUS unasked and "
                                 "fly could not tell it failed or went silent; set it to 200000 (the default)")  # fmt: skip
-        if period_us > longest_us:
+        if period_us > longest_us * (1.0 + 1e-9):  # a limit given to the ms, as suggested below, fits its period
+            needed_s = math.ceil(SILENT_PERIODS * period_us / 1e3) / 1e3  # to the ms above
+            fix = f" or give fly --silence {needed_s:g}" if needed_s <= SILENCE_MAX_S else ""
             raise FlightAborted(f"module {i + 1} ({m.name}): {STATUS_PARAM} is {period_us}, a STATUS every "
                                 f"{period_us / 1e6:g} s: fly stops a flight on a module unheard for {silent_s:g} s, "
                                 f"{SILENT_PERIODS:g} periods of at most {longest_us / 1e6:g} s; set it to 200000 (the "
-                                f"default) or give fly --silence {SILENT_PERIODS * period_us / 1e6:g}")  # fmt: skip
+                                f"default){fix}")  # fmt: skip
 
 
 def _restore_tumble_check(spec: StructureSpec, params: BoardParams, say: StatusLine) -> None:
@@ -467,10 +474,11 @@ def _height(mocap: PoseStream, commander: Commander, floor_z: float) -> float | 
     return max(float(p.pos[2]) for p in recent) - floor_z
 
 
-def _stop_safely(commander: Commander, wait_s: float, say: StatusLine, cut: bool = False) -> TransportError | None:
-    """Land and wait until every module is down (a failsafe module comes down on its own); else cut the motors.
-    cut: cut them now (on or near the floor, CUT_BELOW_M). Returns the transport's error if its medium failed
-    meanwhile (then nothing reaches the modules)."""
+def _stop_safely(commander: Commander, wait_s: float, say: StatusLine, cut: bool = False,
+                 gone: Callable[[int], bool] | None = None) -> TransportError | None:  # fmt: skip
+    """Land and wait until every module is down (a failsafe module comes down on its own; one gone() says is out
+    of reach is not waited for); else cut the motors. cut: cut them now (on or near the floor, CUT_BELOW_M).
+    Returns the transport's error if its medium failed meanwhile (then nothing reaches the modules)."""
     try:
         if cut:
             say("stopping: near the floor: cutting the motors")
@@ -478,7 +486,7 @@ def _stop_safely(commander: Commander, wait_s: float, say: StatusLine, cut: bool
             return None
         say("stopping: landing")
         try:
-            commander.land(wait_s=wait_s)
+            commander.land(wait_s=wait_s, gone=gone)
             return None
         except CommanderError as e:
             say(f"stopping: {e}: cutting the motors")

@@ -103,8 +103,9 @@ class EmulatedBoard:
     idle: powerDist.idleThrust where the board raises its armed motors to it (a Bolt's 7000), else 0. The
     supervisor's two timeouts on a board that requires arming (supervisor_state_machine.c, 2a18fc29): armed
     (ReadyToFly) for PREFLIGHT_TIMEOUT_MS without flying, or landed (Flying, then no motor above the idle for
-    IS_FLYING_HYSTERESIS_MS) for LANDED_TIMEOUT_MS, and it disarms the platform (BoardState.timed_out). A board
-    that arms itself (a CF2) arms again at once, so nothing changes there."""
+    IS_FLYING_HYSTERESIS_MS) for LANDED_TIMEOUT_MS, and it disarms the platform (BoardState.timed_out). Not
+    modelled: a board that arms itself (a CF2) goes through the same preflight timeout every 30 s on the
+    ground and arms itself again two ticks later (docs/flying.md, Known problems)."""
 
     def __init__(self, auto_arm: bool, power: Callable[[], Power], idle: int = 0) -> None:
         self.auto_arm, self._power, self.idle = auto_arm, power, idle
@@ -122,6 +123,10 @@ class EmulatedBoard:
         timed_out = self._supervise(now_ms, armed, flying)
         return BoardState(status, float(power.vbat), int(power.state), ratios[:4], armed, self.auto_arm, flying,  # type: ignore[arg-type]
                           timed_out)  # fmt: skip
+
+    def disarmed(self) -> None:
+        """The platform was disarmed (a request, or a timeout): the next arming starts the preflight timeout."""
+        self._phase = None
 
     def _supervise(self, now_ms: float, armed: bool, flying: bool) -> bool:
         if self.auto_arm or not armed:

@@ -27,7 +27,7 @@ from __future__ import annotations
 import struct
 import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from hmodquad._native import CoreError
 from hmodquad.runtime import ModuleRuntime, RuntimeStatus
@@ -194,6 +194,9 @@ class CrazyflieEndpoint:
 
     def _arm(self, armed: bool) -> None:
         self.platform_armed = armed or not self.requires_arming
+        if not self.platform_armed:  # the supervisor's timeouts start over at the next arming
+            self.board.disarmed()
+        self._board_state = None  # the next look sees the new arming
         if self._on_arming is not None:
             self._on_arming(self.platform_armed)
 
@@ -283,10 +286,12 @@ class CrazyflieEndpoint:
         if self._board_state is None or now_ms - self._board_ms >= BOARD_PERIOD_MS or now_ms < self._board_ms:
             status = self.runtime.status()
             ratios = self._motors() if self._motors is not None else _motor_ratios(status.forces, not self.platform_armed)
-            self._board_state, self._board_ms = self.board.update(now_ms, self.platform_armed, ratios, status), now_ms
-            if self._board_state.timed_out:  # the supervisor's preflight or landed timeout: it disarms the platform
+            state = self.board.update(now_ms, self.platform_armed, ratios, status)
+            if state.timed_out:  # the supervisor's preflight or landed timeout: it disarms the platform
                 self._arm(False)
                 self.counters.supervisor_disarms += 1
+                state = replace(state, armed=False, timed_out=False)  # what it says from now on
+            self._board_state, self._board_ms = state, now_ms
         return self._board_state
 
     def supervise(self, now_ms: float) -> None:

@@ -259,7 +259,7 @@ def test_fly_killed_in_flight_leaves_every_module_to_come_down_on_its_own_level(
     was down and its motors off about 4 s after the kill (the blind descent's 3 s may end a few cm up or just
     after the touch-down), 0.1 deg at most. rect5's default boards arm themselves (as a CF2): they stay armed.
     Bolts idle their motors on the floor until the supervisor's landed timeout disarms them, 3 s after 2 s
-    without a motor above the idle: 8.7 s after the host's last packet through the firmware in the loop
+    without a motor above the idle: 9.1 s after the host's last packet through the firmware in the loop
     (tests/test_sitl.py), 9.1 s here (sim/board.py models the timeout)."""
     import math
 
@@ -363,6 +363,9 @@ def test_the_bridge_stopped_by_ctrl_c_or_sigterm_writes_its_log_and_metrics(tmp_
          "--gain: the gains are the app's hmqGain parameters, which only cflib's links carry"),
         (["--uris", ",".join(["udp://127.0.0.1:9"] * 4), "--mocap", "mavlink:udpin:127.0.0.1:9", "--silence", "0.1"],
          "--silence must be within 0.25..5 s, got 0.1"),
+        (["--uris", "can://virtual/hmq", "--mocap", "mavlink:udpin:127.0.0.1:9", "--trajectory", "hover:z=1,roll=70",
+          "--force"],
+         "over CAN fly cannot turn the boards' tumble check off"),
     ],
 )
 def test_fly_refuses_bad_arguments_with_exit_2(extra: list[str], message: str) -> None:

@@ -116,8 +116,8 @@ def test_a_bus_that_fails_once_the_structure_has_landed_is_reported_after_the_la
     flights: list[CanFlight] = []
     land = Commander.land
 
-    def land_then_cut(self: Commander, wait_s: float = 10.0, watch: Callable[[], None] | None = None) -> None:
-        land(self, wait_s, watch)
+    def land_then_cut(self: Commander, wait_s: float = 10.0, **watching: object) -> None:
+        land(self, wait_s, **watching)  # type: ignore[arg-type]
         _bus_off(flights[-1])
 
     monkeypatch.setattr(Commander, "land", land_then_cut)

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from bridge_thread import served
 
+from hmodquad.cli import resolve_structure
 from hmodquad.presets import preset_structure
 from hmodquad.runtime import ModuleRuntime
 from hmodquad.sim.board import (
@@ -220,14 +221,63 @@ def test_the_supervisors_timeouts_disarm_a_board_that_requires_arming() -> None:
     assert not bolt.update(71_000.0, True, (7000,) * 4, status).is_flying
     assert not bolt.update(74_000.0, True, (0,) * 4, status).timed_out
     assert bolt.update(74_001.0, True, (0,) * 4, status).timed_out
-    # landed, then flying again before the timeout: no disarm
+    # landed, flying again before the timeout, landed again: the timeout runs from the second landing
     bolt.update(80_000.0, True, (0,) * 4, status)
     bolt.update(80_010.0, True, (9000,) * 4, status)
-    bolt.update(82_020.0, True, (0,) * 4, status)  # landed
-    bolt.update(84_000.0, True, (9000,) * 4, status)  # flying again
+    assert not bolt.update(82_020.0, True, (0,) * 4, status).is_flying  # landed at 82.02 s
+    assert bolt.update(84_000.0, True, (9000,) * 4, status).is_flying  # flying again
     assert not bolt.update(90_000.0, True, (9000,) * 4, status).timed_out
+    assert not bolt.update(92_000.0, True, (0,) * 4, status).is_flying  # landed again at 92 s
+    assert not bolt.update(95_000.0, True, (0,) * 4, status).timed_out  # 13 s after the first landing
+    assert bolt.update(95_001.0, True, (0,) * 4, status).timed_out  # 3 s after the second
     cf2 = EmulatedBoard(True, lambda: Power(4.0, 0))  # arms itself: arms again at once
     assert not any(cf2.update(t, True, (0,) * 4, status).timed_out for t in (0.0, 30_001.0, 60_002.0))
+
+
+def test_a_timeout_disarm_is_reported_at_once_and_a_new_arming_restarts_the_timeout() -> None:
+    """The review's cases: after the timeout's disarm supervisor.info says disarmed at once (not 10 ms later),
+    and a disarm and an arming within one 10 ms look start the preflight timeout over."""
+    e = CrazyflieEndpoint(ModuleRuntime(), lambda data: None, requires_arming=True, idle=7000)
+    e._arm(True)
+    e.supervise(0.0)
+    e.supervise(29_000.0)
+    e._arm(False)
+    e._arm(True)  # within the same look: before, the timer kept running from 0 s
+    e.supervise(29_001.0)
+    e.supervise(30_020.0)
+    assert e.platform_armed and e.counters.supervisor_disarms == 0
+    e.supervise(59_001.0)  # 30 s after the first look since the new arming: not yet
+    assert e.platform_armed
+    e.supervise(59_011.0)
+    assert not e.platform_armed and e.counters.supervisor_disarms == 1
+    assert e.board_state(59_012.0).info == 0x0201  # disarmed, can arm: said from the disarm on
+
+
+def test_the_bridge_runs_the_supervisor_with_no_client_connected(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Its timeouts are the board's, whoever listens: Bolts armed and left alone disarm at the preflight timeout
+    (30 s; 0.3 s here) with nobody asking for a log or the supervisor's info. Each endpoint's idle is its
+    board's: a Bolt's 7000, none on boards that arm themselves."""
+    import hmodquad.sim.board as board
+
+    monkeypatch.setattr(board, "PREFLIGHT_TIMEOUT_MS", 300)
+    root = Path(__file__).resolve().parents[1]
+    b = Bridge(resolve_structure(str(root / "examples/rect5-bolt.yaml"))[0], port=free_port_base(2))
+    try:
+        assert [e.board.idle for e in b.endpoints] == [7000, 7000]
+        for e in b.endpoints:
+            e._arm(True)  # as the supervisor port's arming request does
+        assert all(e.platform_armed for e in b.endpoints) and not any(b.peers)
+        b.serve(duration_s=0.6)
+        assert not any(e.platform_armed for e in b.endpoints)
+        assert [e.counters.supervisor_disarms for e in b.endpoints] == [1, 1]
+        assert all(b.world._w.motors_locked[i] for i in range(2))
+    finally:
+        b.close()
+    cf2 = Bridge(preset_structure("rect5"), port=free_port_base(2))
+    try:
+        assert [e.board.idle for e in cf2.endpoints] == [0, 0]
+    finally:
+        cf2.close()
 
 
 def test_the_transport_reads_back_what_it_writes(bolt: Bridge, tmp_path: Path) -> None:

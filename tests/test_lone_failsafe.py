@@ -27,7 +27,7 @@ from hmodquad.presets import preset_structure, preset_trajectory
 from hmodquad.sim.cworld import CWorld
 from hmodquad.sim.transport import SimTransport
 from hmodquad.sim.world import Imperfections, radio_links
-from hmodquad.structure import build
+from hmodquad.structure import StructureSpec, build
 
 
 def _tilt_deg(q: np.ndarray) -> float:
@@ -266,6 +266,14 @@ def test_a_module_whose_link_dies_in_the_air_is_missed_within_half_a_second_and_
         assert report.modules[0].silent_max_ms > 500.0
         assert all(m.silent_max_ms < 300.0 for m in report.modules[1:]), [m.silent_max_ms for m in report.modules]
         assert report.modules[0].mode == "unknown"  # it answered no last status request: never reported as down
+        # fly neither asks it nor waits for it once it is unheard (before: 15 s more, then every motor cut)
+        assert (s.transport.now_us() - s.fault_us) / 1e6 < 6.0, (s.transport.now_us() - s.fault_us) / 1e6  # type: ignore[operator]
+        tilt = s.max_tilt_deg
+        for _ in range(600):  # fly has returned; 6 s more with no host: module 1 comes down and stops on its own
+            s.transport.receive(0.01)
+            tilt = max(tilt, _tilt_deg(s.world.pose_at(s.transport.now_us())[1]))
+        m1 = s.transport.modules[0].status()
+        assert m1.mode == "failsafe" and m1.failsafe_phase == 2 and tilt < 15.0, (m1.mode, m1.failsafe_phase, tilt)
     s, report = _dead_link(1.0, silent_s=1e9)
     assert "lost control" in report.outcome and s.max_tilt_deg > 45.0, (report.outcome, s.max_tilt_deg)  # 59.6
 
@@ -330,6 +338,26 @@ def test_a_board_whose_status_period_would_loosen_the_watch_is_refused_naming_th
                             "module unheard for 0.5 s, 2.5 periods of at most 0.2 s; set it to 200000 (the default) or "
                             "give fly --silence 2.5"), str(e.value)
     _check_status_periods(spec, _StatusPeriods([200_000, 1_000_000, None, 200_000]), 2.5)  # --silence 2.5
+    with pytest.raises(FlightAborted) as e:
+        _check_status_periods(spec, _StatusPeriods([3_000_000] * 4), 0.5)
+    assert str(e.value).endswith("set it to 200000 (the default)"), str(e.value)  # 7.5 s: beyond --silence's 5 s
+
+
+def test_the_silence_fly_suggests_is_taken() -> None:
+    """The review's case: the suggestion was rounded to 6 figures and the check a strict float >, so a period of
+    204986 us got `--silence 0.512465`, refused again (757 of the periods 200001..2100000 us). Now the limit is
+    rounded up to the ms; every period the range allows is checked here with the limit it is told to give."""
+    spec = StructureSpec((preset_structure("rect6").modules[0],), name="one")
+    periods = [*range(200_001, 2_000_001, 1_009), 204_986, 1_999_999, 2_000_000]  # 2 s: --silence's 5 s
+    told = 0
+    for period_us in periods:
+        with pytest.raises(FlightAborted) as e:
+            _check_status_periods(spec, _StatusPeriods([period_us]), 0.5)
+        suggested = float(str(e.value).rsplit("--silence ", 1)[1])
+        assert suggested <= 5.0 and suggested * 1e6 - 2.5 * period_us < 1e3, (period_us, suggested)
+        _check_status_periods(spec, _StatusPeriods([period_us]), suggested)  # taken: no raise
+        told += 1
+    assert told == len(periods) == 1787
 
 
 def test_a_board_that_sends_no_status_unasked_is_not_flown() -> None:

@@ -288,6 +288,7 @@ def test_fix2_a_host_that_dies_in_flight_leaves_the_runtime_flying_down_unlocked
         c, _ = take_off(lp, Trajectory(kind="hover", z=0.8), 20.0)
         c.pump(4.0)
         assert c.modes() == ["flying", "flying"]
+        last_us = int(lp.bridge.world._w.now_us)  # the host's last packet (the log block's set-up is no host's)
         lp.hosts[0].log_block(5, ["hmqCnt.keep_alive", "hmq.mode"], 50)
         posts = []
         for _ in range(80):  # 8 s with no packet from the host: no beacon, no pose, no request
@@ -301,12 +302,11 @@ def test_fix2_a_host_that_dies_in_flight_leaves_the_runtime_flying_down_unlocked
         assert all(lp.bridge.motor_ratios(i) == (7000,) * 4 for i in range(2))  # the runtime stopped: idle only
         assert all(lp.info(i) & INFO_ARMED for i in range(2))
         # the supervisor's landed timeout (3 s after it saw it land) disarms the platform: the idle stops too
-        armed_s = 8.0
-        while any(lp.info(i) & INFO_ARMED for i in range(2)) and armed_s < 12.0:
-            lp.link.advance(0.1)
-            armed_s += 0.1
-        print(f"host dead in flight: platforms disarmed {armed_s:.1f} s after the host's last packet")
-        assert 8.5 < armed_s < 10.5, armed_s
+        while any(lp.info(i) & INFO_ARMED for i in range(2)) and lp.bridge.world._w.now_us - last_us < 13e6:
+            lp.link.advance(0.05)
+        armed_s = (int(lp.bridge.world._w.now_us) - last_us) / 1e6
+        print(f"host dead in flight: platforms disarmed {armed_s:.2f} s after the host's last packet")
+        assert 8.5 < armed_s < 10.0, armed_s  # measured 9.05-9.1: off at ~4.05 s, 2 s to landed, its 3 s
         assert all(lp.bridge.motor_ratios(i) == (0,) * 4 for i in range(2))
 
 
