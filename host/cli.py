@@ -222,11 +222,11 @@ def _fly_gains(texts: list[str], can_uri: str | None) -> dict[str, float | int]:
 def cmd_fly(args: argparse.Namespace) -> int:
     from .battery_guard import BatteryGuard, low_voltages
     from .board_gains import BoardGainsError, check_board_gains, not_default, write_board_gains
-    from .cflib_transport import DEFAULT_CACHE, CflibTransport, ConnectError
+    from .cflib_transport import DEFAULT_CACHE, CflibTransport, ConnectError, ParamError
     from .sim.overrides import OverrideError, apply_gains
     from .commander import Commander
     from . import tumble
-    from .fly import SILENCE_MAX_S, SILENCE_MIN_S, FlyOptions, fly, write_outputs
+    from .fly import SILENCE_MAX_S, SILENCE_MIN_S, FlightAborted, FlyOptions, check_status_periods, fly, write_outputs
     from .mocap import MocapError, open_source
     from .prop_test_command import check_motors, check_options, failures, print_results
     from .streams import StreamRates
@@ -292,6 +292,14 @@ def cmd_fly(args: argparse.Namespace) -> int:
                        "the flight")  # fmt: skip
             planned = None  # (what each module holds, the gains they are to fly): read and checked before the prop test
             if hasattr(transport, "get_param"):  # cflib's links carry the parameters: the gains every module flies
+                try:  # a board fly could not watch, refused before a gain or a propeller test touches any board
+                    check_status_periods(spec, transport, args.silence)  # type: ignore[arg-type]
+                except (FlightAborted, ParamError) as e:
+                    print(f"hmodquad: {e}: not flown", file=sys.stderr)
+                    if args.json:
+                        json.dump({"outcome": f"not flown: {e}"}, sys.stdout)
+                        sys.stdout.write("\n")
+                    return 1
                 try:
                     planned = check_board_gains(transport, len(spec.modules), gain_overrides, apply_gains, status)  # type: ignore[arg-type]
                 except (BoardGainsError, OverrideError) as e:

@@ -238,7 +238,7 @@ def fly(
         say("waiting for motion capture")
         mocap.wait_healthy(options.min_mocap_hz)
         if params is not None:  # before anything is written: a board fly could not watch is not flown
-            _check_status_periods(spec, params, options.silent_s)
+            check_status_periods(spec, params, options.silent_s)
         say("configuring")
         commander.configure()
         here = mocap(commander.transport.now_us())
@@ -397,7 +397,7 @@ SILENCE_MIN_S, SILENCE_MAX_S = 0.25, 5.0  # fly --silence: above the longest hea
 # and not forever
 
 
-def _check_status_periods(spec: StructureSpec, params: BoardParams, silent_s: float) -> None:
+def check_status_periods(spec: StructureSpec, params: BoardParams, silent_s: float) -> None:
     """FlightAborted for a board (one with the app's parameter) whose STATUS period does not let fly watch it:
     0 sends no STATUS unasked, not even on a mode change, so fly could tell neither its failsafe nor its
     silence; one longer than silent_s / SILENT_PERIODS would make a healthy module look silent (a longer period

@@ -387,6 +387,29 @@ def test_fly_sets_the_gains_on_the_modules_and_says_which_are_not_the_defaults(t
     assert "kiR_z = 400 must be below kR_z x kw_z = 400" in refused.fly_stderr and "Traceback" not in refused.fly_stderr
 
 
+def test_a_board_whose_status_period_fly_cannot_watch_is_not_flown_and_nothing_is_written(tmp_path: Path) -> None:
+    """hmqLimit.status_us at 1 s on the board: fly stops a flight on a module unheard for 0.5 s, so it refuses,
+    exit 1, naming the fix, before the --gain it was given is written or anything configured."""
+    from dataclasses import replace
+
+    mav = free_port_base(1)
+    b = Bridge(preset_structure("helix4"), port=free_port_base(2), mocap_out=f"udpout:127.0.0.1:{mav}")
+    m = b.modules[0]
+    m.set_limits(replace(m.limits(), status_period_us=1_000_000))
+    kp = m.gains().kp
+    with served(b):
+        proc = subprocess.run([sys.executable, "-m", "hmodquad.cli", "fly", "helix4", "--uris", ",".join(b.uris),
+                               "--mocap", f"mavlink:udpin:127.0.0.1:{mav}", "--gain", "kp=5", "--json"],
+                              capture_output=True, text=True, timeout=120, env={**os.environ, "HOME": str(tmp_path)})  # fmt: skip
+        gains, mode = m.gains(), m.status().mode
+    assert proc.returncode == 1, proc.stderr
+    line = ("module 1 (m1): hmqLimit.status_us is 1000000, a STATUS every 1 s: fly stops a flight on a module unheard "
+            "for 0.5 s, 2.5 periods of at most 0.2 s; set it to 200000 (the default) or give fly --silence 2.5")
+    assert proc.stderr.strip().endswith(f"hmodquad: {line}: not flown"), proc.stderr
+    assert json.loads(proc.stdout)["outcome"] == f"not flown: {line}"
+    assert gains.kp == kp and mode == "idle"  # nothing written, nothing configured
+
+
 def test_fly_names_the_module_that_does_not_answer(tmp_path: Path) -> None:
     base, mav = free_port_base(2), free_port_base(1)
     b = Bridge(preset_structure("rect5"), port=base)  # only module 1 is served: module 2's port is silent

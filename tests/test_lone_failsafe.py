@@ -22,7 +22,7 @@ from can_flight import SimPoses
 
 import hmodquad.protocol as P
 from hmodquad.commander import Commander
-from hmodquad.fly import STATUS_PARAM, FlightAborted, FlightReport, FlyOptions, _check_status_periods, fly
+from hmodquad.fly import STATUS_PARAM, FlightAborted, FlightReport, FlyOptions, check_status_periods, fly
 from hmodquad.presets import preset_structure, preset_trajectory
 from hmodquad.sim.cworld import CWorld
 from hmodquad.sim.transport import SimTransport
@@ -331,15 +331,15 @@ def test_a_board_whose_status_period_would_loosen_the_watch_is_refused_naming_th
     module, and a board whose period does not fit 2.5 times into it is not flown; without the parameter (CAN,
     the simulator's modules, a board without the app) it is not read."""
     spec = preset_structure("rect6")
-    _check_status_periods(spec, _StatusPeriods([200_000, 20_000, None, 200_000]), 0.5)  # fits
+    check_status_periods(spec, _StatusPeriods([200_000, 20_000, None, 200_000]), 0.5)  # fits
     with pytest.raises(FlightAborted) as e:
-        _check_status_periods(spec, _StatusPeriods([200_000, 1_000_000, None, 200_000]), 0.5)
+        check_status_periods(spec, _StatusPeriods([200_000, 1_000_000, None, 200_000]), 0.5)
     assert str(e.value) == ("module 2 (m2): hmqLimit.status_us is 1000000, a STATUS every 1 s: fly stops a flight on a "
                             "module unheard for 0.5 s, 2.5 periods of at most 0.2 s; set it to 200000 (the default) or "
                             "give fly --silence 2.5"), str(e.value)
-    _check_status_periods(spec, _StatusPeriods([200_000, 1_000_000, None, 200_000]), 2.5)  # --silence 2.5
+    check_status_periods(spec, _StatusPeriods([200_000, 1_000_000, None, 200_000]), 2.5)  # --silence 2.5
     with pytest.raises(FlightAborted) as e:
-        _check_status_periods(spec, _StatusPeriods([3_000_000] * 4), 0.5)
+        check_status_periods(spec, _StatusPeriods([3_000_000] * 4), 0.5)
     assert str(e.value).endswith("set it to 200000 (the default)"), str(e.value)  # 7.5 s: beyond --silence's 5 s
 
 
@@ -352,10 +352,10 @@ def test_the_silence_fly_suggests_is_taken() -> None:
     told = 0
     for period_us in periods:
         with pytest.raises(FlightAborted) as e:
-            _check_status_periods(spec, _StatusPeriods([period_us]), 0.5)
+            check_status_periods(spec, _StatusPeriods([period_us]), 0.5)
         suggested = float(str(e.value).rsplit("--silence ", 1)[1])
         assert suggested <= 5.0 and suggested * 1e6 - 2.5 * period_us < 1e3, (period_us, suggested)
-        _check_status_periods(spec, _StatusPeriods([period_us]), suggested)  # taken: no raise
+        check_status_periods(spec, _StatusPeriods([period_us]), suggested)  # taken: no raise
         told += 1
     assert told == len(periods) == 1787
 
