@@ -260,7 +260,9 @@ def test_fly_refuses_modules_that_disagree_before_the_propeller_test_spins_a_mot
     assert fly_rect6(monkeypatch, boards, "--prop-test") == 2
     err = capsys.readouterr().err
     assert "module 4 flies hmqGain.kiR_y = 50, module 1 0" in err and "propeller" not in err, err
-    assert all(n.startswith("hmqGain.") for n in touched), touched
+    # the gains and, first, each board's STATUS period (fly's silence watch); nothing of the propeller test's
+    assert all(n.startswith("hmqGain.") or n == "hmqLimit.status_us" for n in touched), touched
+    assert touched[:4] == ["hmqLimit.status_us"] * 4 and any(n.startswith("hmqGain.") for n in touched), touched
 
 
 def test_an_integral_is_written_only_where_its_loops_gains_would_reach_it() -> None:
