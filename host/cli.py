@@ -219,6 +219,15 @@ def _fly_gains(texts: list[str], can_uri: str | None) -> dict[str, float | int]:
         raise CliError(f"--gain: {e}") from None
 
 
+def _not_flown(why: str, as_json: bool, **report: object) -> int:
+    """fly refused before anything flew: one line on stderr (and the --json outcome with report's entries); exit 1."""
+    print(f"hmodquad: {why}: not flown", file=sys.stderr)
+    if as_json:
+        json.dump({"outcome": f"not flown: {why}", **report}, sys.stdout)
+        sys.stdout.write("\n")
+    return 1
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
     from .battery_guard import BatteryGuard, low_voltages
     from .board_gains import BoardGainsError, check_board_gains, not_default, write_board_gains
@@ -295,11 +304,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
                 try:  # a board fly could not watch, refused before a gain or a propeller test touches any board
                     check_status_periods(spec, transport, args.silence)  # type: ignore[arg-type]
                 except (FlightAborted, ParamError) as e:
-                    print(f"hmodquad: {e}: not flown", file=sys.stderr)
-                    if args.json:
-                        json.dump({"outcome": f"not flown: {e}"}, sys.stdout)
-                        sys.stdout.write("\n")
-                    return 1
+                    return _not_flown(str(e), args.json)
                 try:
                     planned = check_board_gains(transport, len(spec.modules), gain_overrides, apply_gains, status)  # type: ignore[arg-type]
                 except (BoardGainsError, OverrideError) as e:
@@ -311,11 +316,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
                 print_results(results)
                 prop_test = [r.to_json() for r in results]
                 if failed := failures(results):
-                    print(f"hmodquad: propeller test failed: {failed}: not flown", file=sys.stderr)
-                    if args.json:
-                        json.dump({"outcome": f"not flown: propeller test failed: {failed}", "prop_test": prop_test}, sys.stdout)
-                        sys.stdout.write("\n")
-                    return 1
+                    return _not_flown(f"propeller test failed: {failed}", args.json, prop_test=prop_test)
             if planned is not None:  # written once the propellers passed (what is written stays until a reboot)
                 try:
                     gains = write_board_gains(transport, *planned, status)  # type: ignore[arg-type]

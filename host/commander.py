@@ -120,8 +120,8 @@ class Commander:
     streams: StreamScheduler = field(init=False)
     loads: list[ChannelLoad] = field(init=False, default_factory=list)  # each channel's traffic, as planned
     delivery: dict[int, PoseDelivery] = field(init=False, default_factory=dict)  # each module's poses, from its STATUS
-    # when the host last heard each module (any packet, garbled included: the link carried it), host us, and the
-    # longest it went without one since watch_silence() (fly: from the ARM on)
+    # from watch_silence() on (fly: the ARM): when the host last heard each module (any packet, garbled included:
+    # the link carried it), host us, and the longest it went without one
     heard_us: dict[int, int] = field(init=False, default_factory=dict)
     silence_max_us: dict[int, int] = field(init=False, default_factory=dict)
 
@@ -225,18 +225,23 @@ class Commander:
         self.silence_max_us = dict.fromkeys(range(self.n), 0)
 
     def silent_us(self, module: int, now_us: int | None = None) -> int:
-        """How long the host has gone without a packet from the module (since watch_silence() at most)."""
+        """How long the host has gone without a packet from the module (since watch_silence() at most; 0 before)."""
         now = self.transport.now_us() if now_us is None else now_us
         return max(0, now - self.heard_us.get(module, now))
 
+    def longest_silence_us(self, module: int) -> int | None:
+        """The longest the host went without a packet from the module since watch_silence(), the silence now
+        included; None before watch_silence()."""
+        if module not in self.silence_max_us:
+            return None
+        return max(self.silence_max_us[module], self.silent_us(module))
+
     def _dispatch(self, module: int, packet: bytes, at_us: int | None = None) -> None:
         """Handle one packet from the module, which arrived at at_us (now when None)."""
-        at = self.transport.now_us() if at_us is None else at_us
-        if module in self.silence_max_us:  # a module index (0..n-1) once watch_silence() ran
+        if module in self.heard_us:  # every module index once watch_silence() ran
+            at = self.transport.now_us() if at_us is None else at_us
             self.silence_max_us[module] = max(self.silence_max_us[module], at - self.heard_us[module])
             self.heard_us[module] = max(at, self.heard_us[module])
-        elif 0 <= module < self.n:
-            self.heard_us[module] = max(at, self.heard_us.get(module, at))
         try:
             msg = P.decode(packet)
         except P.ProtocolError:

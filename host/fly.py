@@ -191,9 +191,9 @@ def fly(
         return commander.silent_us(i) > options.silent_s * 1e6
 
     def check_heard(landing: bool = False) -> None:
-        now = commander.transport.now_us()
         for i in range(len(spec.modules)):
-            if (quiet := commander.silent_us(i, now)) > options.silent_s * 1e6:
+            if unheard(i):
+                quiet = commander.silent_us(i)
                 raise FlightAborted(f"module {i + 1} ({spec.modules[i].name}) not heard for {quiet / 1e6:.2f} s"
                                     f"{' while landing' if landing else ''}: its radio link or its board is gone "
                                     "(it fails safe on its own)")  # fmt: skip
@@ -337,8 +337,7 @@ def fly(
                 st.rotors_out if st else -1,
                 d.delivered() if d else float("nan"), d.age_max_ms if d else float("nan"),
                 _or_nan(battery_guard.lowest[i]) if battery_guard is not None else float("nan"),
-                max(commander.silence_max_us[i], commander.silent_us(i)) / 1e3 if i in commander.silence_max_us
-                else float("nan"),
+                _or_nan(None if (quiet := commander.longest_silence_us(i)) is None else quiet / 1e3),
             )
         )  # fmt: skip
     return report

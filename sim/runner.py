@@ -234,7 +234,7 @@ def run(
     result.streams = "c" if commander.fast_streams is not None else "python"
     result.streams_note = note
     result.mocap_rejected = commander.mocap_rejected
-    result.silence_max_us = [max(commander.silence_max_us[i], commander.silent_us(i)) for i in range(len(spec.modules))]
+    result.silence_max_us = [commander.longest_silence_us(i) or 0 for i in range(len(spec.modules))]
     if commander.fast_streams is not None:
         result.stream_counts = vars(commander.fast_streams.counts())
         result.stream_counts["flight_loop_wall_s"], result.stream_counts["flight_loop_cpu_s"] = flight_loop

@@ -112,7 +112,6 @@ class _AbortAtSync:
         self.transport = SimpleNamespace(now_us=lambda: 0, supports_broadcast=True)
         self.statuses: dict = {}
         self.delivery: dict = {}
-        self.silence_max_us: dict = {}  # fly never got to the ARM: nothing watched
 
     def configure(self) -> None: ...
     def upload_program(self, program, check: bool = True) -> None: ...  # type: ignore[no-untyped-def]
@@ -125,6 +124,9 @@ class _AbortAtSync:
     def refresh_status(self) -> None: ...
     def modes(self) -> list[str]:
         return ["synced"] * self.n
+
+    def longest_silence_us(self, module: int) -> None:
+        return None  # fly never got to the ARM: nothing watched
 
 
 def test_fly_puts_the_tumble_check_back_on_when_it_ends() -> None:
