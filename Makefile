@@ -119,6 +119,19 @@ multilib:
 	  echo "installing Debian's gcc-multilib (the firmware in the loop is a 32-bit x86 program)"; \
 	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq gcc-multilib >/dev/null; }
 
+# SITL_ARMING=auto builds a board that arms itself, as a CF2 does (firmware/sitl/auto-arm-config), into
+# build/sitl-auto-arm; the default, required, is the Bolt's (arming required), into build/sitl.
+SITL_ARMING ?= required
+ifeq ($(SITL_ARMING),auto)
+SITL_OUT := $(BUILD)/sitl-auto-arm
+SITL_EXTRA := firmware/sitl/auto-arm-config
+else ifeq ($(SITL_ARMING),required)
+SITL_OUT := $(BUILD)/sitl
+SITL_EXTRA :=
+else
+SITL_OUT := $(error SITL_ARMING=$(SITL_ARMING): use required (a Bolt, the default) or auto (arms itself, as a CF2))
+endif
+
 sitl:
 	@if [ -z "$(CRAZYFLIE_BASE)" ]; then \
 	  echo "sitl: skipped: set CRAZYFLIE_BASE to a crazyflie-firmware checkout (git clone --recursive) to build the firmware in the loop"; \
@@ -126,7 +139,7 @@ sitl:
 	  echo "sitl: CRAZYFLIE_BASE=$(CRAZYFLIE_BASE) is not a crazyflie-firmware checkout (no src/modules/src/stabilizer.c)" >&2; exit 2; \
 	else \
 	  $(MAKE) --no-print-directory multilib && \
-	  $(MAKE) --no-print-directory -f firmware/sitl/Makefile CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) OUT=$(BUILD)/sitl -j2; \
+	  $(MAKE) --no-print-directory -f firmware/sitl/Makefile CRAZYFLIE_BASE=$(abspath $(CRAZYFLIE_BASE)) OUT=$(SITL_OUT) EXTRA_CONFIG=$(SITL_EXTRA) -j2; \
 	fi
 
 # The core on a Cortex-M4F in qemu (netduinoplus2 = STM32F405), instructions counted; see firmware/bench/m4.

@@ -408,6 +408,7 @@ _SIGNATURES: dict[str, tuple[object, list[object]]] = {
     "hmq_module_pop_tx": (C.c_size_t, [C.c_void_p, C.c_char_p]),
     "hmq_module_get_status": (None, [C.c_void_p, _P(ModuleStatus)]),
     "hmq_module_set_motors_allowed": (None, [C.c_void_p, C.c_bool]),
+    "hmq_module_set_rearm_grace": (C.c_int, [C.c_void_p, C.c_uint32]),
     "hmq_preset_structure": (C.c_int, [C.c_int, _P(StructureSpec)]),
     "hmq_preset_trajectory": (C.c_int, [C.c_int, C.c_float, _P(Traj)]),
 }

@@ -118,6 +118,11 @@ class ModuleRuntime:
         """What the platform says (a Crazyflie's supervisor, the simulator's platform lock); see hmq_module.h."""
         self._lib.hmq_module_set_motors_allowed(self._ptr, bool(allowed))
 
+    def set_rearm_grace(self, grace_us: int) -> None:
+        """How long a platform that arms itself may withdraw the motors before ARMED takes it for a disarm
+        (us, 0..HMQ_REARM_GRACE_MAX_US; 0 after init); see hmq_module.h. Raises if refused (busy, too long)."""
+        N.check(self._lib.hmq_module_set_rearm_grace(self._ptr, int(grace_us)))
+
     def set_gains(self, gains: Gains) -> None:
         N.check(self._lib.hmq_module_set_gains(self._ptr, C.byref(gains.to_c())))
 

@@ -31,7 +31,8 @@ module instead of measured:
   arm until armed, then can fly; a CF2-like one arms itself. "Flying" is the
   supervisor's: a motor commanded above powerDist.idleThrust (a Bolt's 7000, else 0)
   within the last 2 s. The supervisor's preflight (30 s) and landed (3 s) timeouts
-  disarm a board that requires arming (EmulatedBoard). No tumble, lock, crash or
+  disarm a board that requires arming; one that arms itself goes through them all
+  the same and arms itself again, the motors not allowed meanwhile (EmulatedBoard). No tumble, lock, crash or
   commander watchdog is modelled (the module runtime has its own failsafes);
   the high-level commander never ran, so its trajectory reads finished.
 """
@@ -55,6 +56,12 @@ LIPO_CHARGE_CURVE_V = (3.00, 3.78, 3.83, 3.87, 3.89, 3.92, 3.96, 4.00, 4.04, 4.1
 IS_FLYING_HYSTERESIS_MS = 2000  # supervisor.c: low thrust this long before "not flying"
 PREFLIGHT_TIMEOUT_MS = 30_000  # supervisor.prefltTimeout: armed this long without flying, the platform disarms
 LANDED_TIMEOUT_MS = 3_000  # supervisor.landedTimeout (LANDING_TIMEOUT_MS): landed this long, it disarms
+# A board that arms itself, at either timeout: the supervisor (25 Hz, 40 ms a tick) passes through states whose
+# motors are not allowed before it is armed again: PreFlChecksNotPassed and PreFlChecksPassed after the
+# preflight timeout, Reset before them after the landed one (measured through the firmware in the loop: 80 ms)
+PREFLIGHT_REARM_MS = 80
+LANDED_REARM_MS = 120
+REARM_GRACE_US = 200_000  # HMQ_REARM_GRACE_CRAZYFLIE_US: what the app gives the runtime on such a board
 
 
 def battery_level_percent(vbat: float) -> int:
@@ -81,6 +88,7 @@ class BoardState:
     auto_arm: bool
     is_flying: bool
     timed_out: bool = False  # the supervisor's preflight or landed timeout disarms the platform now
+    rearming: bool = False  # a board that arms itself, between a timeout and its own re-arm: motors not allowed
 
     @property
     def can_fly(self) -> bool:
@@ -101,17 +109,19 @@ class EmulatedBoard:
     """Tracks what the firmware's supervisor would have seen of a simulated module; its power as the hook says.
 
     idle: powerDist.idleThrust where the board raises its armed motors to it (a Bolt's 7000), else 0. The
-    supervisor's two timeouts on a board that requires arming (supervisor_state_machine.c, 2a18fc29): armed
-    (ReadyToFly) for PREFLIGHT_TIMEOUT_MS without flying, or landed (Flying, then no motor above the idle for
-    IS_FLYING_HYSTERESIS_MS) for LANDED_TIMEOUT_MS, and it disarms the platform (BoardState.timed_out). Not
-    modelled: a board that arms itself (a CF2) goes through the same preflight timeout every 30 s on the
-    ground and arms itself again two ticks later (docs/flying.md, Known problems)."""
+    supervisor's two timeouts (supervisor_state_machine.c, 2a18fc29): armed (ReadyToFly) for
+    PREFLIGHT_TIMEOUT_MS without flying, or landed (Flying, then no motor above the idle for
+    IS_FLYING_HYSTERESIS_MS) for LANDED_TIMEOUT_MS. A board that requires arming is disarmed
+    (BoardState.timed_out); one that arms itself (a CF2) arms itself again, the motors not allowed for
+    PREFLIGHT_REARM_MS or LANDED_REARM_MS meanwhile (BoardState.rearming), and its timeouts start over: on
+    the ground, every 30 s and a little more."""
 
     def __init__(self, auto_arm: bool, power: Callable[[], Power], idle: int = 0) -> None:
         self.auto_arm, self._power, self.idle = auto_arm, power, idle
         self._last_thrust_ms: float | None = None
         self._phase: str | None = None  # the supervisor's "ready", "flying" or "landed" while armed
         self._phase_ms = 0.0
+        self._rearmed_ms: float | None = None  # a board that arms itself: when it is armed again after a timeout
 
     def update(self, now_ms: float, armed: bool, motor_ratios: Sequence[int], status: RuntimeStatus) -> BoardState:
         """motor_ratios: what each motor is commanded before the idle (the app's u * 65535)."""
@@ -121,17 +131,22 @@ class EmulatedBoard:
         power = self._power()
         flying = self._last_thrust_ms is not None and now_ms - self._last_thrust_ms < IS_FLYING_HYSTERESIS_MS
         timed_out = self._supervise(now_ms, armed, flying)
-        return BoardState(status, float(power.vbat), int(power.state), ratios[:4], armed, self.auto_arm, flying,  # type: ignore[arg-type]
-                          timed_out)  # fmt: skip
+        rearming = self._rearmed_ms is not None
+        return BoardState(status, float(power.vbat), int(power.state), ratios[:4], armed and not rearming,  # type: ignore[arg-type]
+                          self.auto_arm, flying, timed_out, rearming)  # fmt: skip
 
     def disarmed(self) -> None:
         """The platform was disarmed (a request, or a timeout): the next arming starts the preflight timeout."""
         self._phase = None
 
     def _supervise(self, now_ms: float, armed: bool, flying: bool) -> bool:
-        if self.auto_arm or not armed:
+        if not armed:
             self._phase = None
             return False
+        if self._rearmed_ms is not None:
+            if now_ms < self._rearmed_ms:
+                return False
+            self._rearmed_ms = None  # armed again by itself: ReadyToFly, its timeout from now
         if self._phase is None:  # ReadyToFly: the preflight timeout runs from the arming
             self._phase, self._phase_ms = "ready", now_ms
         if flying:
@@ -141,8 +156,10 @@ class EmulatedBoard:
             self._phase, self._phase_ms = "landed", now_ms
         limit = PREFLIGHT_TIMEOUT_MS if self._phase == "ready" else LANDED_TIMEOUT_MS
         if now_ms - self._phase_ms > limit:
+            if self.auto_arm:
+                self._rearmed_ms = now_ms + (PREFLIGHT_REARM_MS if self._phase == "ready" else LANDED_REARM_MS)
             self._phase = None
-            return True
+            return not self.auto_arm
         return False
 
 

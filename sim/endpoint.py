@@ -32,7 +32,8 @@ from dataclasses import dataclass, field, replace
 from hmodquad._native import CoreError
 from hmodquad.runtime import ModuleRuntime, RuntimeStatus
 
-from .board import BOARD_LOGS, BOARD_PARAMS, BoardLogVar, BoardParamVar, BoardState, EmulatedBoard, board_param_type
+from .board import (BOARD_LOGS, BOARD_PARAMS, REARM_GRACE_US, BoardLogVar, BoardParamVar, BoardState, EmulatedBoard,
+                    board_param_type)  # fmt: skip
 from .board import motor_ratios as _motor_ratios
 from .cworld import HealthC
 from .health import HEALTH_LOGS, HEALTH_PARAMS, HealthLogVar, HealthParamVar
@@ -49,7 +50,8 @@ SETPOINT_GENERIC, SUPERVISOR, HL_COMMANDER, PLATFORM, LINKCTRL = 0x7, 0x9, 0x8, 
 IGNORED_PORTS = {CONSOLE, COMMANDER, LOCALIZATION, SETPOINT_GENERIC, HL_COMMANDER}
 ENOENT, E2BIG, ENOMEM, EEXIST = 2, 7, 12, 17
 PARAM_NOT_FOUND = 2  # param.h: the answer to a write of an unknown id
-BOARD_PERIOD_MS = 10.0  # RATE_SUPERVISOR: how often the firmware's supervisor looks
+BOARD_PERIOD_MS = 10.0  # how often the emulated supervisor looks; the firmware's at 25 Hz (RATE_SUPERVISOR, 40 ms):
+# a timeout fires within 10 ms of its limit here, at the next 40 ms tick on a board
 
 
 def header(port: int, channel: int) -> int:
@@ -84,6 +86,7 @@ class EndpointCounters:
     app_out: int = 0
     log_packets: int = 0
     supervisor_disarms: int = 0  # the supervisor's preflight or landed timeout disarmed the platform
+    supervisor_rearms: int = 0  # ... or, on a board that arms itself, withdrew the motors until it armed itself again
 
 
 class CrazyflieEndpoint:
@@ -111,6 +114,9 @@ class CrazyflieEndpoint:
         self.platform_armed = not requires_arming
         self._on_arming = on_arming
         self.board = EmulatedBoard(not requires_arming, power or Power, idle)
+        self._rearming = False
+        if not requires_arming:  # as the app does on a board built without CONFIG_MOTORS_REQUIRE_ARMING
+            runtime.set_rearm_grace(REARM_GRACE_US)
         self._motors = motors
         self.counters = EndpointCounters()
         self._blocks: dict[int, _LogBlock] = {}
@@ -197,8 +203,8 @@ class CrazyflieEndpoint:
         if not self.platform_armed:  # the supervisor's timeouts start over at the next arming
             self.board.disarmed()
         self._board_state = None  # the next look sees the new arming
-        if self._on_arming is not None:
-            self._on_arming(self.platform_armed)
+        if self._on_arming is not None:  # a board re-arming itself keeps its motors until it has
+            self._on_arming(self.platform_armed and not self._rearming)
 
     def _read_param(self, p: ParamVar | BoardParamVar | HealthParamVar) -> Number:
         if isinstance(p, BoardParamVar):
@@ -282,20 +288,25 @@ class CrazyflieEndpoint:
         return 0
 
     def board_state(self, now_ms: float) -> BoardState:
-        """What the firmware around the app reports now, refreshed at the supervisor's 100 Hz."""
+        """What the firmware around the app reports now, refreshed every BOARD_PERIOD_MS."""
         if self._board_state is None or now_ms - self._board_ms >= BOARD_PERIOD_MS or now_ms < self._board_ms:
             status = self.runtime.status()
-            ratios = self._motors() if self._motors is not None else _motor_ratios(status.forces, not self.platform_armed)
+            ratios = self._motors() if self._motors is not None else _motor_ratios(status.forces, not self.platform_armed or self._rearming)
             state = self.board.update(now_ms, self.platform_armed, ratios, status)
             if state.timed_out:  # the supervisor's preflight or landed timeout: it disarms the platform
                 self._arm(False)
                 self.counters.supervisor_disarms += 1
                 state = replace(state, armed=False, timed_out=False)  # what it says from now on
+            if state.rearming != self._rearming:  # a board that arms itself: the motors withdrawn, or back
+                self._rearming = state.rearming
+                self.counters.supervisor_rearms += state.rearming
+                if self._on_arming is not None:
+                    self._on_arming(not state.rearming)
             self._board_state, self._board_ms = state, now_ms
         return self._board_state
 
     def supervise(self, now_ms: float) -> None:
-        """What the firmware's supervisor does at its own 100 Hz, asked or not (its timeouts disarm)."""
+        """What the firmware's supervisor does at its own pace, asked or not (its timeouts disarm or re-arm)."""
         self.board_state(now_ms)
 
     def due_log_packets(self, now_ms: float, timestamp_ms: int) -> list[bytes]:

@@ -46,3 +46,17 @@ def test_the_apps_kbuild_builds_every_core_source_the_board_needs() -> None:
     assert listed == {p.stem for p in core.glob("*.c")} - host_only
     link = ROOT / "firmware" / "crazyflie" / "core"
     assert link.is_symlink() and link.resolve() == core.resolve()
+
+
+def test_the_bridges_boards_that_arm_themselves_give_the_runtime_the_apps_re_arm_grace() -> None:
+    """sim/board.py's REARM_GRACE_US is what hmq_app.c gives the runtime on a board built without
+    CONFIG_MOTORS_REQUIRE_ARMING: HMQ_REARM_GRACE_CRAZYFLIE_US, within the core's bound."""
+    from hmodquad.sim.board import LANDED_REARM_MS, PREFLIGHT_REARM_MS, REARM_GRACE_US
+
+    header = (ROOT / "firmware" / "core" / "hmq_module.h").read_text()
+    value = {m.group(1): int(m.group(2)) for m in re.finditer(r"#define (HMQ_REARM_GRACE_\w+) (\d+)u", header)}
+    assert value["HMQ_REARM_GRACE_CRAZYFLIE_US"] == REARM_GRACE_US <= value["HMQ_REARM_GRACE_MAX_US"]
+    assert REARM_GRACE_US > 1000 * max(PREFLIGHT_REARM_MS, LANDED_REARM_MS)  # every re-arm fits in it
+    app = APP.read_text()
+    assert re.search(r"#ifndef CONFIG_MOTORS_REQUIRE_ARMING[^\n]*\n\s*hmq_module_set_rearm_grace\(&module, "
+                     r"HMQ_REARM_GRACE_CRAZYFLIE_US\);\n#endif", app)  # fmt: skip

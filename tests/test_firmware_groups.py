@@ -230,8 +230,65 @@ def test_the_supervisors_timeouts_disarm_a_board_that_requires_arming() -> None:
     assert not bolt.update(92_000.0, True, (0,) * 4, status).is_flying  # landed again at 92 s
     assert not bolt.update(95_000.0, True, (0,) * 4, status).timed_out  # 13 s after the first landing
     assert bolt.update(95_001.0, True, (0,) * 4, status).timed_out  # 3 s after the second
-    cf2 = EmulatedBoard(True, lambda: Power(4.0, 0))  # arms itself: arms again at once
-    assert not any(cf2.update(t, True, (0,) * 4, status).timed_out for t in (0.0, 30_001.0, 60_002.0))
+
+
+
+def test_a_board_that_arms_itself_withdraws_the_motors_at_each_timeout_and_arms_itself_again() -> None:
+    """A CF2's supervisor (2a18fc29, measured through the firmware in the loop built to arm itself, tests/
+    test_sitl.py): at the preflight timeout PreFlChecksNotPassed and PreFlChecksPassed, 80 ms with the motors
+    not allowed, then armed again and ReadyToFly, its timeout from there; at the landed timeout Reset too."""
+    status = ModuleRuntime().status()
+    cf2 = EmulatedBoard(True, lambda: Power(4.0, 0))
+    looks = [(t, cf2.update(t, True, (0,) * 4, status)) for t in (0.0, 30_000.0, 30_001.0, 30_080.0, 30_081.0,
+                                                                   60_081.0, 60_082.0)]  # fmt: skip
+    assert [s.rearming for _, s in looks] == [False, False, True, True, False, False, True]
+    assert not any(s.timed_out for _, s in looks)  # never disarmed for good
+    assert [s.info & 0x2 for _, s in looks] == [2, 2, 0, 0, 2, 2, 0]  # supervisor.info's armed bit
+    cf2.update(70_000.0, True, (9000,) * 4, status)  # flying: no timeout however long
+    assert not cf2.update(71_000.0, True, (9000,) * 4, status).rearming
+    assert not cf2.update(73_000.0, True, (0,) * 4, status).is_flying  # landed at 73 s
+    assert not cf2.update(76_000.0, True, (0,) * 4, status).rearming
+    assert cf2.update(76_001.0, True, (0,) * 4, status).rearming  # the landed timeout: Reset, then as above
+    assert cf2.update(76_120.0, True, (0,) * 4, status).rearming
+    assert not cf2.update(76_121.0, True, (0,) * 4, status).rearming
+
+
+@pytest.mark.parametrize("arms_itself", [True, False], ids=["cf2", "bolt"])
+def test_an_armed_module_waits_out_its_boards_re_arm_and_is_disarmed_by_a_bolts_timeout(
+        monkeypatch: pytest.MonkeyPatch, arms_itself: bool) -> None:  # fmt: skip
+    """The emulated board and the runtime together, as the app glues them: a module waiting in ARMED on a board
+    that arms itself stays armed across its re-arms (the grace the endpoint gives it, as the app does; without
+    it the first re-arm sent it to rest); on a Bolt the same timeout disarms the platform, and the module rests."""
+    import hmodquad.protocol as P
+    import hmodquad.sim.board as board
+    from module_driver import STEP_US, Driven
+
+    monkeypatch.setattr(board, "PREFLIGHT_TIMEOUT_MS", 300)
+    d = Driven()
+    e = CrazyflieEndpoint(d.rt, lambda data: None, requires_arming=not arms_itself,
+                          on_arming=d.rt.set_motors_allowed)  # fmt: skip
+    e._arm(True)
+    d.configure()
+    d.sync()
+    d.pose((0.0, 0.0, 0.02))
+    d.step()
+    assert d.ack(P.Arm()).code == 0
+    withdrawn_steps = 0
+    for k in range(1000):  # 2 s
+        if k % 4 == 0:
+            d.pose((0.0, 0.0, 0.02))
+        if k % 25 == 0:
+            d.beacon()
+        e.supervise(d.local_us / 1e3)
+        d.step()
+        withdrawn_steps += not d.status().motors_allowed
+    if arms_itself:
+        assert e.counters.supervisor_rearms >= 5 and e.counters.supervisor_disarms == 0, e.counters
+        assert withdrawn_steps == e.counters.supervisor_rearms * 80_000 // STEP_US  # each 80 ms
+        assert d.mode == "armed" and d.status().safety_reason == 0
+    else:
+        assert e.counters.supervisor_disarms == 1 and e.counters.supervisor_rearms == 0
+        assert d.mode == "synced" and d.status().safety_reason == -54  # HMQ_ERR_MOTORS_STOPPED
 
 
 def test_a_timeout_disarm_is_reported_at_once_and_a_new_arming_restarts_the_timeout() -> None:

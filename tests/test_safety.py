@@ -34,6 +34,7 @@ LEVEL = (1.0, 0.0, 0.0, 0.0)
 HMQ_ERR_GAIN, HMQ_ERR_NONFINITE, HMQ_ERR_LIMIT = -17, -2, -59
 HMQ_ERR_NOT_SYNCED, HMQ_ERR_NO_MOCAP, HMQ_ERR_START_LATE, HMQ_ERR_MOTORS_STOPPED = -49, -51, -53, -54
 HMQ_ERR_LOST_CONTROL, HMQ_ERR_LANDING_TIMEOUT, HMQ_ERR_SENSOR = -55, -58, -61
+HMQ_ERR_BUSY = -48
 
 
 def hover_at(pos=(0.0, 0.0, 1.0), quat=LEVEL):  # type: ignore[no-untyped-def]
@@ -487,6 +488,109 @@ def test_the_platform_stopping_the_motors_in_flight_is_an_emergency_forces_never
     d.rt.set_motors_allowed(True)  # re-armed: still nothing until DISARM
     assert all(np.all(f == 0) for f in d.run(0.2, hover_at()))
     assert d.ack(P.Disarm()).code == 0 and d.mode == "synced"
+
+
+# ---- a platform that re-arms itself (a CF2's supervisor: its preflight timeout every 30 s on the ground) ----
+
+GRACE_US = 200_000  # HMQ_REARM_GRACE_CRAZYFLIE_US
+REARM_US = 80_000  # two of the supervisor's 40 ms ticks with the motors not allowed
+
+
+def _armed(grace_us: int = GRACE_US, start_in_us: int | None = None) -> Driven:
+    d = Driven()
+    d.rt.set_rearm_grace(grace_us)
+    d.configure()
+    d.sync()
+    d.pose((0.0, 0.0, 0.02))
+    d.step()
+    assert d.ack(P.Arm()).code == 0
+    if start_in_us is not None:
+        assert d.ack(P.Start(d.host_us() + start_in_us)).code == 0
+    return d
+
+
+def _on_the_floor(t: float):  # type: ignore[no-untyped-def]
+    return ((0.0, 0.0, 0.02), LEVEL)
+
+
+def test_a_re_arm_shorter_than_the_grace_keeps_an_armed_module_armed() -> None:
+    d = _armed()
+    for _ in range(3):  # three re-arms, a second apart
+        d.rt.set_motors_allowed(False)
+        outs = d.run(REARM_US / 1e6, _on_the_floor)
+        assert d.mode == "armed" and all(np.all(f == 0) for f in outs)
+        d.rt.set_motors_allowed(True)
+        d.run(1.0, _on_the_floor)
+        assert d.mode == "armed" and d.status().safety_reason == 0
+
+
+def test_a_withdrawal_longer_than_the_grace_is_a_disarm_and_no_grace_is_the_default() -> None:
+    d = _armed()
+    d.rt.set_motors_allowed(False)
+    steps = 0
+    while d.mode == "armed":
+        d.run(STEP_US / 1e6, _on_the_floor, beacons=False)
+        steps += 1
+    assert d.mode == "synced" and d.status().safety_reason == HMQ_ERR_MOTORS_STOPPED
+    # the grace counts from the last step before the withdrawal: it errs short by at most one step
+    assert GRACE_US - STEP_US <= steps * STEP_US <= GRACE_US, steps
+    d = _armed(grace_us=0)  # what init gives: every withdrawal is a disarm at the next step
+    d.rt.set_motors_allowed(False)
+    d.step()
+    assert d.mode == "synced" and d.status().safety_reason == HMQ_ERR_MOTORS_STOPPED
+
+
+def test_a_start_inside_a_re_arm_waits_for_the_motors_and_begins_late_by_the_re_arm() -> None:
+    d = _armed(start_in_us=100_000)
+    d.run(0.06, _on_the_floor)
+    d.rt.set_motors_allowed(False)  # 40 ms before the start, for 80 ms: the start comes inside it
+    outs = d.run(REARM_US / 1e6, _on_the_floor)
+    assert d.mode == "armed" and all(np.all(f == 0) for f in outs)  # past the start, not flying without the motors
+    d.rt.set_motors_allowed(True)
+    f = d.step()
+    assert d.mode == "flying" and f.sum() > 0  # at the first step the motors are allowed again
+
+
+def test_the_grace_never_reaches_a_module_in_the_air() -> None:
+    d = Driven()
+    d.rt.set_rearm_grace(GRACE_US)
+    d.take_off()
+    d.rt.set_motors_allowed(False)  # the supervisor cut the motors in flight: not a re-arm, whatever comes next
+    d.step()
+    s = d.status()
+    assert s.mode == "emergency" and s.safety_reason == HMQ_ERR_MOTORS_STOPPED
+    d.rt.set_motors_allowed(True)
+    assert all(np.all(f == 0) for f in d.run(0.2, hover_at()))
+
+
+def test_arm_is_taken_inside_a_re_arm_and_refused_after_the_grace() -> None:
+    d = Driven()
+    d.rt.set_rearm_grace(GRACE_US)
+    d.configure()
+    d.sync()
+    d.pose((0.0, 0.0, 0.02))
+    d.step()
+    d.rt.set_motors_allowed(False)
+    d.run(0.05, _on_the_floor)
+    assert d.ack(P.Arm()).code == 0 and d.mode == "armed"  # 50 ms into it: a re-arm, ARM taken
+    assert d.ack(P.Disarm()).code == 0
+    d.run(0.2, _on_the_floor)  # 250 ms: the platform is not coming back by itself
+    assert d.ack(P.Arm()).code == HMQ_ERR_MOTORS_STOPPED
+
+
+def test_the_grace_is_set_only_at_rest_and_within_its_bound() -> None:
+    d = Driven()
+    with pytest.raises(N.CoreError) as e:
+        d.rt.set_rearm_grace(500_001)  # HMQ_REARM_GRACE_MAX_US + 1
+    assert e.value.code == HMQ_ERR_LIMIT
+    d.rt.set_rearm_grace(500_000)
+    d = _armed()
+    with pytest.raises(N.CoreError) as e:
+        d.rt.set_rearm_grace(0)
+    assert e.value.code == HMQ_ERR_BUSY
+    d.rt.set_motors_allowed(False)  # the old grace kept: still a re-arm
+    d.run(0.1, _on_the_floor)
+    assert d.mode == "armed"
 
 
 # ---- 6, in the simulator: the fly-away trajectory ----

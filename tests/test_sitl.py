@@ -57,6 +57,18 @@ def firmware() -> Path:
     return exe
 
 
+@pytest.fixture(scope="module")
+def firmware_auto_arm(firmware: Path) -> Path:
+    """The same firmware built as a board that arms itself (make sitl SITL_ARMING=auto): a CF2's supervisor."""
+    base = os.environ["CRAZYFLIE_BASE"]
+    proc = subprocess.run(["make", "-s", "sitl", "SITL_ARMING=auto", f"CRAZYFLIE_BASE={base}"], cwd=ROOT,
+                          capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    exe = ROOT / "build" / "sitl-auto-arm" / "hmodquad-sitl"
+    assert exe.is_file()
+    return exe
+
+
 
 def test_make_sitl_refuses_a_base_that_is_no_firmware_checkout(tmp_path: Path) -> None:
     """CRAZYFLIE_BASE unset: skipped (CI). Set to a folder that is no checkout (a typo): one line naming it and
@@ -227,6 +239,52 @@ def test_fix1_the_preflight_timeout_disarms_an_armed_module(firmware: Path) -> N
         c.refresh_status()
         assert c.modes() == ["synced"] and not c.statuses[0].flags & 0x20
         assert not lp.info(0) & INFO_ARMED
+
+
+def test_a_board_that_arms_itself_re_arms_on_its_preflight_timeout_and_the_module_stays_armed(firmware_auto_arm: Path) -> None:
+    """On a board that arms itself (a CF2) the supervisor's preflight timeout does not leave it disarmed: it
+    goes PreFlChecksNotPassed, PreFlChecksPassed (arming itself), Arming, ReadyToFly, two of its 10 ms ticks
+    with the motors not allowed, every prefltTimeout on the ground. A module waiting in ARMED for its start
+    (fly's start delay) took that for a disarm and went to rest: fly stopped before the take-off. Now it
+    waits out a withdrawal shorter than its re-arm grace; a start that comes inside one begins when the
+    supervisor lets the motors run again (measured: 61 ms after the start, 20 ms into an 80 ms withdrawal)."""
+    with loop(firmware_auto_arm, "helix4") as lp:
+        h = lp.hosts[0]
+        assert lp.info(0) & 0x4 and lp.info(0) & INFO_ARMED  # auto-arm, armed by itself
+        assert h.set("supervisor.prefltTimeout", 300) == 300  # a re-arm every 0.3 s instead of every 30 s
+        c = lp.commander()
+        c.configure()
+        c.upload_program([(5.0, Trajectory(kind="hover", z=1.0))])
+        c.sync(3.0)
+        c.arm()
+        armed, drops = True, []
+        for _ in range(1000):  # 2 s in ARMED, the supervisor's armed bit every 2 ms: a re-arm every 0.44 s
+            c.pump(0.002)
+            now = bool(lp.info(0) & INFO_ARMED)
+            if armed and not now:
+                drops.append(lp.transport.now_us())
+            armed = now
+        rearms = len(drops)
+        assert rearms >= 5, rearms  # the supervisor did disarm and re-arm itself
+        assert c.modes() == ["armed"]
+        # the next re-arm from its period, and the start 20 ms into it: the module waits for the motors
+        period = (drops[-1] - drops[0]) / (len(drops) - 1)
+        withdrawal = drops[-1] + period
+        while withdrawal - lp.transport.now_us() < 100_000:
+            withdrawal += period
+        start = int(withdrawal + 20_000)
+        c._command_all(P.Start(start), "start")
+        seen = []
+        while lp.transport.now_us() < start + 200_000:
+            c.pump(0.001)
+            seen.append((lp.transport.now_us() - start, lp.bridge.module_modes()[0], lp.info(0) & 0x1F))
+        began = next(t for t, mode, _ in seen if mode == "flying")
+        held = [info for t, mode, info in seen if t < began - 1000]
+        assert 0x4 in held or 0x7 in held, held  # PreFlChecksNotPassed / Passed at the start: motors not allowed
+        assert 20_000 <= began <= 200_000, began  # started when the supervisor let the motors run, late by < the grace
+        c.pump(1.0)
+        c.refresh_status()
+        assert c.modes() == ["flying"] and lp.bridge.world._w.pos[2] > 0.05, c.modes()
 
 
 def _log(lp: Loop, block: int, seconds: float = 0.05) -> dict[str, float]:

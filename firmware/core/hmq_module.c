@@ -80,7 +80,18 @@ void hmq_module_get_limits(const struct hmq_module *m, struct hmq_limits *l) { *
 void hmq_module_get_gains(const struct hmq_module *m, struct hmq_gains *g) { *g = m->gains; }
 
 void hmq_module_set_motors_allowed(struct hmq_module *m, bool allowed) {
-  if (m) m->motors_allowed = allowed;
+  if (!m) return;
+  if (!allowed && !m->withdrawn) m->withdrawn_us = m->mono_us; /* the last step's time: the grace errs short */
+  m->withdrawn = !allowed;
+  m->motors_allowed = allowed;
+}
+
+int hmq_module_set_rearm_grace(struct hmq_module *m, uint32_t grace_us) {
+  if (!m) return HMQ_ERR_NULL;
+  if (grace_us > HMQ_REARM_GRACE_MAX_US) return HMQ_ERR_LIMIT;
+  if (hmq_mode_busy(m)) return HMQ_ERR_BUSY;
+  m->rearm_grace_us = grace_us;
+  return HMQ_OK;
 }
 
 /* ---- the control step ---- */
@@ -143,7 +154,9 @@ static void imu_sample(struct hmq_module *m, struct hmq_vec *gyro, struct hmq_ve
 /* what the module noticed before this step's control: commands' consequences and lost inputs */
 HMQ_OWN_FRAME static void watch(struct hmq_module *m, uint64_t now, bool synced) {
   const struct hmq_limits *L = &m->limits;
-  if (!m->motors_allowed) hmq_mode_event(m, HMQ_EV_MOTORS_STOPPED, HMQ_ERR_MOTORS_STOPPED);
+  /* a platform re-arming itself is given its grace in ARMED only: in the air a withdrawal stopped the motors */
+  if (!m->motors_allowed && !(m->mode == HMQ_MODE_ARMED && hmq_rearming(m)))
+    hmq_mode_event(m, HMQ_EV_MOTORS_STOPPED, HMQ_ERR_MOTORS_STOPPED);
   if (m->imu_bad_steps > HMQ_IMU_BAD_STEPS && hmq_mode_busy(m)) hmq_mode_event(m, HMQ_EV_FAULT, HMQ_ERR_SENSOR);
   bool host_lost = m->host_seen && m->mono_us - m->last_rx_us > L->host_timeout_us;
   bool pose_fresh = hmq_mocap_age_us(m, now) <= L->mocap_timeout_us;
@@ -154,7 +167,7 @@ HMQ_OWN_FRAME static void watch(struct hmq_module *m, uint64_t now, bool synced)
     case HMQ_MODE_ARMED:
       if (host_lost) hmq_mode_event(m, HMQ_EV_HOST_LOST, HMQ_ERR_HOST_LOST);
       else if (lost) hmq_mode_event(m, HMQ_EV_FEEDBACK_LOST, lost);
-      else if (m->started && now >= m->start_us) hmq_mode_event(m, HMQ_EV_START_TIME, 0);
+      else if (m->started && now >= m->start_us && m->motors_allowed) hmq_mode_event(m, HMQ_EV_START_TIME, 0);
       break;
     case HMQ_MODE_FLYING:
     case HMQ_MODE_LANDING:

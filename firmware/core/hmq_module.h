@@ -143,6 +143,9 @@ struct hmq_module {
   uint8_t failsafe_phase;          /* enum hmq_failsafe_phase */
   int8_t safety_reason;            /* why the last failsafe, emergency or forced landing began (hmq_error) */
   bool motors_allowed;             /* what the platform says (hmq_module_set_motors_allowed) */
+  bool withdrawn;                  /* the motors not allowed since withdrawn_us (mono), at the steps that saw it */
+  uint64_t withdrawn_us;
+  uint32_t rearm_grace_us;         /* a withdrawal shorter than this is the platform re-arming (hmq_module_set_rearm_grace) */
   struct hmq_config cfg[2];        /* the active one and the one being built */
   uint8_t active;                  /* index into cfg */
   struct hmq_gains gains;
@@ -254,6 +257,19 @@ int hmq_module_receive(struct hmq_module *m, const uint8_t *pkt, size_t len, uin
  * and FAILSAFE become EMERGENCY (HMQ_ERR_MOTORS_STOPPED), left only by DISARM.
  */
 void hmq_module_set_motors_allowed(struct hmq_module *m, bool allowed);
+
+/*
+ * A platform that arms itself (a Crazyflie built without CONFIG_MOTORS_REQUIRE_ARMING, as a CF2 is)
+ * withdraws the motors' permission for a moment and gives it back by itself: its supervisor's preflight
+ * timeout, every 30 s on the ground, goes through two of its 40 ms ticks with the motors not allowed
+ * (docs/runtime.md). grace_us (0 after init: every withdrawal is a disarm) is how long such a withdrawal
+ * may last before an ARMED module takes it for a disarm; during it ARM is accepted and the start waits
+ * (it begins when the motors are allowed again, late by at most grace_us). FLYING, LANDING and FAILSAFE
+ * are never given grace. At most HMQ_REARM_GRACE_MAX_US; HMQ_ERR_BUSY armed or flying, the old value kept.
+ */
+#define HMQ_REARM_GRACE_MAX_US 500000u
+#define HMQ_REARM_GRACE_CRAZYFLIE_US 200000u /* the supervisor's re-arm takes 80 ms (two 25 Hz ticks): 2.5 times */
+int hmq_module_set_rearm_grace(struct hmq_module *m, uint32_t grace_us);
 
 /* one control step; forces gets M1..M4 in [0, 1] */
 void hmq_module_step(struct hmq_module *m, uint64_t local_us, struct hmq_vec gyro, struct hmq_vec accel,

@@ -34,6 +34,11 @@ static inline uint32_t hmq_mocap_age_us(const struct hmq_module *m, uint64_t now
   return age > HMQ_NEVER ? HMQ_NEVER : (uint32_t)age;
 }
 
+/* the platform has withdrawn the motors for less than its re-arm grace (hmq_module_set_rearm_grace): not a disarm yet */
+static inline bool hmq_rearming(const struct hmq_module *m) {
+  return !m->motors_allowed && m->withdrawn && m->mono_us - m->withdrawn_us < m->rearm_grace_us;
+}
+
 /* outgoing packets (hmq_module_rx.c) */
 void hmq_tx_push(struct hmq_module *m, const uint8_t *pkt, size_t len);
 void hmq_send_status(struct hmq_module *m);

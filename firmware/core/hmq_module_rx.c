@@ -176,7 +176,7 @@ static int arm_guards(const struct hmq_module *m) {
   if (!m->has_program || hmq_program_validate(&m->program, hmq_active_config(m)->dof) != HMQ_OK)
     return HMQ_ERR_NO_PROGRAM;
   if (hmq_mocap_age_us(m, hmq_structure_now(m)) > m->limits.arm_mocap_age_us) return HMQ_ERR_NO_MOCAP;
-  if (!m->motors_allowed) return HMQ_ERR_MOTORS_STOPPED;
+  if (!m->motors_allowed && !hmq_rearming(m)) return HMQ_ERR_MOTORS_STOPPED;
   if (m->imu_bad_steps > 0) return HMQ_ERR_SENSOR;
   return HMQ_OK;
 }

@@ -10,6 +10,8 @@
 
 CRAZYFLIE_BASE ?=
 OUT ?= build/sitl
+# Kconfig fragments merged last, after sitl-config (the top Makefile's SITL_ARMING=auto: auto-arm-config)
+EXTRA_CONFIG ?=
 B := $(CRAZYFLIE_BASE)
 SITL := firmware/sitl
 APP := firmware/crazyflie
@@ -29,12 +31,12 @@ EXE := $(OUT)/hmodquad-sitl
 KCONFIG := $(abspath $(OUT)/kconfig)
 AUTOCONF := $(KCONFIG)/include/generated/autoconf.h
 
-# ---- Kconfig: bolt_defconfig, then the app's app-config, then the loop's sitl-config ----
-$(AUTOCONF): $(APP)/app-config $(SITL)/sitl-config $(SITL)/Makefile
+# ---- Kconfig: bolt_defconfig, then the app's app-config, then the loop's sitl-config (then EXTRA_CONFIG) ----
+$(AUTOCONF): $(APP)/app-config $(SITL)/sitl-config $(EXTRA_CONFIG) $(SITL)/Makefile
 	@mkdir -p $(KCONFIG)
-	@echo "sitl: Kconfig (bolt_defconfig + $(APP)/app-config + $(SITL)/sitl-config) in $(KCONFIG)"
+	@echo "sitl: Kconfig (bolt_defconfig + $(APP)/app-config + $(SITL)/sitl-config$(addprefix + ,$(EXTRA_CONFIG))) in $(KCONFIG)"
 	@$(MAKE) -s -C $(B) KBUILD_OUTPUT=$(KCONFIG) KCONFIG_ALLCONFIG=configs/bolt_defconfig alldefconfig >$(KCONFIG)/kconfig.log 2>&1
-	@$(B)/scripts/kconfig/merge_config.sh -O $(KCONFIG) -m $(KCONFIG)/.config $(APP)/app-config $(SITL)/sitl-config >>$(KCONFIG)/kconfig.log 2>&1
+	@$(B)/scripts/kconfig/merge_config.sh -O $(KCONFIG) -m $(KCONFIG)/.config $(APP)/app-config $(SITL)/sitl-config $(EXTRA_CONFIG) >>$(KCONFIG)/kconfig.log 2>&1
 	@$(MAKE) -s -C $(B) KBUILD_OUTPUT=$(KCONFIG) olddefconfig >>$(KCONFIG)/kconfig.log 2>&1
 	@$(MAKE) -s -C $(B) KBUILD_OUTPUT=$(KCONFIG) silentoldconfig >>$(KCONFIG)/kconfig.log 2>&1
 	@test -f $@ || { cat $(KCONFIG)/kconfig.log; echo "sitl: the firmware's Kconfig wrote no autoconf.h"; exit 1; }

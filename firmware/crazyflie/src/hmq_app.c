@@ -30,7 +30,13 @@
  * preflight timeout, the landed timeout, a Bolt's disarm, the tumble check, an
  * emergency stop all say no); a module that was flying then goes to EMERGENCY
  * (HMQ_ERR_MOTORS_STOPPED), so nothing winds up meanwhile and no force returns
- * by itself on re-arm.
+ * by itself on re-arm. A board that arms itself (built without
+ * CONFIG_MOTORS_REQUIRE_ARMING, as a CF2 is: supervisor.c's AUTO_ARMING) goes
+ * through its preflight timeout every 30 s on the ground all the same and arms
+ * itself again, the motors not allowed for two of the supervisor's 40 ms ticks:
+ * the runtime is given HMQ_REARM_GRACE_CRAZYFLIE_US for it in ARMED
+ * (hmq_module_set_rearm_grace), where a module waiting for its start took it
+ * for a disarm and went to rest.
  *
  * The supervisor's commander watchdog (a setpoint older than 2 s while flying
  * locks the board: COMMANDER_WDT_TIMEOUT_SHUTDOWN) would cut a structure the
@@ -81,11 +87,13 @@
 
 #include "app.h"
 #include "app_channel.h"
+#include "autoconf.h"
 #include "commander.h"
 #include "controller.h"
 #include "crtp.h"
 #include "log.h"
 #include "param.h"
+#include "platform_defaults.h" /* may define CONFIG_MOTORS_REQUIRE_ARMING (a BigQuad deck), as supervisor.c sees it */
 #include "stabilizer_types.h"
 #include "supervisor.h"
 #include "usec_time.h"
@@ -141,6 +149,9 @@ static struct hmq_limits limitsParam;
 void controllerOutOfTreeInit(void) {
   if (lock != NULL) return; /* the firmware calls this again when the controller is switched */
   hmq_module_init(&module);
+#ifndef CONFIG_MOTORS_REQUIRE_ARMING /* supervisor.c's AUTO_ARMING: the board re-arms itself */
+  hmq_module_set_rearm_grace(&module, HMQ_REARM_GRACE_CRAZYFLIE_US);
+#endif
   hmq_module_get_gains(&module, &gainsParam);
   hmq_module_get_limits(&module, &limitsParam);
   lock = xSemaphoreCreateMutexStatic(&lockBuffer);
