@@ -361,8 +361,8 @@ MOTORS_ALLOWED = 0x20  # STATUS flags: the platform lets the motors run (contrac
 
 def _wait_motors_allowed(commander: Commander, timeout_s: float, say: StatusLine) -> None:
     """Until every module says its platform lets the motors run. A Bolt's supervisor takes a few of its
-    10 ms steps from the arming request to a state where motors may run (Arming, ReadyToFly); a module armed
-    before that sees its motors stopped and disarms (contract 2)."""
+    steps from the arming request to a state where motors may run (Arming, ReadyToFly); a module armed
+    before that sees its motors stopped and disarms (contract 2). (The supervisor ticks at 25 Hz, 40 ms.)"""
     say("waiting for the platforms to allow the motors")
     deadline = time.monotonic() + timeout_s
     while True:

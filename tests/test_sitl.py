@@ -287,6 +287,33 @@ def test_a_board_that_arms_itself_re_arms_on_its_preflight_timeout_and_the_modul
         assert c.modes() == ["flying"] and lp.bridge.world._w.pos[2] > 0.05, c.modes()
 
 
+def test_a_re_arm_at_the_supervisors_first_tick_of_the_flight_still_stops_the_module(firmware_auto_arm: Path) -> None:
+    """What the grace leaves (docs/flying.md, Known problems): the supervisor sees the module fly only at its
+    first 25 Hz tick after the motors start, and a preflight timeout at that tick wins over "flying"
+    (transitionsReadyToFly lists it first). A start 10 ms before a re-arm: the module is in FLYING when the
+    motors are withdrawn, which is never given grace, and goes to EMERGENCY. 40 ms in every 30 s on a CF2."""
+    with loop(firmware_auto_arm, "helix4") as lp:
+        assert lp.hosts[0].set("supervisor.prefltTimeout", 300) == 300
+        c = lp.commander()
+        c.configure()
+        c.upload_program([(5.0, Trajectory(kind="hover", z=1.0))])
+        c.sync(3.0)
+        c.arm()
+        armed, drops = True, []
+        while len(drops) < 3:
+            c.pump(0.001)
+            now = bool(lp.info(0) & INFO_ARMED)
+            if armed and not now:
+                drops.append(lp.transport.now_us())
+            armed = now
+        period = (drops[-1] - drops[0]) / (len(drops) - 1)
+        withdrawal = drops[-1] + 2 * period
+        c._command_all(P.Start(int(withdrawal - 10_000)), "start")
+        c.pump((withdrawal - lp.transport.now_us()) / 1e6 + 0.05)
+        c.refresh_status()
+        assert c.modes() == ["emergency"] and c.statuses[0].safety_reason == MOTORS_STOPPED
+
+
 def _log(lp: Loop, block: int, seconds: float = 0.05) -> dict[str, float]:
     lp.link.advance(seconds)
     values = lp.hosts[0].log_values(block)
