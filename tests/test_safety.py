@@ -593,6 +593,92 @@ def test_the_grace_is_set_only_at_rest_and_within_its_bound() -> None:
     assert d.mode == "armed"
 
 
+# ---- a beacon flood (a host sending faster than the clock's window can span: two hosts, a bug) ----
+
+
+class _Clock:
+    """One struct hmq_clock, fed by hand."""
+
+    def __init__(self) -> None:
+        self._lib = N.lib()
+        self._mem = C.create_string_buffer(N.clock_size())
+        self._lib.hmq_clock_init(self._mem)
+
+    def add(self, local_us: int, host_us: int) -> bool:
+        return bool(self._lib.hmq_clock_add_sample(self._mem, local_us, host_us))
+
+    def rtt(self, rtt_us: int, local_us: int) -> None:
+        self._lib.hmq_clock_add_rtt(self._mem, rtt_us, local_us)
+
+    @property
+    def synced(self) -> bool:
+        return bool(self._lib.hmq_clock_synced(self._mem))
+
+    def host_time(self, local_us: int) -> int:
+        return int(self._lib.hmq_clock_host_time(self._mem, local_us))
+
+
+OFFSET_US = 7_000_000  # local = host + OFFSET + delay
+
+
+def test_a_clock_fed_at_the_hosts_rates_keeps_every_sample() -> None:
+    """100 Hz beacons with a request now and then (sync()), then 20 Hz: the window spans 1.3 s and more, so
+    the flood's rule never refuses one (what every other clock test ran through before it existed)."""
+    rng = np.random.default_rng(0)
+    c = _Clock()
+    host = 1_000_000
+    kept = []
+    for k in range(3000):
+        host += 10_000 if k < 1000 else 50_000
+        kept.append(c.add(host + OFFSET_US + 1000 + int(rng.integers(0, 3000)), host))
+        if k % 20 == 0:
+            c.rtt(2000, host + OFFSET_US)
+            host += 3000  # a request between two beacons
+            kept.append(c.add(host + OFFSET_US + 1000 + int(rng.integers(0, 3000)), host))
+    assert all(kept) and c.synced
+
+
+@pytest.mark.parametrize("rate_hz", [300, 1000, 5000])
+def test_a_beacon_flood_leaves_the_clock_synced_and_right(rate_hz: int) -> None:
+    """Faster than 128 samples in 0.5 s the window used to shrink below the span `synced` needs: the
+    clock was lost (at 1 kHz 0.13 s after the flood began). Now a full window keeps its span: the
+    better of two crowding samples is kept, the others are refused. Synced from the flood alone after
+    0.5 s, and the host's time read within the delay's 1 ms minimum plus the jitter's granularity."""
+    rng = np.random.default_rng(rate_hz)
+    c = _Clock()
+    host, step = 1_000_000, 1_000_000 // rate_hz
+    c.rtt(2000, OFFSET_US)
+    synced_at, refused = None, 0
+    for k in range(rate_hz * 3):  # 3 s of it
+        host += step
+        local = host + OFFSET_US + 1000 + int(rng.integers(0, 3000))
+        refused += not c.add(local, host)
+        if synced_at is None and c.synced:
+            synced_at = k * step
+        if synced_at is not None:
+            assert c.synced, k
+    assert synced_at is not None and 500_000 - 3000 <= synced_at <= 510_000 + step, synced_at  # local times: +-3 ms jitter
+    assert refused > 0
+    probe = host + OFFSET_US + 500
+    assert abs(c.host_time(probe) - (probe - OFFSET_US)) <= 1000 + step, c.host_time(probe) - (probe - OFFSET_US)
+
+
+def test_a_beacon_flood_in_flight_does_not_unsync_the_module() -> None:
+    """1 kHz of beacons in flight (two a step): before, the module lost its clock after 0.24 s and failed
+    safe (HMQ_ERR_NOT_SYNCED); now it flies on, its structure time on the host's."""
+    d = Driven()
+    d.take_off()
+    for k in range(1500):  # 3 s
+        d.beacon()
+        d.beacon()
+        if k % 4 == 0:
+            d.pose((0.0, 0.0, 1.0))
+        d.step()
+    s = d.status()
+    assert s.mode == "flying" and s.synced and s.failsafes == 0, s
+    assert abs(s.structure_time_us - d.host_us() - 1000) < 2000  # the 1 ms latency the round trips gave
+
+
 # ---- 6, in the simulator: the fly-away trajectory ----
 
 

@@ -149,9 +149,18 @@ bool hmq_clock_add_sample(struct hmq_clock *c, uint64_t local_us, uint64_t host_
     }
   }
   struct hmq_clock_sample s = {local_us, host_us};
-  c->s[c->head] = s;
-  c->head = (uint8_t)((c->head + 1) % HMQ_CLOCK_WINDOW);
-  if (c->count < HMQ_CLOCK_WINDOW) c->count++;
+  if (c->count == HMQ_CLOCK_WINDOW && local_us - sample(c, 1)->local_us < HMQ_CLOCK_MIN_SPAN_US) {
+    struct hmq_clock_sample *newest = &c->s[(c->head + HMQ_CLOCK_WINDOW - 1) % HMQ_CLOCK_WINDOW];
+    if (delay(&s) >= delay(newest)) { /* evicting the oldest would leave too short a span (see above) */
+      c->crowded++;
+      return false;
+    }
+    *newest = s;
+  } else {
+    c->s[c->head] = s;
+    c->head = (uint8_t)((c->head + 1) % HMQ_CLOCK_WINDOW);
+    if (c->count < HMQ_CLOCK_WINDOW) c->count++;
+  }
   if (c->open_valid && local_us - c->open_start_us >= HMQ_CLOCK_BUCKET_US &&
       c->open_samples >= HMQ_CLOCK_BUCKET_SAMPLES)
     close_bucket(c);

@@ -39,6 +39,13 @@
  *     no longer be trusted: `fault` is set (hmq_clock_trusted() is false) until
  *     the clock is released on the ground; the module then fails safe.
  *
+ * Samples faster than HMQ_CLOCK_WINDOW in HMQ_CLOCK_MIN_SPAN_US (256 Hz: a host flooding beacons, two
+ * hosts) would shrink the window below the span `synced` needs, and a synced module would lose its
+ * clock, in flight its poses with it. A full window therefore keeps its span: a sample that would
+ * shrink it takes the newest sample's place when its delay is less (the better truth), else it is
+ * refused and counted in `crowded`. At the rates the host sends (20-100 Hz of beacons, a few requests)
+ * the window spans 1.3 s and more, and this never happens.
+ *
  * The estimate is recomputed when a sample arrives (tens of Hz; the drift only
  * when a bucket closes, the one thing it depends on), never in the control
  * step, which only evaluates the line.
@@ -87,6 +94,7 @@ struct hmq_clock {
   uint32_t latency_us;   /* one-way, min RTT / 2 */
   uint32_t spread_us;    /* mean corrected delay above the least: the jitter seen */
   uint32_t rejected;     /* samples refused (host time going backwards) */
+  uint32_t crowded;      /* samples refused as too many: they would shrink a full window below its span */
   uint32_t outliers;     /* held: samples refused as outliers (a host time stepping back, or from the future) */
   uint32_t resets;       /* on the ground: host restarts followed */
   bool held;             /* armed or flying: no resets, outliers refused, corrections slewed */
