@@ -56,11 +56,14 @@ LIPO_CHARGE_CURVE_V = (3.00, 3.78, 3.83, 3.87, 3.89, 3.92, 3.96, 4.00, 4.04, 4.1
 IS_FLYING_HYSTERESIS_MS = 2000  # supervisor.c: low thrust this long before "not flying"
 PREFLIGHT_TIMEOUT_MS = 30_000  # supervisor.prefltTimeout: armed this long without flying, the platform disarms
 LANDED_TIMEOUT_MS = 3_000  # supervisor.landedTimeout (LANDING_TIMEOUT_MS): landed this long, it disarms
-# A board that arms itself, at either timeout: the supervisor (25 Hz, 40 ms a tick) passes through states whose
-# motors are not allowed before it is armed again: PreFlChecksNotPassed and PreFlChecksPassed after the
-# preflight timeout, Reset before them after the landed one (measured through the firmware in the loop: 80 ms)
-PREFLIGHT_REARM_MS = 80
-LANDED_REARM_MS = 120
+# A board that arms itself, at either timeout: the supervisor (25 Hz, a tick each) goes through these states
+# before ReadyToFly again, its preflight timeout from there; the motors are allowed only in Arming. Measured
+# through the firmware in the loop built to arm itself: supervisor.info 0x4, 0x7, 0x6, then 0xE, 40 ms each.
+SUPERVISOR_TICK_MS = 40
+REARM_STATES = {"ready": ("PreFlChecksNotPassed", "PreFlChecksPassed", "Arming"),  # the preflight timeout
+                "landed": ("Reset", "PreFlChecksNotPassed", "PreFlChecksPassed", "Arming")}  # the landed one
+PREFLIGHT_REARM_MS = SUPERVISOR_TICK_MS * (len(REARM_STATES["ready"]) - 1)  # 80 ms with the motors not allowed
+LANDED_REARM_MS = SUPERVISOR_TICK_MS * (len(REARM_STATES["landed"]) - 1)  # 120 ms
 REARM_GRACE_US = 200_000  # HMQ_REARM_GRACE_CRAZYFLIE_US: what the app gives the runtime on such a board
 
 
@@ -88,16 +91,22 @@ class BoardState:
     auto_arm: bool
     is_flying: bool
     timed_out: bool = False  # the supervisor's preflight or landed timeout disarms the platform now
-    rearming: bool = False  # a board that arms itself, between a timeout and its own re-arm: motors not allowed
+    rearm_state: str | None = None  # a board that arms itself, after a timeout: its supervisor state (REARM_STATES)
+
+    @property
+    def rearming(self) -> bool:
+        """Between a timeout and the re-arm's Arming: the motors not allowed."""
+        return self.rearm_state is not None and self.rearm_state != "Arming"
 
     @property
     def can_fly(self) -> bool:
-        return self.armed
+        return self.armed and self.rearm_state is None
 
     @property
     def info(self) -> int:
         """supervisor.info, updateLogData()'s bit field."""
-        bits = 0x0001 if not self.armed and not self.auto_arm else 0  # can arm: checks passed, not armed yet
+        can_arm = self.rearm_state == "PreFlChecksPassed" or (self.rearm_state is None and not self.armed and not self.auto_arm)
+        bits = 0x0001 if can_arm else 0  # PreFlChecksPassed: a Bolt not armed yet, a CF2 the tick it arms itself
         bits |= 0x0002 if self.armed else 0
         bits |= 0x0004 if self.auto_arm else 0
         bits |= 0x0008 if self.can_fly else 0
@@ -112,16 +121,16 @@ class EmulatedBoard:
     supervisor's two timeouts (supervisor_state_machine.c, 2a18fc29): armed (ReadyToFly) for
     PREFLIGHT_TIMEOUT_MS without flying, or landed (Flying, then no motor above the idle for
     IS_FLYING_HYSTERESIS_MS) for LANDED_TIMEOUT_MS. A board that requires arming is disarmed
-    (BoardState.timed_out); one that arms itself (a CF2) arms itself again, the motors not allowed for
-    PREFLIGHT_REARM_MS or LANDED_REARM_MS meanwhile (BoardState.rearming), and its timeouts start over: on
-    the ground, every 30 s and a little more."""
+    (BoardState.timed_out); one that arms itself (a CF2) goes through REARM_STATES a tick each and arms
+    itself again, the motors not allowed for PREFLIGHT_REARM_MS or LANDED_REARM_MS (BoardState.rearming),
+    and its timeouts start over at ReadyToFly: on the ground, every 30.1 s and a little more (the firmware's 30.16 s: its ticks)."""
 
     def __init__(self, auto_arm: bool, power: Callable[[], Power], idle: int = 0) -> None:
         self.auto_arm, self._power, self.idle = auto_arm, power, idle
         self._last_thrust_ms: float | None = None
         self._phase: str | None = None  # the supervisor's "ready", "flying" or "landed" while armed
         self._phase_ms = 0.0
-        self._rearmed_ms: float | None = None  # a board that arms itself: when it is armed again after a timeout
+        self._rearm: tuple[float, tuple[str, ...]] | None = None  # a board that arms itself: since when, which states
 
     def update(self, now_ms: float, armed: bool, motor_ratios: Sequence[int], status: RuntimeStatus) -> BoardState:
         """motor_ratios: what each motor is commanded before the idle (the app's u * 65535)."""
@@ -131,9 +140,10 @@ class EmulatedBoard:
         power = self._power()
         flying = self._last_thrust_ms is not None and now_ms - self._last_thrust_ms < IS_FLYING_HYSTERESIS_MS
         timed_out = self._supervise(now_ms, armed, flying)
-        rearming = self._rearmed_ms is not None
-        return BoardState(status, float(power.vbat), int(power.state), ratios[:4], armed and not rearming,  # type: ignore[arg-type]
-                          self.auto_arm, flying, timed_out, rearming)  # fmt: skip
+        state = None if self._rearm is None else self._rearm[1][max(0, int((now_ms - self._rearm[0]) // SUPERVISOR_TICK_MS))]
+        armed_now = armed and state not in ("Reset", "PreFlChecksNotPassed")  # it arms itself in PreFlChecksPassed
+        return BoardState(status, float(power.vbat), int(power.state), ratios[:4], armed_now,  # type: ignore[arg-type]
+                          self.auto_arm, flying, timed_out, state)  # fmt: skip
 
     def disarmed(self) -> None:
         """The platform was disarmed (a request, or a timeout): the next arming starts the preflight timeout."""
@@ -143,10 +153,11 @@ class EmulatedBoard:
         if not armed:
             self._phase = None
             return False
-        if self._rearmed_ms is not None:
-            if now_ms < self._rearmed_ms:
+        if self._rearm is not None:
+            since, states = self._rearm
+            if now_ms < since + SUPERVISOR_TICK_MS * len(states):
                 return False
-            self._rearmed_ms = None  # armed again by itself: ReadyToFly, its timeout from now
+            self._rearm = None  # armed again by itself: ReadyToFly, its timeout from now
         if self._phase is None:  # ReadyToFly: the preflight timeout runs from the arming
             self._phase, self._phase_ms = "ready", now_ms
         if flying:
@@ -157,7 +168,7 @@ class EmulatedBoard:
         limit = PREFLIGHT_TIMEOUT_MS if self._phase == "ready" else LANDED_TIMEOUT_MS
         if now_ms - self._phase_ms > limit:
             if self.auto_arm:
-                self._rearmed_ms = now_ms + (PREFLIGHT_REARM_MS if self._phase == "ready" else LANDED_REARM_MS)
+                self._rearm = (now_ms, REARM_STATES[self._phase])
             self._phase = None
             return not self.auto_arm
         return False

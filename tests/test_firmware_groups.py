@@ -234,23 +234,24 @@ def test_the_supervisors_timeouts_disarm_a_board_that_requires_arming() -> None:
 
 
 def test_a_board_that_arms_itself_withdraws_the_motors_at_each_timeout_and_arms_itself_again() -> None:
-    """A CF2's supervisor (2a18fc29, measured through the firmware in the loop built to arm itself, tests/
-    test_sitl.py): at the preflight timeout PreFlChecksNotPassed and PreFlChecksPassed, 80 ms with the motors
-    not allowed, then armed again and ReadyToFly, its timeout from there; at the landed timeout Reset too."""
+    """A CF2's supervisor (2a18fc29; through the firmware in the loop built to arm itself supervisor.info reads
+    0xE, then 0x4, 0x7, 0x6 for 40 ms each, then 0xE): at the preflight timeout PreFlChecksNotPassed and
+    PreFlChecksPassed (it arms itself), 80 ms with the motors not allowed, Arming, then ReadyToFly, its
+    timeout from there; at the landed timeout Reset first, 120 ms."""
     status = ModuleRuntime().status()
     cf2 = EmulatedBoard(True, lambda: Power(4.0, 0))
-    looks = [(t, cf2.update(t, True, (0,) * 4, status)) for t in (0.0, 30_000.0, 30_001.0, 30_080.0, 30_081.0,
-                                                                   60_081.0, 60_082.0)]  # fmt: skip
-    assert [s.rearming for _, s in looks] == [False, False, True, True, False, False, True]
-    assert not any(s.timed_out for _, s in looks)  # never disarmed for good
-    assert [s.info & 0x2 for _, s in looks] == [2, 2, 0, 0, 2, 2, 0]  # supervisor.info's armed bit
+    times = (0.0, 30_000.0, 30_001.0, 30_040.0, 30_041.0, 30_081.0, 30_121.0, 60_121.0, 60_122.0)
+    looks = [cf2.update(t, True, (0,) * 4, status) for t in times]
+    assert [s.info & 0xFF for s in looks] == [0xE, 0xE, 0x4, 0x4, 0x7, 0x6, 0xE, 0xE, 0x4]
+    assert [s.rearming for s in looks] == [False, False, True, True, True, False, False, False, True]
+    assert not any(s.timed_out for s in looks)  # never disarmed for good
     cf2.update(70_000.0, True, (9000,) * 4, status)  # flying: no timeout however long
     assert not cf2.update(71_000.0, True, (9000,) * 4, status).rearming
     assert not cf2.update(73_000.0, True, (0,) * 4, status).is_flying  # landed at 73 s
     assert not cf2.update(76_000.0, True, (0,) * 4, status).rearming
-    assert cf2.update(76_001.0, True, (0,) * 4, status).rearming  # the landed timeout: Reset, then as above
-    assert cf2.update(76_120.0, True, (0,) * 4, status).rearming
-    assert not cf2.update(76_121.0, True, (0,) * 4, status).rearming
+    landed = [cf2.update(t, True, (0,) * 4, status) for t in (76_001.0, 76_041.0, 76_081.0, 76_121.0, 76_161.0)]
+    assert [s.rearm_state for s in landed] == ["Reset", "PreFlChecksNotPassed", "PreFlChecksPassed", "Arming", None]
+    assert [s.rearming for s in landed] == [True, True, True, False, False]
 
 
 @pytest.mark.parametrize("arms_itself", [True, False], ids=["cf2", "bolt"])
@@ -265,8 +266,9 @@ def test_an_armed_module_waits_out_its_boards_re_arm_and_is_disarmed_by_a_bolts_
 
     monkeypatch.setattr(board, "PREFLIGHT_TIMEOUT_MS", 300)
     d = Driven()
+    allowed = [True]  # the platform's word, told to the runtime before every step as the app and the world do
     e = CrazyflieEndpoint(d.rt, lambda data: None, requires_arming=not arms_itself,
-                          on_arming=d.rt.set_motors_allowed)  # fmt: skip
+                          on_arming=lambda a: allowed.__setitem__(0, a))  # fmt: skip
     e._arm(True)
     d.configure()
     d.sync()
@@ -274,16 +276,20 @@ def test_an_armed_module_waits_out_its_boards_re_arm_and_is_disarmed_by_a_bolts_
     d.step()
     assert d.ack(P.Arm()).code == 0
     withdrawn_steps = 0
-    for k in range(1000):  # 2 s
+    for k in range(1000):  # 2 s: a re-arm every 0.43 s
         if k % 4 == 0:
             d.pose((0.0, 0.0, 0.02))
         if k % 25 == 0:
             d.beacon()
         e.supervise(d.local_us / 1e3)
+        if arms_itself and not allowed[0]:
+            e._arm(True)  # a client's arming request during the re-arm: the board is not armed before it is
+            assert not allowed[0]
+        d.rt.set_motors_allowed(allowed[0])
         d.step()
         withdrawn_steps += not d.status().motors_allowed
     if arms_itself:
-        assert e.counters.supervisor_rearms >= 5 and e.counters.supervisor_disarms == 0, e.counters
+        assert e.counters.supervisor_rearms == 4 and e.counters.supervisor_disarms == 0, e.counters
         assert withdrawn_steps == e.counters.supervisor_rearms * 80_000 // STEP_US  # each 80 ms
         assert d.mode == "armed" and d.status().safety_reason == 0
     else:

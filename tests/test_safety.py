@@ -513,6 +513,15 @@ def _on_the_floor(t: float):  # type: ignore[no-untyped-def]
     return ((0.0, 0.0, 0.02), LEVEL)
 
 
+def _withdrawn(d: Driven, seconds: float) -> None:
+    """The platform says no before every step, as the app tells the runtime each step, on the floor's poses."""
+    for k in range(int(round(seconds * 1e6 / STEP_US))):
+        if k % 4 == 0:
+            d.pose((0.0, 0.0, 0.02))
+        d.rt.set_motors_allowed(False)
+        d.step()
+
+
 def test_a_re_arm_shorter_than_the_grace_keeps_an_armed_module_armed() -> None:
     d = _armed()
     for _ in range(3):  # three re-arms, a second apart
@@ -526,10 +535,9 @@ def test_a_re_arm_shorter_than_the_grace_keeps_an_armed_module_armed() -> None:
 
 def test_a_withdrawal_longer_than_the_grace_is_a_disarm_and_no_grace_is_the_default() -> None:
     d = _armed()
-    d.rt.set_motors_allowed(False)
     steps = 0
-    while d.mode == "armed":
-        d.run(STEP_US / 1e6, _on_the_floor, beacons=False)
+    while d.mode == "armed" and steps < 1000:
+        _withdrawn(d, STEP_US / 1e6)
         steps += 1
     assert d.mode == "synced" and d.status().safety_reason == HMQ_ERR_MOTORS_STOPPED
     # the grace counts from the last step before the withdrawal: it errs short by at most one step
@@ -551,11 +559,20 @@ def test_a_start_inside_a_re_arm_waits_for_the_motors_and_begins_late_by_the_re_
     assert d.mode == "flying" and f.sum() > 0  # at the first step the motors are allowed again
 
 
-def test_the_grace_never_reaches_a_module_in_the_air() -> None:
+@pytest.mark.parametrize("mode", ["flying", "landing", "failsafe"])
+def test_the_grace_never_reaches_a_module_in_the_air(mode: str) -> None:
+    """A withdrawal in the air stopped the motors: EMERGENCY at the next step, and nothing comes back when
+    the platform re-arms (on a CF2 a client's disarm in flight goes Reset and arms itself 120 ms later)."""
     d = Driven()
     d.rt.set_rearm_grace(GRACE_US)
     d.take_off()
-    d.rt.set_motors_allowed(False)  # the supervisor cut the motors in flight: not a re-arm, whatever comes next
+    if mode == "landing":
+        assert d.ack(P.Land()).code == 0
+    if mode == "failsafe":
+        d.run(0.15, None)  # no poses: the mocap timeout
+    d.run(0.02, hover_at() if mode != "failsafe" else None)
+    assert d.mode == mode
+    d.rt.set_motors_allowed(False)
     d.step()
     s = d.status()
     assert s.mode == "emergency" and s.safety_reason == HMQ_ERR_MOTORS_STOPPED
@@ -570,11 +587,13 @@ def test_arm_is_taken_inside_a_re_arm_and_refused_after_the_grace() -> None:
     d.sync()
     d.pose((0.0, 0.0, 0.02))
     d.step()
-    d.rt.set_motors_allowed(False)
-    d.run(0.05, _on_the_floor)
+    _withdrawn(d, 0.05)
     assert d.ack(P.Arm()).code == 0 and d.mode == "armed"  # 50 ms into it: a re-arm, ARM taken
-    assert d.ack(P.Disarm()).code == 0
-    d.run(0.2, _on_the_floor)  # 250 ms: the platform is not coming back by itself
+    _withdrawn(d, 0.148)
+    assert d.mode == "armed"  # 198 ms: still within the grace
+    _withdrawn(d, 0.004)
+    assert d.mode == "synced"  # 200 ms counted from the withdrawal, not from the ARM
+    _withdrawn(d, 0.05)  # 250 ms: the platform is not coming back by itself
     assert d.ack(P.Arm()).code == HMQ_ERR_MOTORS_STOPPED
 
 

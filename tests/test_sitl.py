@@ -243,7 +243,7 @@ def test_fix1_the_preflight_timeout_disarms_an_armed_module(firmware: Path) -> N
 
 def test_a_board_that_arms_itself_re_arms_on_its_preflight_timeout_and_the_module_stays_armed(firmware_auto_arm: Path) -> None:
     """On a board that arms itself (a CF2) the supervisor's preflight timeout does not leave it disarmed: it
-    goes PreFlChecksNotPassed, PreFlChecksPassed (arming itself), Arming, ReadyToFly, two of its 10 ms ticks
+    goes PreFlChecksNotPassed, PreFlChecksPassed (arming itself), Arming, ReadyToFly, two of its 40 ms ticks
     with the motors not allowed, every prefltTimeout on the ground. A module waiting in ARMED for its start
     (fly's start delay) took that for a disarm and went to rest: fly stopped before the take-off. Now it
     waits out a withdrawal shorter than its re-arm grace; a start that comes inside one begins when the
