@@ -105,8 +105,9 @@ class BoardState:
     @property
     def info(self) -> int:
         """supervisor.info, updateLogData()'s bit field."""
+        # PreFlChecksPassed: a Bolt not armed yet, a CF2 the tick it arms itself
         can_arm = self.rearm_state == "PreFlChecksPassed" or (self.rearm_state is None and not self.armed and not self.auto_arm)
-        bits = 0x0001 if can_arm else 0  # PreFlChecksPassed: a Bolt not armed yet, a CF2 the tick it arms itself
+        bits = 0x0001 if can_arm else 0
         bits |= 0x0002 if self.armed else 0
         bits |= 0x0004 if self.auto_arm else 0
         bits |= 0x0008 if self.can_fly else 0
@@ -123,7 +124,8 @@ class EmulatedBoard:
     IS_FLYING_HYSTERESIS_MS) for LANDED_TIMEOUT_MS. A board that requires arming is disarmed
     (BoardState.timed_out); one that arms itself (a CF2) goes through REARM_STATES a tick each and arms
     itself again, the motors not allowed for PREFLIGHT_REARM_MS or LANDED_REARM_MS (BoardState.rearming),
-    and its timeouts start over at ReadyToFly: on the ground, every 30.1 s and a little more (the firmware's 30.16 s: its ticks)."""
+    and its timeouts start over at ReadyToFly: on the ground, every 30.1 s and a little more (the firmware's
+    30.16 s: its ticks)."""
 
     def __init__(self, auto_arm: bool, power: Callable[[], Power], idle: int = 0) -> None:
         self.auto_arm, self._power, self.idle = auto_arm, power, idle
@@ -140,7 +142,10 @@ class EmulatedBoard:
         power = self._power()
         flying = self._last_thrust_ms is not None and now_ms - self._last_thrust_ms < IS_FLYING_HYSTERESIS_MS
         timed_out = self._supervise(now_ms, armed, flying)
-        state = None if self._rearm is None else self._rearm[1][max(0, int((now_ms - self._rearm[0]) // SUPERVISOR_TICK_MS))]
+        state = None
+        if self._rearm is not None:
+            since, states = self._rearm
+            state = states[max(0, int((now_ms - since) // SUPERVISOR_TICK_MS))]
         armed_now = armed and state not in ("Reset", "PreFlChecksNotPassed")  # it arms itself in PreFlChecksPassed
         return BoardState(status, float(power.vbat), int(power.state), ratios[:4], armed_now,  # type: ignore[arg-type]
                           self.auto_arm, flying, timed_out, state)  # fmt: skip

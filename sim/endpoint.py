@@ -291,7 +291,8 @@ class CrazyflieEndpoint:
         """What the firmware around the app reports now, refreshed every BOARD_PERIOD_MS."""
         if self._board_state is None or now_ms - self._board_ms >= BOARD_PERIOD_MS or now_ms < self._board_ms:
             status = self.runtime.status()
-            ratios = self._motors() if self._motors is not None else _motor_ratios(status.forces, not self.platform_armed or self._rearming)
+            stopped = not self.platform_armed or self._rearming
+            ratios = self._motors() if self._motors is not None else _motor_ratios(status.forces, stopped)
             state = self.board.update(now_ms, self.platform_armed, ratios, status)
             if state.timed_out:  # the supervisor's preflight or landed timeout: it disarms the platform
                 self._arm(False)
