@@ -321,6 +321,7 @@ class ModuleStatus(C.Structure):
         ("pose_age_max_us", C.c_uint32),
         ("integral_acc", Vec),
         ("integral_alpha", Vec),
+        ("clock_crowded", C.c_uint32),
     ]
 
 

@@ -96,6 +96,7 @@ class RuntimeStatus:
     pose_age_max_us: int = 0  # the oldest on arrival since the last STATUS (structure time minus its stamp)
     integral_acc: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s^2, world: what the position integral adds now
     integral_alpha: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad/s^2, F axes: what the attitude integral adds
+    clock_crowded: int = 0  # clock samples refused as more than the window's span holds (a flood, poses >= 254 Hz)
 
 
 class ModuleRuntime:
@@ -212,4 +213,5 @@ class ModuleRuntime:
             pose_age_max_us=int(s.pose_age_max_us),
             integral_acc=(float(s.integral_acc.x), float(s.integral_acc.y), float(s.integral_acc.z)),
             integral_alpha=(float(s.integral_alpha.x), float(s.integral_alpha.y), float(s.integral_alpha.z)),
+            clock_crowded=int(s.clock_crowded),
         )

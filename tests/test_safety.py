@@ -640,61 +640,135 @@ class _Clock:
 OFFSET_US = 7_000_000  # local = host + OFFSET + delay
 
 
+def _link(rng: np.random.Generator, host_times: list[int], drift_ppm: float = 0.0) -> list[tuple[int, int]]:
+    """(local, host) arrivals through a link that keeps order: 1 ms + 0..3 ms of delay, never overtaking."""
+    out, last = [], 0
+    for h in host_times:
+        local = max(last + 1, int(h * (1 + drift_ppm * 1e-6)) + OFFSET_US + 1000 + int(rng.integers(0, 3000)))
+        out.append((local, h))
+        last = local
+    return out
+
+
 def test_a_clock_fed_at_the_hosts_rates_keeps_every_sample() -> None:
-    """100 Hz beacons with a request now and then (sync()), then 20 Hz: the window spans 1.3 s and more, so
-    the flood's rule never refuses one (what every other clock test ran through before it existed)."""
+    """sync()'s 100 Hz beacons with a request now and then, then 120 Hz of poses (each carries a beacon) with
+    10 Hz probes: the window spans about 1 s, so the rule for a crowded window never refuses one."""
     rng = np.random.default_rng(0)
+    host, times = 1_000_000, []
+    for k in range(1200):  # 2 s of sync(), then 8 s of flight
+        host += 10_000 if k < 200 else 8_333
+        times.append(host)
+        if k % (4 if k < 200 else 12) == 0:
+            times.append(host + 3000)  # a request 3 ms after
+            host += 3000
     c = _Clock()
-    host = 1_000_000
-    kept = []
-    for k in range(3000):
-        host += 10_000 if k < 1000 else 50_000
-        kept.append(c.add(host + OFFSET_US + 1000 + int(rng.integers(0, 3000)), host))
-        if k % 20 == 0:
-            c.rtt(2000, host + OFFSET_US)
-            host += 3000  # a request between two beacons
-            kept.append(c.add(host + OFFSET_US + 1000 + int(rng.integers(0, 3000)), host))
-    assert all(kept) and c.synced
+    c.rtt(2000, OFFSET_US)
+    assert all(c.add(local, h) for local, h in _link(rng, times)) and c.synced
 
 
 @pytest.mark.parametrize("rate_hz", [300, 1000, 5000])
 def test_a_beacon_flood_leaves_the_clock_synced_and_right(rate_hz: int) -> None:
-    """Faster than 128 samples in 0.5 s the window used to shrink below the span `synced` needs: the
-    clock was lost (at 1 kHz 0.13 s after the flood began). Now a full window keeps its span: the
-    better of two crowding samples is kept, the others are refused. Synced from the flood alone after
-    0.5 s, and the host's time read within the delay's 1 ms minimum plus the jitter's granularity."""
+    """Faster than 254 Hz the window used to shrink below the span `synced` needs: a clock synced at 100 Hz
+    and then flooded at 1 kHz was lost 0.09-0.11 s later. Now a full window keeps its span: the better of two
+    crowding samples is kept, the other refused (in order, nothing else refuses one here). Synced, and the
+    host's time read within 100 us of what the window's least delay says (2-30 us measured); from empty,
+    synced after 0.5 s of the flood alone."""
     rng = np.random.default_rng(rate_hz)
+    step = 1_000_000 // rate_hz
+    for before in (True, False):  # synced at 100 Hz first, or from nothing
+        c = _Clock()
+        c.rtt(2000, OFFSET_US)
+        host = 1_000_000
+        times = [host + 10_000 * k for k in range(200 if before else 0)]
+        host = times[-1] if times else host
+        flood = [host + step * (k + 1) for k in range(rate_hz * 3)]
+        arrivals = _link(rng, times + flood)
+        refused, synced_at = 0, None
+        for i, (local, h) in enumerate(arrivals):
+            refused += not c.add(local, h)
+            if synced_at is None and c.synced:
+                synced_at = h - arrivals[0][1]
+            if synced_at is not None:
+                assert c.synced, i
+        assert refused > 0  # the rule ran: a flood of 3 s fills the window 5-30 times over
+        if not before:
+            assert synced_at is not None and 500_000 - 3000 <= synced_at <= 504_000 + step, synced_at
+        # what a min filter reads: the least delay of the window's last 0.5 s above the 1 ms latency the RTT
+        # gave (at 5 kHz a link that keeps order queues every sample: its least delay is 1.5 ms, not 1)
+        least = min(local - h - OFFSET_US for local, h in arrivals[-rate_hz // 2:])
+        probe = arrivals[-1][0] + 500
+        error = c.host_time(probe) - (probe - OFFSET_US - (least - 1000))
+        assert abs(error) <= 100, (before, error)
+
+
+def test_a_crowded_window_keeps_the_better_of_two_samples_and_refuses_the_worse() -> None:
     c = _Clock()
-    host, step = 1_000_000, 1_000_000 // rate_hz
     c.rtt(2000, OFFSET_US)
-    synced_at, refused = None, 0
-    for k in range(rate_hz * 3):  # 3 s of it
-        host += step
-        local = host + OFFSET_US + 1000 + int(rng.integers(0, 3000))
-        refused += not c.add(local, host)
-        if synced_at is None and c.synced:
-            synced_at = k * step
-        if synced_at is not None:
-            assert c.synced, k
-    assert synced_at is not None and 500_000 - 3000 <= synced_at <= 510_000 + step, synced_at  # local times: +-3 ms jitter
-    assert refused > 0
-    probe = host + OFFSET_US + 500
-    assert abs(c.host_time(probe) - (probe - OFFSET_US)) <= 1000 + step, c.host_time(probe) - (probe - OFFSET_US)
+    host = 1_000_000
+    for _ in range(128):  # a full window of 1 ms apart, 2 ms of delay each: spans 127 ms
+        host += 1000
+        assert c.add(host + OFFSET_US + 2000, host)
+    probe = host + OFFSET_US + 2500
+    read = c.host_time(probe)
+    assert not c.add(host + 1000 + OFFSET_US + 2500, host + 1000)  # worse: refused, nothing changes
+    assert c.host_time(probe) == read
+    assert c.add(host + 2000 + OFFSET_US + 1500, host + 2000)  # better: kept in the newest's place
+    assert c.host_time(probe) == read + 500  # 0.5 ms less delay: the host's time read 0.5 ms later
+
+
+def test_a_beacon_flood_keeps_the_drift_right() -> None:
+    """A host whose crystal runs 100 ppm off, flooding at 1 kHz for 4 s: the drift, read as how the host's
+    time moves over 2 s with no more samples, within 10 ppm (the bucket minima still see every kept sample)."""
+    rng = np.random.default_rng(1)
+    c = _Clock()
+    c.rtt(2000, OFFSET_US)
+    arrivals = _link(rng, [1_000_000 + 1000 * k for k in range(4000)], drift_ppm=100.0)
+    for local, h in arrivals:
+        c.add(local, h)
+    a = arrivals[-1][0]
+    moved = c.host_time(a + 2_000_000) - c.host_time(a)
+    assert abs(moved - 2_000_000 / (1 + 100e-6)) <= 20, moved - 2_000_000 / (1 + 100e-6)  # 10 ppm of 2 s
+
+
+def test_poses_faster_than_the_clocks_window_no_longer_keep_a_module_from_arming() -> None:
+    """Every pose carries a beacon (MOCAP_BEACON): fly --pose-hz 300 fed a module 300 samples a second, and
+    a module synced at 100 Hz lost its clock 0.34 s later and refused ARM (HMQ_ERR_NOT_SYNCED). Now it arms,
+    starts and flies on them, its clock synced; the window's refusals are counted."""
+    d = Driven()
+    d.configure()
+    d.sync()
+    seq = 0
+    for k in range(3000):  # 6 s at 500 Hz steps, a pose every 3.3 ms
+        while seq * 3333 < k * STEP_US:
+            seq += 1
+            pose = P.Mocap.from_pose(d.host_us() - 10_000, (0.0, 0.0, 1.0 if k > 1500 else 0.02), LEVEL)
+            d.send(P.MocapBeacon.of(seq & 0xFFFF, d.host_us(), P.BEACON_BROADCAST, pose))
+        if k == 500:
+            assert d.ack(P.Arm()).code == 0
+            assert d.ack(P.Start(d.host_us() + 100_000)).code == 0
+        d.step()
+    s = d.status()
+    assert s.mode == "flying" and s.synced and s.failsafes == 0 and s.clock_crowded > 0, s
 
 
 def test_a_beacon_flood_in_flight_does_not_unsync_the_module() -> None:
-    """1 kHz of beacons in flight (two a step): before, the module lost its clock after 0.24 s and failed
-    safe (HMQ_ERR_NOT_SYNCED); now it flies on, its structure time on the host's."""
+    """1 kHz of beacons in flight (two a step), then 500 Hz with 0-1.5 ms of delay (the window's newest sample
+    replaced while the clock is held): before, the module lost its clock after 0.25 s and failed safe
+    (HMQ_ERR_NOT_SYNCED); now it flies on, its structure time on the host's."""
+    rng = np.random.default_rng(2)
     d = Driven()
     d.take_off()
-    for k in range(1500):  # 3 s
-        d.beacon()
-        d.beacon()
+    for k in range(3000):  # 6 s
+        if k < 1500:
+            d.beacon()
+            d.beacon()
+        else:
+            d.beacon(host_us=d.host_us() - int(rng.integers(0, 1500)))
         if k % 4 == 0:
             d.pose((0.0, 0.0, 1.0))
         d.step()
     s = d.status()
-    assert s.mode == "flying" and s.synced and s.failsafes == 0, s
+    assert s.mode == "flying" and s.synced and s.failsafes == 0 and s.clock_crowded > 0, s
     assert abs(s.structure_time_us - d.host_us() - 1000) < 2000  # the 1 ms latency the round trips gave
 
 

@@ -151,7 +151,8 @@ bool hmq_clock_add_sample(struct hmq_clock *c, uint64_t local_us, uint64_t host_
   struct hmq_clock_sample s = {local_us, host_us};
   if (c->count == HMQ_CLOCK_WINDOW && local_us - sample(c, 1)->local_us < HMQ_CLOCK_MIN_SPAN_US) {
     struct hmq_clock_sample *newest = &c->s[(c->head + HMQ_CLOCK_WINDOW - 1) % HMQ_CLOCK_WINDOW];
-    if (delay(&s) >= delay(newest)) { /* evicting the oldest would leave too short a span (see above) */
+    /* evicting the oldest would leave too short a span (see above): the better of the two, drift corrected */
+    if (delay(&s) - drift_us(c->drift, (int64_t)(local_us - newest->local_us)) >= delay(newest)) {
       c->crowded++;
       return false;
     }

@@ -39,12 +39,13 @@
  *     no longer be trusted: `fault` is set (hmq_clock_trusted() is false) until
  *     the clock is released on the ground; the module then fails safe.
  *
- * Samples faster than HMQ_CLOCK_WINDOW in HMQ_CLOCK_MIN_SPAN_US (256 Hz: a host flooding beacons, two
- * hosts) would shrink the window below the span `synced` needs, and a synced module would lose its
- * clock, in flight its poses with it. A full window therefore keeps its span: a sample that would
- * shrink it takes the newest sample's place when its delay is less (the better truth), else it is
- * refused and counted in `crowded`. At the rates the host sends (20-100 Hz of beacons, a few requests)
- * the window spans 1.3 s and more, and this never happens.
+ * Samples faster than HMQ_CLOCK_WINDOW in HMQ_CLOCK_MIN_SPAN_US (127 gaps in 0.5 s: 254 Hz) would
+ * shrink the window below the span `synced` needs, and a synced module would lose its clock, in flight
+ * its poses with it. Every mocap pose carries a beacon, so poses relayed at 254 Hz and more (fly
+ * --pose-hz takes up to 500) did this, as would a host's bug. A full window therefore keeps its span: a sample
+ * that would shrink it takes the newest sample's place when its drift-corrected delay is less (the
+ * better truth), else it is refused and counted in `crowded`. At the default rates (120 Hz of poses,
+ * 20-100 Hz of beacons, the probes) the window spans about 1 s and this never happens.
  *
  * The estimate is recomputed when a sample arrives (tens of Hz; the drift only
  * when a bucket closes, the one thing it depends on), never in the control

@@ -418,6 +418,7 @@ void hmq_module_get_status(const struct hmq_module *m, struct hmq_module_status 
   s->pose_age_max_us = m->delivery.age_max_us;
   s->integral_acc = integral_accel(m);
   s->integral_alpha = att_integral_alpha(m);
+  s->clock_crowded = m->clock.crowded;
   s->mocap_gated = m->est.mocap_gated;
   s->mocap_reacquired = m->est.mocap_reacquired;
   s->clock_outliers = m->clock.outliers;

@@ -235,6 +235,7 @@ struct hmq_module_status {
   uint32_t pose_age_max_us;        /* the oldest on arrival since the last STATUS */
   struct hmq_vec integral_acc;     /* m/s^2, world: what the position integral adds now (ki * integral, clamped) */
   struct hmq_vec integral_alpha;   /* rad/s^2, F axes: what the attitude integral adds now (-kiR * integral, clamped) */
+  uint32_t clock_crowded;          /* clock samples refused as too many for the window's span (hmq_clock.h) */
 };
 
 void hmq_limits_default(struct hmq_limits *l);
