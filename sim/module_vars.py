@@ -143,6 +143,7 @@ LOGS: tuple[LogVar, ...] = (
     LogVar("hmqCnt", "gated", "uint32_t", lambda s: s.mocap_gated),
     LogVar("hmqCnt", "reacquired", "uint32_t", lambda s: s.mocap_reacquired),
     LogVar("hmqCnt", "clk_outlier", "uint32_t", lambda s: s.clock_outliers),
+    LogVar("hmqCnt", "clk_crowded", "uint32_t", lambda s: s.clock_crowded),
     LogVar("hmqCnt", "failsafes", "uint32_t", lambda s: s.failsafes),
     LogVar("hmqCnt", "emergencies", "uint32_t", lambda s: s.emergencies),
     LogVar("hmqCnt", "imu_reject", "uint32_t", lambda s: s.imu_rejected),

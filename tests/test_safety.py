@@ -669,10 +669,12 @@ def test_a_clock_fed_at_the_hosts_rates_keeps_every_sample() -> None:
 @pytest.mark.parametrize("rate_hz", [300, 1000, 5000])
 def test_a_beacon_flood_leaves_the_clock_synced_and_right(rate_hz: int) -> None:
     """Faster than 254 Hz the window used to shrink below the span `synced` needs: a clock synced at 100 Hz
-    and then flooded at 1 kHz was lost 0.09-0.11 s later. Now a full window keeps its span: the better of two
-    crowding samples is kept, the other refused (in order, nothing else refuses one here). Synced, and the
-    host's time read within 100 us of what the window's least delay says (2-30 us measured); from empty,
-    synced after 0.5 s of the flood alone."""
+    and then flooded at 1 kHz was lost about 0.09 s later. Now a full window keeps its span: the better of
+    two crowding samples is kept, the other refused (in order, nothing else refuses one here). Synced, and
+    the host's time read within 200 us of what the last 0.5 s's least delay says: the window (0.5 s at
+    least) may hold an older, better sample (-83..+64 us over 20 seeds a rate, a reviewer's run); a sample's
+    jitter (up to 3 ms) read as the offset would fail. From empty, synced after 0.5 s of the flood alone
+    (local times: up to the 3 ms jitter and a sample's interval either way)."""
     rng = np.random.default_rng(rate_hz)
     step = 1_000_000 // rate_hz
     for before in (True, False):  # synced at 100 Hz first, or from nothing
@@ -692,13 +694,13 @@ def test_a_beacon_flood_leaves_the_clock_synced_and_right(rate_hz: int) -> None:
                 assert c.synced, i
         assert refused > 0  # the rule ran: a flood of 3 s fills the window 5-30 times over
         if not before:
-            assert synced_at is not None and 500_000 - 3000 <= synced_at <= 504_000 + step, synced_at
+            assert synced_at is not None and 500_000 - 3000 - step <= synced_at <= 500_000 + 3000 + 2 * step, synced_at
         # what a min filter reads: the least delay of the window's last 0.5 s above the 1 ms latency the RTT
         # gave (at 5 kHz a link that keeps order queues every sample: its least delay is 1.5 ms, not 1)
         least = min(local - h - OFFSET_US for local, h in arrivals[-rate_hz // 2:])
         probe = arrivals[-1][0] + 500
         error = c.host_time(probe) - (probe - OFFSET_US - (least - 1000))
-        assert abs(error) <= 100, (before, error)
+        assert abs(error) <= 200, (before, error)
 
 
 def test_a_crowded_window_keeps_the_better_of_two_samples_and_refuses_the_worse() -> None:
@@ -716,10 +718,13 @@ def test_a_crowded_window_keeps_the_better_of_two_samples_and_refuses_the_worse(
     assert c.host_time(probe) == read + 500  # 0.5 ms less delay: the host's time read 0.5 ms later
 
 
-def test_a_beacon_flood_keeps_the_drift_right() -> None:
+@pytest.mark.parametrize("seed", range(20))
+def test_a_beacon_flood_keeps_the_drift_within_the_estimators_own_noise(seed: int) -> None:
     """A host whose crystal runs 100 ppm off, flooding at 1 kHz for 4 s: the drift, read as how the host's
-    time moves over 2 s with no more samples, within 10 ppm (the bucket minima still see every kept sample)."""
-    rng = np.random.default_rng(1)
+    time moves over 2 s with no more samples, within 40 ppm (80 us). That is the estimator's own noise over
+    4 s of 0-3 ms jitter, with the rule or without it (a reviewer's 20 seeds: up to 28 ppm either way), not
+    a claim that the rule improves it: it shows the buckets still see the kept samples."""
+    rng = np.random.default_rng(seed)
     c = _Clock()
     c.rtt(2000, OFFSET_US)
     arrivals = _link(rng, [1_000_000 + 1000 * k for k in range(4000)], drift_ppm=100.0)
@@ -727,12 +732,47 @@ def test_a_beacon_flood_keeps_the_drift_right() -> None:
         c.add(local, h)
     a = arrivals[-1][0]
     moved = c.host_time(a + 2_000_000) - c.host_time(a)
-    assert abs(moved - 2_000_000 / (1 + 100e-6)) <= 20, moved - 2_000_000 / (1 + 100e-6)  # 10 ppm of 2 s
+    assert abs(moved - 2_000_000 / (1 + 100e-6)) <= 80, moved - 2_000_000 / (1 + 100e-6)
+
+
+@pytest.mark.parametrize("rate_hz, crowded", [(253, False), (255, True)])
+def test_the_rule_begins_where_128_samples_no_longer_span_half_a_second(rate_hz: int, crowded: bool) -> None:
+    """127 gaps of 1 / 254 Hz are 0.5 s: at 253 Hz (no jitter: 0.502 s) every sample is kept; at 255 Hz (0.498 s)
+    some are not."""
+    c = _Clock()
+    c.rtt(2000, OFFSET_US)
+    kept = [c.add(1_000_000 + k * 1_000_000 // rate_hz + OFFSET_US + 1000, 1_000_000 + k * 1_000_000 // rate_hz)
+            for k in range(rate_hz * 3)]  # fmt: skip
+    assert (not all(kept)) == crowded and c.synced
+
+
+def test_the_better_of_two_crowding_samples_is_judged_on_its_drift_corrected_delay() -> None:
+    """A host 150 ppm off, learnt over 3 s at 1 kHz (no jitter); 0.6 s later 127 samples 1 ms apart, which
+    leave the window crowded (the oldest but one of them is the newest's second oldest: 126 ms); then one 100
+    ms on whose raw delay is 10 us worse than the newest's but 5 us better once 100 ms of drift (15 us) is
+    taken off: kept. Raw delays, or the correction's sign flipped, refuse it."""
+    c = _Clock()
+    c.rtt(2000, OFFSET_US)
+
+    def local(h: int) -> int:
+        return h + OFFSET_US + 1000 + (h - 1_000_000) * 150 // 1_000_000
+
+    for k in range(3000):  # past 254 Hz, so some are refused: the drift is what matters here
+        h = 1_000_000 + 1000 * k
+        c.add(local(h), h)
+    h0 = 1_000_000 + 3000 * 1000 + 600_000
+    for k in range(127):  # each evicts one of the old, whose second oldest is 0.6 s older or more
+        assert c.add(local(h0 + 1000 * k), h0 + 1000 * k)
+    newest = h0 + 126 * 1000
+    delay_newest = local(newest) - newest
+    # a sample 100 ms later, its local time chosen for a raw delay 10 us above the newest's
+    h = newest + 100_000
+    assert c.add(h + delay_newest + 10, h)  # drift-corrected: 15 us of drift off, 5 us better: kept
 
 
 def test_poses_faster_than_the_clocks_window_no_longer_keep_a_module_from_arming() -> None:
     """Every pose carries a beacon (MOCAP_BEACON): fly --pose-hz 300 fed a module 300 samples a second, and
-    a module synced at 100 Hz lost its clock 0.34 s later and refused ARM (HMQ_ERR_NOT_SYNCED). Now it arms,
+    a module synced at 100 Hz lost its clock 0.39 s later and refused ARM (HMQ_ERR_NOT_SYNCED). Now it arms,
     starts and flies on them, its clock synced; the window's refusals are counted."""
     d = Driven()
     d.configure()

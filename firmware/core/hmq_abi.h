@@ -7,7 +7,7 @@
 
 #include <stddef.h>
 
-#define HMQ_ABI_VERSION 1
+#define HMQ_ABI_VERSION 2
 
 enum hmq_abi_struct {
   HMQ_ABI_STRUCTURE_SPEC = 0,
