@@ -142,10 +142,7 @@ class EmulatedBoard:
         power = self._power()
         flying = self._last_thrust_ms is not None and now_ms - self._last_thrust_ms < IS_FLYING_HYSTERESIS_MS
         timed_out = self._supervise(now_ms, armed, flying)
-        state = None
-        if self._rearm is not None:
-            since, states = self._rearm
-            state = states[max(0, int((now_ms - since) // SUPERVISOR_TICK_MS))]
+        state = self._rearm_state(now_ms)
         armed_now = armed and state not in ("Reset", "PreFlChecksNotPassed")  # it arms itself in PreFlChecksPassed
         return BoardState(status, float(power.vbat), int(power.state), ratios[:4], armed_now,  # type: ignore[arg-type]
                           self.auto_arm, flying, timed_out, state)  # fmt: skip
@@ -154,15 +151,24 @@ class EmulatedBoard:
         """The platform was disarmed (a request, or a timeout): the next arming starts the preflight timeout."""
         self._phase = None
 
+    def _rearm_state(self, now_ms: float) -> str | None:
+        """A board that arms itself, after a timeout: its supervisor state now (REARM_STATES, a tick each);
+        None once it is in ReadyToFly again (the re-arm is then forgotten)."""
+        if self._rearm is None:
+            return None
+        since, states = self._rearm
+        tick = max(0, int((now_ms - since) // SUPERVISOR_TICK_MS))
+        if tick >= len(states):
+            self._rearm = None
+            return None
+        return states[tick]
+
     def _supervise(self, now_ms: float, armed: bool, flying: bool) -> bool:
         if not armed:
             self._phase = None
             return False
-        if self._rearm is not None:
-            since, states = self._rearm
-            if now_ms < since + SUPERVISOR_TICK_MS * len(states):
-                return False
-            self._rearm = None  # armed again by itself: ReadyToFly, its timeout from now
+        if self._rearm_state(now_ms) is not None:  # re-arming; once armed again, its timeout runs from now
+            return False
         if self._phase is None:  # ReadyToFly: the preflight timeout runs from the arming
             self._phase, self._phase_ms = "ready", now_ms
         if flying:

@@ -496,13 +496,19 @@ GRACE_US = 200_000  # HMQ_REARM_GRACE_CRAZYFLIE_US
 REARM_US = 80_000  # two of the supervisor's 40 ms ticks with the motors not allowed
 
 
-def _armed(grace_us: int = GRACE_US, start_in_us: int | None = None) -> Driven:
+def _synced_on_the_floor(grace_us: int = GRACE_US) -> Driven:
+    """A module on a platform that re-arms itself within grace_us: configured, synced, a pose on the floor."""
     d = Driven()
     d.rt.set_rearm_grace(grace_us)
     d.configure()
     d.sync()
     d.pose((0.0, 0.0, 0.02))
     d.step()
+    return d
+
+
+def _armed(grace_us: int = GRACE_US, start_in_us: int | None = None) -> Driven:
+    d = _synced_on_the_floor(grace_us)
     assert d.ack(P.Arm()).code == 0
     if start_in_us is not None:
         assert d.ack(P.Start(d.host_us() + start_in_us)).code == 0
@@ -581,12 +587,7 @@ def test_the_grace_never_reaches_a_module_in_the_air(mode: str) -> None:
 
 
 def test_arm_is_taken_inside_a_re_arm_and_refused_after_the_grace() -> None:
-    d = Driven()
-    d.rt.set_rearm_grace(GRACE_US)
-    d.configure()
-    d.sync()
-    d.pose((0.0, 0.0, 0.02))
-    d.step()
+    d = _synced_on_the_floor()
     _withdrawn(d, 0.05)
     assert d.ack(P.Arm()).code == 0 and d.mode == "armed"  # 50 ms into it: a re-arm, ARM taken
     _withdrawn(d, 0.148)

@@ -241,6 +241,34 @@ def test_fix1_the_preflight_timeout_disarms_an_armed_module(firmware: Path) -> N
         assert not lp.info(0) & INFO_ARMED
 
 
+def _armed_through_re_arms(lp: Loop, seconds: float = 2.0) -> tuple[Commander, list[int]]:
+    """helix4's module armed on a board that arms itself, its preflight timeout at 0.3 s (a re-arm every 0.44 s
+    instead of every 30 s), then watched for `seconds`: the times (us) the supervisor's armed bit dropped."""
+    assert lp.hosts[0].set("supervisor.prefltTimeout", 300) == 300
+    c = lp.commander()
+    c.configure()
+    c.upload_program([(5.0, Trajectory(kind="hover", z=1.0))])
+    c.sync(3.0)
+    c.arm()
+    armed, drops = True, []
+    for _ in range(int(seconds * 1000)):  # the armed bit every 1 ms: it drops for one 40 ms tick
+        c.pump(0.001)
+        now = bool(lp.info(0) & INFO_ARMED)
+        if armed and not now:
+            drops.append(lp.transport.now_us())
+        armed = now
+    return c, drops
+
+
+def _next_re_arm_us(lp: Loop, drops: list[int], at_least_us: int = 100_000) -> int:
+    """The first re-arm at least at_least_us from now, from the period of those seen."""
+    period = (drops[-1] - drops[0]) / (len(drops) - 1)
+    withdrawal = drops[-1] + period
+    while withdrawal - lp.transport.now_us() < at_least_us:
+        withdrawal += period
+    return int(withdrawal)
+
+
 def test_a_board_that_arms_itself_re_arms_on_its_preflight_timeout_and_the_module_stays_armed(firmware_auto_arm: Path) -> None:
     """On a board that arms itself (a CF2) the supervisor's preflight timeout does not leave it disarmed: it
     goes PreFlChecksNotPassed, PreFlChecksPassed (arming itself), Arming, ReadyToFly, two of its 40 ms ticks
@@ -249,30 +277,11 @@ def test_a_board_that_arms_itself_re_arms_on_its_preflight_timeout_and_the_modul
     waits out a withdrawal shorter than its re-arm grace; a start that comes inside one begins when the
     supervisor lets the motors run again (measured: 61 ms after the start, 20 ms into an 80 ms withdrawal)."""
     with loop(firmware_auto_arm, "helix4") as lp:
-        h = lp.hosts[0]
         assert lp.info(0) & 0x4 and lp.info(0) & INFO_ARMED  # auto-arm, armed by itself
-        assert h.set("supervisor.prefltTimeout", 300) == 300  # a re-arm every 0.3 s instead of every 30 s
-        c = lp.commander()
-        c.configure()
-        c.upload_program([(5.0, Trajectory(kind="hover", z=1.0))])
-        c.sync(3.0)
-        c.arm()
-        armed, drops = True, []
-        for _ in range(1000):  # 2 s in ARMED, the supervisor's armed bit every 2 ms: a re-arm every 0.44 s
-            c.pump(0.002)
-            now = bool(lp.info(0) & INFO_ARMED)
-            if armed and not now:
-                drops.append(lp.transport.now_us())
-            armed = now
-        rearms = len(drops)
-        assert rearms >= 5, rearms  # the supervisor did disarm and re-arm itself
+        c, drops = _armed_through_re_arms(lp)
+        assert len(drops) >= 5, drops  # the supervisor did disarm and re-arm itself
         assert c.modes() == ["armed"]
-        # the next re-arm from its period, and the start 20 ms into it: the module waits for the motors
-        period = (drops[-1] - drops[0]) / (len(drops) - 1)
-        withdrawal = drops[-1] + period
-        while withdrawal - lp.transport.now_us() < 100_000:
-            withdrawal += period
-        start = int(withdrawal + 20_000)
+        start = _next_re_arm_us(lp, drops) + 20_000  # 20 ms into the next re-arm: the module waits for the motors
         c._command_all(P.Start(start), "start")
         seen = []
         while lp.transport.now_us() < start + 200_000:
@@ -293,21 +302,9 @@ def test_a_re_arm_at_the_supervisors_first_tick_of_the_flight_still_stops_the_mo
     (transitionsReadyToFly lists it first). A start 10 ms before a re-arm: the module is in FLYING when the
     motors are withdrawn, which is never given grace, and goes to EMERGENCY. 40 ms in every 30 s on a CF2."""
     with loop(firmware_auto_arm, "helix4") as lp:
-        assert lp.hosts[0].set("supervisor.prefltTimeout", 300) == 300
-        c = lp.commander()
-        c.configure()
-        c.upload_program([(5.0, Trajectory(kind="hover", z=1.0))])
-        c.sync(3.0)
-        c.arm()
-        armed, drops = True, []
-        while len(drops) < 3:
-            c.pump(0.001)
-            now = bool(lp.info(0) & INFO_ARMED)
-            if armed and not now:
-                drops.append(lp.transport.now_us())
-            armed = now
-        period = (drops[-1] - drops[0]) / (len(drops) - 1)
-        withdrawal = drops[-1] + 2 * period
+        c, drops = _armed_through_re_arms(lp, seconds=1.5)
+        assert len(drops) >= 3, drops
+        withdrawal = _next_re_arm_us(lp, drops)
         c._command_all(P.Start(int(withdrawal - 10_000)), "start")
         c.pump((withdrawal - lp.transport.now_us()) / 1e6 + 0.05)
         c.refresh_status()
